@@ -1,0 +1,629 @@
+//! Mesh files: Wavefront OBJ, binary little-endian PLY and binary glTF 2.0 (GLB).
+//!
+//! Every writer validates the mesh first, then writes to a temporary file next to the target,
+//! named `.<file name>.tmp-<pid>`, and renames it over the target only once everything is
+//! written and synced. An error (or a crash) therefore never leaves a half-written file under
+//! the final name; on error the temporary file is removed.
+//!
+//! Positions are written as given, in metres, without any change of axes. glTF viewers expect
+//! y up; for vertices in the OpenCV camera frame (y down, z forward) map them with
+//! [`gltf_from_opencv`] first if the file is meant to be looked at.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use gltf_json as json;
+use json::validation::{Checked, USize64};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+use crate::mesh::{MeshError, TriMesh};
+
+/// Why a mesh file could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// The mesh failed [`TriMesh::validate`]; nothing was written.
+    #[error("not writing {path}: mesh {name:?} is invalid: {source}")]
+    InvalidMesh {
+        /// The file that was to be written.
+        path: PathBuf,
+        /// Name of the mesh (`"mesh"` for single-mesh writers).
+        name: String,
+        /// What is wrong with it.
+        #[source]
+        source: MeshError,
+    },
+    /// The file system refused (missing folder, no permission, disk full, ...).
+    #[error("could not write {path}: {source} (check that the folder exists and is writable)")]
+    Io {
+        /// The file being written (the final name, not the temporary one).
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The data cannot be represented in this format.
+    #[error("could not encode {path}: {message}")]
+    Encode {
+        /// The file that was to be written.
+        path: PathBuf,
+        /// What does not fit.
+        message: String,
+    },
+}
+
+/// The temporary name used while writing `path`: `.<file name>.tmp-<pid>` in the same folder.
+pub fn temporary_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "mesh".to_owned());
+    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
+}
+
+/// Runs `write` on a buffered temporary file next to `path` and renames it to `path` when it
+/// succeeds; removes the temporary file when anything fails.
+pub(crate) fn write_atomically<F>(path: &Path, write: F) -> Result<(), WriteError>
+where
+    F: FnOnce(&mut BufWriter<File>) -> Result<(), WriteError>,
+{
+    let tmp = temporary_path(path);
+    let io_err = |source| WriteError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let result = (|| {
+        let file = File::create(&tmp).map_err(io_err)?;
+        let mut w = BufWriter::new(file);
+        write(&mut w)?;
+        let file = w.into_inner().map_err(|e| io_err(e.into_error()))?;
+        file.sync_all().map_err(io_err)?;
+        drop(file);
+        std::fs::rename(&tmp, path).map_err(io_err)
+    })();
+    if result.is_err() {
+        // Best effort: the temporary file may not even exist.
+        std::fs::remove_file(&tmp).ok();
+    }
+    result
+}
+
+fn check(path: &Path, name: &str, mesh: &TriMesh) -> Result<(), WriteError> {
+    mesh.validate().map_err(|source| WriteError::InvalidMesh {
+        path: path.to_path_buf(),
+        name: name.to_owned(),
+        source,
+    })
+}
+
+fn io_error(path: &Path) -> impl Fn(std::io::Error) -> WriteError + '_ {
+    move |source| WriteError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes a Wavefront OBJ file: `v x y z` lines (with `r g b` in 0..1 appended when the mesh
+/// has colours, the common MeshLab extension), then 1-based `f a b c` lines. Labels and alpha
+/// are not stored.
+pub fn write_obj(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteError> {
+    let path = path.as_ref();
+    check(path, "mesh", mesh)?;
+    write_atomically(path, |w| {
+        let e = io_error(path);
+        writeln!(w, "# written by troupe-geometry").map_err(&e)?;
+        for (i, p) in mesh.positions.iter().enumerate() {
+            match &mesh.colors {
+                Some(c) => {
+                    let c = c[i];
+                    writeln!(
+                        w,
+                        "v {} {} {} {} {} {}",
+                        p[0],
+                        p[1],
+                        p[2],
+                        c[0] as f32 / 255.0,
+                        c[1] as f32 / 255.0,
+                        c[2] as f32 / 255.0
+                    )
+                }
+                None => writeln!(w, "v {} {} {}", p[0], p[1], p[2]),
+            }
+            .map_err(&e)?;
+        }
+        for t in &mesh.triangles {
+            writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1).map_err(&e)?;
+        }
+        Ok(())
+    })
+}
+
+/// Writes a binary little-endian PLY file: vertex `x y z` floats, `red green blue alpha` uchars
+/// when the mesh has colours, a `label` ushort when it has labels, and faces as
+/// `list uchar int vertex_indices`.
+pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteError> {
+    let path = path.as_ref();
+    check(path, "mesh", mesh)?;
+    if mesh.positions.len() > i32::MAX as usize {
+        return Err(WriteError::Encode {
+            path: path.to_path_buf(),
+            message: format!(
+                "{} vertices do not fit PLY int indices",
+                mesh.positions.len()
+            ),
+        });
+    }
+    write_atomically(path, |w| {
+        let e = io_error(path);
+        let mut header = String::from(
+            "ply\nformat binary_little_endian 1.0\ncomment written by troupe-geometry\n",
+        );
+        header += &format!("element vertex {}\n", mesh.positions.len());
+        header += "property float x\nproperty float y\nproperty float z\n";
+        if mesh.colors.is_some() {
+            header += "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n";
+        }
+        if mesh.labels.is_some() {
+            header += "property ushort label\n";
+        }
+        header += &format!("element face {}\n", mesh.triangles.len());
+        header += "property list uchar int vertex_indices\nend_header\n";
+        w.write_all(header.as_bytes()).map_err(&e)?;
+        let mut record = Vec::with_capacity(18);
+        for i in 0..mesh.positions.len() {
+            record.clear();
+            for c in mesh.positions[i] {
+                record.extend_from_slice(&c.to_le_bytes());
+            }
+            if let Some(colors) = &mesh.colors {
+                record.extend_from_slice(&colors[i]);
+            }
+            if let Some(labels) = &mesh.labels {
+                record.extend_from_slice(&labels[i].to_le_bytes());
+            }
+            w.write_all(&record).map_err(&e)?;
+        }
+        for t in &mesh.triangles {
+            record.clear();
+            record.push(3u8);
+            for &v in t {
+                // In range: checked against the vertex count above.
+                record.extend_from_slice(&(v as i32).to_le_bytes());
+            }
+            w.write_all(&record).map_err(&e)?;
+        }
+        Ok(())
+    })
+}
+
+/// Writes a binary glTF 2.0 file holding one mesh (named `"mesh"`) with POSITION, NORMAL
+/// (area-weighted vertex normals) and, when present, COLOR_0 (normalised RGBA8).
+pub fn write_glb(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteError> {
+    write_scene_glb(path, &[("mesh", mesh)])
+}
+
+/// Writes a binary glTF 2.0 file with several named meshes (e.g. one per person), one node per
+/// mesh carrying the same name and no transform, all in one scene: every mesh stays in the
+/// common coordinate frame its positions are given in.
+pub fn write_scene_glb(
+    path: impl AsRef<Path>,
+    meshes: &[(&str, &TriMesh)],
+) -> Result<(), WriteError> {
+    let path = path.as_ref();
+    for (name, mesh) in meshes {
+        check(path, name, mesh)?;
+    }
+    let glb = encode_glb(meshes).map_err(|message| WriteError::Encode {
+        path: path.to_path_buf(),
+        message,
+    })?;
+    write_atomically(path, |w| w.write_all(&glb).map_err(io_error(path)))
+}
+
+/// The rigid transform that maps OpenCV camera axes (x right, y down, z forward) onto glTF's
+/// (x right, y up, z towards the viewer): a half turn about x.
+pub fn gltf_from_opencv() -> Isometry3<f32> {
+    Isometry3::from_parts(
+        nalgebra::Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI),
+    )
+}
+
+fn push_view(
+    root: &mut json::Root,
+    bin: &mut Vec<u8>,
+    bytes: &[u8],
+    target: json::buffer::Target,
+) -> json::Index<json::buffer::View> {
+    // Every attribute here is a multiple of 4 bytes, so views stay 4-byte aligned.
+    let offset = bin.len();
+    bin.extend_from_slice(bytes);
+    root.push(json::buffer::View {
+        buffer: json::Index::new(0),
+        byte_length: USize64::from(bytes.len()),
+        byte_offset: Some(USize64::from(offset)),
+        byte_stride: None,
+        name: None,
+        target: Some(Checked::Valid(target)),
+        extensions: Default::default(),
+        extras: Default::default(),
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn push_accessor(
+    root: &mut json::Root,
+    view: json::Index<json::buffer::View>,
+    count: usize,
+    component: json::accessor::ComponentType,
+    type_: json::accessor::Type,
+    normalized: bool,
+    min: Option<serde_json::Value>,
+    max: Option<serde_json::Value>,
+) -> json::Index<json::Accessor> {
+    root.push(json::Accessor {
+        buffer_view: Some(view),
+        byte_offset: None,
+        count: USize64::from(count),
+        component_type: Checked::Valid(json::accessor::GenericComponentType(component)),
+        extensions: Default::default(),
+        extras: Default::default(),
+        type_: Checked::Valid(type_),
+        min,
+        max,
+        name: None,
+        normalized,
+        sparse: None,
+    })
+}
+
+fn encode_glb(meshes: &[(&str, &TriMesh)]) -> Result<Vec<u8>, String> {
+    use json::accessor::{ComponentType, Type};
+    use json::buffer::Target;
+    let mut root = json::Root {
+        asset: json::Asset {
+            generator: Some("troupe-geometry".to_owned()),
+            version: "2.0".to_owned(),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut bin: Vec<u8> = Vec::new();
+    let mut nodes = Vec::with_capacity(meshes.len());
+    for (name, mesh) in meshes {
+        let n = mesh.positions.len();
+        let mut attributes = std::collections::BTreeMap::new();
+        let (lo, hi) = mesh.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
+        let view = push_view(
+            &mut root,
+            &mut bin,
+            bytemuck::cast_slice(&mesh.positions),
+            Target::ArrayBuffer,
+        );
+        let acc = push_accessor(
+            &mut root,
+            view,
+            n,
+            ComponentType::F32,
+            Type::Vec3,
+            false,
+            Some(serde_json::json!(lo)),
+            Some(serde_json::json!(hi)),
+        );
+        attributes.insert(Checked::Valid(json::mesh::Semantic::Positions), acc);
+        let normals = mesh.vertex_normals();
+        let view = push_view(
+            &mut root,
+            &mut bin,
+            bytemuck::cast_slice(&normals),
+            Target::ArrayBuffer,
+        );
+        let acc = push_accessor(
+            &mut root,
+            view,
+            n,
+            ComponentType::F32,
+            Type::Vec3,
+            false,
+            None,
+            None,
+        );
+        attributes.insert(Checked::Valid(json::mesh::Semantic::Normals), acc);
+        if let Some(colors) = &mesh.colors {
+            let view = push_view(
+                &mut root,
+                &mut bin,
+                bytemuck::cast_slice(colors),
+                Target::ArrayBuffer,
+            );
+            let acc = push_accessor(
+                &mut root,
+                view,
+                n,
+                ComponentType::U8,
+                Type::Vec4,
+                true,
+                None,
+                None,
+            );
+            attributes.insert(Checked::Valid(json::mesh::Semantic::Colors(0)), acc);
+        }
+        let view = push_view(
+            &mut root,
+            &mut bin,
+            bytemuck::cast_slice(&mesh.triangles),
+            Target::ElementArrayBuffer,
+        );
+        let indices = push_accessor(
+            &mut root,
+            view,
+            mesh.triangles.len() * 3,
+            ComponentType::U32,
+            Type::Scalar,
+            false,
+            None,
+            None,
+        );
+        let mesh_index = root.push(json::Mesh {
+            extensions: Default::default(),
+            extras: Default::default(),
+            name: Some((*name).to_owned()),
+            primitives: vec![json::mesh::Primitive {
+                attributes,
+                extensions: Default::default(),
+                extras: Default::default(),
+                indices: Some(indices),
+                material: None,
+                mode: Checked::Valid(json::mesh::Mode::Triangles),
+                targets: None,
+            }],
+            weights: None,
+        });
+        nodes.push(root.push(json::Node {
+            mesh: Some(mesh_index),
+            name: Some((*name).to_owned()),
+            ..Default::default()
+        }));
+    }
+    if !bin.is_empty() {
+        root.push(json::Buffer {
+            byte_length: USize64::from(bin.len()),
+            name: None,
+            uri: None,
+            extensions: Default::default(),
+            extras: Default::default(),
+        });
+    }
+    let scene = root.push(json::Scene {
+        extensions: Default::default(),
+        extras: Default::default(),
+        name: Some("troupe".to_owned()),
+        nodes,
+    });
+    root.scene = Some(scene);
+
+    let mut json_bytes = root.to_vec().map_err(|e| format!("glTF JSON: {e}"))?;
+    while json_bytes.len() % 4 != 0 {
+        json_bytes.push(b' ');
+    }
+    while bin.len() % 4 != 0 {
+        bin.push(0);
+    }
+    let bin_chunk = if bin.is_empty() { 0 } else { 8 + bin.len() };
+    let total = 12 + 8 + json_bytes.len() + bin_chunk;
+    let total =
+        u32::try_from(total).map_err(|_| format!("{total} bytes exceed the 4 GiB GLB limit"))?;
+    let mut out = Vec::with_capacity(total as usize);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&total.to_le_bytes());
+    out.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&json_bytes);
+    if !bin.is_empty() {
+        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"BIN\0");
+        out.extend_from_slice(&bin);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn colored_sphere() -> TriMesh {
+        let m = TriMesh::icosphere(0.5, 4).translated([0.1, -0.2, 2.0]);
+        let colors = (0..m.positions.len())
+            .map(|i| [(i % 256) as u8, (i * 7 % 256) as u8, 200, 255])
+            .collect();
+        let labels = (0..m.positions.len()).map(|i| (i % 75) as u16).collect();
+        m.with_colors(colors).with_labels(labels)
+    }
+
+    fn no_temporary_files(dir: &Path) -> bool {
+        std::fs::read_dir(dir)
+            .unwrap()
+            .all(|e| !e.unwrap().file_name().to_string_lossy().contains(".tmp-"))
+    }
+
+    #[test]
+    fn obj_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.obj");
+        let mesh = colored_sphere();
+        write_obj(&path, &mesh).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut positions = Vec::new();
+        let mut colors = Vec::new();
+        let mut faces = Vec::new();
+        for line in text.lines() {
+            let mut it = line.split_whitespace();
+            match it.next() {
+                Some("v") => {
+                    let v: Vec<f32> = it.map(|s| s.parse().unwrap()).collect();
+                    assert_eq!(v.len(), 6);
+                    positions.push([v[0], v[1], v[2]]);
+                    colors.push([v[3], v[4], v[5]]);
+                }
+                Some("f") => {
+                    let f: Vec<u32> = it.map(|s| s.parse::<u32>().unwrap() - 1).collect();
+                    faces.push([f[0], f[1], f[2]]);
+                }
+                _ => {}
+            }
+        }
+        assert_eq!(positions, mesh.positions);
+        assert_eq!(faces, mesh.triangles);
+        let c0 = mesh.colors.as_ref().unwrap()[5];
+        assert!((colors[5][1] - c0[1] as f32 / 255.0).abs() < 1e-6);
+        assert!(no_temporary_files(dir.path()));
+    }
+
+    #[test]
+    fn ply_round_trip() {
+        use ply_rs_bw::parser::Parser;
+        use ply_rs_bw::ply::{DefaultElement, Property};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.ply");
+        let mesh = colored_sphere();
+        write_ply(&path, &mesh).unwrap();
+        let mut f = std::io::BufReader::new(File::open(&path).unwrap());
+        let ply = Parser::<DefaultElement>::new().read_ply(&mut f).unwrap();
+        let verts = &ply.payload["vertex"];
+        let faces = &ply.payload["face"];
+        assert_eq!(verts.len(), mesh.positions.len());
+        assert_eq!(faces.len(), mesh.triangles.len());
+        let float = |p: &Property| match p {
+            Property::Float(x) => *x,
+            other => panic!("expected float, got {other:?}"),
+        };
+        for (v, p) in verts.iter().zip(&mesh.positions) {
+            assert_eq!([float(&v["x"]), float(&v["y"]), float(&v["z"])], *p);
+        }
+        let v7 = &verts[7];
+        assert!(
+            matches!(v7["red"], Property::UChar(r) if r == mesh.colors.as_ref().unwrap()[7][0])
+        );
+        assert!(matches!(v7["label"], Property::UShort(l) if l == 7));
+        for (f, t) in faces.iter().zip(&mesh.triangles) {
+            match &f["vertex_indices"] {
+                Property::ListInt(ix) => {
+                    assert_eq!(ix.iter().map(|&i| i as u32).collect::<Vec<_>>(), t.to_vec())
+                }
+                other => panic!("expected int list, got {other:?}"),
+            }
+        }
+        assert!(no_temporary_files(dir.path()));
+    }
+
+    #[test]
+    fn glb_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.glb");
+        let mesh = colored_sphere();
+        write_glb(&path, &mesh).unwrap();
+        let (doc, buffers, _) = gltf::import(&path).unwrap();
+        let meshes: Vec<_> = doc.meshes().collect();
+        assert_eq!(meshes.len(), 1);
+        let prim = meshes[0].primitives().next().unwrap();
+        let reader = prim.reader(|b| Some(&buffers[b.index()]));
+        let positions: Vec<[f32; 3]> = reader.read_positions().unwrap().collect();
+        assert_eq!(positions, mesh.positions);
+        let normals: Vec<[f32; 3]> = reader.read_normals().unwrap().collect();
+        assert_eq!(normals.len(), mesh.positions.len());
+        let colors: Vec<[u8; 4]> = reader.read_colors(0).unwrap().into_rgba_u8().collect();
+        assert_eq!(&colors, mesh.colors.as_ref().unwrap());
+        let indices: Vec<u32> = reader.read_indices().unwrap().into_u32().collect();
+        assert_eq!(
+            indices,
+            mesh.triangles.iter().flatten().copied().collect::<Vec<_>>()
+        );
+        assert!(no_temporary_files(dir.path()));
+    }
+
+    #[test]
+    fn scene_glb_has_one_named_node_per_mesh() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scene.glb");
+        let a = TriMesh::icosphere(0.3, 2);
+        let b = TriMesh::cuboid([1.0, 0.0, 2.0], [1.5, 1.8, 2.4]);
+        write_scene_glb(&path, &[("person_0", &a), ("person_1", &b)]).unwrap();
+        let (doc, buffers, _) = gltf::import(&path).unwrap();
+        let scene = doc.default_scene().unwrap();
+        let nodes: Vec<_> = scene.nodes().collect();
+        assert_eq!(nodes.len(), 2);
+        for (node, (name, mesh)) in nodes.iter().zip([("person_0", &a), ("person_1", &b)]) {
+            assert_eq!(node.name(), Some(name));
+            // No transform: the meshes share the scene frame.
+            let identity: [[f32; 4]; 4] = nalgebra::Matrix4::<f32>::identity().into();
+            assert_eq!(node.transform().matrix(), identity);
+            let m = node.mesh().unwrap();
+            assert_eq!(m.name(), Some(name));
+            let prim = m.primitives().next().unwrap();
+            let reader = prim.reader(|b| Some(&buffers[b.index()]));
+            let positions: Vec<[f32; 3]> = reader.read_positions().unwrap().collect();
+            assert_eq!(&positions, &mesh.positions);
+            assert!(reader.read_colors(0).is_none());
+            assert_eq!(
+                reader.read_indices().unwrap().into_u32().count(),
+                mesh.triangles.len() * 3
+            );
+        }
+    }
+
+    #[test]
+    fn error_in_the_middle_leaves_no_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("half.ply");
+        let err = write_atomically(&path, |w| {
+            w.write_all(&[0u8; 100_000]).unwrap();
+            Err(WriteError::Encode {
+                path: path.clone(),
+                message: "simulated failure half-way".to_owned(),
+            })
+        })
+        .unwrap_err();
+        assert!(err.to_string().contains("half.ply"), "{err}");
+        assert!(!path.exists());
+        assert!(no_temporary_files(dir.path()));
+
+        // An existing file is left untouched by a failed rewrite.
+        std::fs::write(&path, b"old").unwrap();
+        let mut bad = colored_sphere();
+        bad.positions[3][0] = f32::INFINITY;
+        let err = write_ply(&path, &bad).unwrap_err();
+        assert!(matches!(err, WriteError::InvalidMesh { .. }), "{err}");
+        assert!(err.to_string().contains("vertex 3"), "{err}");
+        let err = write_atomically(&path, |w| {
+            w.write_all(b"new, but incomplete").unwrap();
+            Err(WriteError::Encode {
+                path: path.clone(),
+                message: "simulated".to_owned(),
+            })
+        });
+        assert!(err.is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        assert!(no_temporary_files(dir.path()));
+
+        // A missing folder is reported with the path.
+        let err = write_obj(dir.path().join("no/such/dir/a.obj"), &colored_sphere()).unwrap_err();
+        assert!(matches!(err, WriteError::Io { .. }));
+        assert!(err.to_string().contains("no/such/dir/a.obj"), "{err}");
+    }
+
+    #[test]
+    fn temporary_name_is_recognisable() {
+        let tmp = temporary_path(Path::new("out/scene.glb"));
+        assert_eq!(
+            tmp,
+            PathBuf::from(format!("out/.scene.glb.tmp-{}", std::process::id()))
+        );
+    }
+
+    #[test]
+    fn opencv_to_gltf_flips_y_and_z() {
+        let p = gltf_from_opencv() * nalgebra::Point3::new(1.0, 2.0, 3.0);
+        assert!((p - nalgebra::Point3::new(1.0, -2.0, -3.0)).norm() < 1e-6);
+    }
+}
