@@ -468,7 +468,6 @@ def skinning_csr(model):
 
 def export_topology(topology, model, keypoints, regions, out_dir):
     import numpy as np
-    from safetensors.numpy import save_file
 
     labels, region_names, region_mirror, mirror = regions
     free_mask, scale, anchors = shape_mapping(model)
@@ -520,7 +519,7 @@ def export_topology(topology, model, keypoints, regions, out_dir):
         "keypoint_transfer_max_distance_m": f"{kp_dist:.6g}",
     }
     path = out_dir / f"anny_{topology}.safetensors"
-    save_file(tensors, str(path), metadata=metadata)
+    save_safetensors(path, tensors, metadata)
     return path
 
 
@@ -577,7 +576,6 @@ def anny_pose(model, phen, rotations, translation):
 def write_fixtures(topology, model, cases, keypoint_csr, source, source_weights, fixtures_dir):
     import numpy as np
     import torch
-    from safetensors.numpy import save_file
 
     offsets, cols, vals = keypoint_csr
     shapes, rots, trans, verts, joints, kps, kps_source = [], [], [], [], [], [], []
@@ -609,10 +607,44 @@ def write_fixtures(topology, model, cases, keypoint_csr, source, source_weights,
         "keypoints_anny_topology: Anny's own COCO regressor on its 'anny' topology, same pose",
     }
     path = fixtures_dir / f"anny_{topology}_fixtures.safetensors"
-    save_file(tensors, str(path), metadata=meta)
+    save_safetensors(path, tensors, meta)
     err = np.abs(np.array(kps) - np.array(kps_source))
     print(f"  keypoint transfer error vs anny topology: mean {np.linalg.norm(np.array(kps) - np.array(kps_source), axis=-1).mean() * 1e3:.3f} mm, max {err.max() * 1e3:.3f} mm")
     return path
+
+
+_DTYPES = {
+    "float64": "F64", "float32": "F32", "float16": "F16", "int64": "I64", "int32": "I32",
+    "uint32": "U32", "uint16": "U16", "uint8": "U8",
+}  # fmt: skip
+
+
+def save_safetensors(path, tensors, metadata):
+    """Write a safetensors file deterministically (sorted keys), so that re-running the export
+    reproduces the committed files byte for byte (the `safetensors` package orders the metadata
+    of its header by a hash map)."""
+    import numpy as np
+
+    header = {"__metadata__": dict(sorted(metadata.items()))}
+    offset = 0
+    blobs = []
+    for name in sorted(tensors):
+        array = np.ascontiguousarray(tensors[name])
+        data = array.astype(array.dtype.newbyteorder("<"), copy=False).tobytes()
+        header[name] = {
+            "dtype": _DTYPES[array.dtype.name],
+            "shape": list(array.shape),
+            "data_offsets": [offset, offset + len(data)],
+        }
+        blobs.append(data)
+        offset += len(data)
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    with open(path, "wb") as f:
+        f.write(len(text).to_bytes(8, "little"))
+        f.write(text)
+        for blob in blobs:
+            f.write(blob)
 
 
 def sha256(path):
