@@ -88,6 +88,12 @@ where
     result
 }
 
+/// Writes `bytes` to `path` atomically (temporary file, sync, rename), like the mesh writers.
+pub fn write_bytes_atomically(path: impl AsRef<Path>, bytes: &[u8]) -> Result<(), WriteError> {
+    let path = path.as_ref();
+    write_atomically(path, |w| w.write_all(bytes).map_err(io_error(path)))
+}
+
 fn check(path: &Path, name: &str, mesh: &TriMesh) -> Result<(), WriteError> {
     mesh.validate().map_err(|source| WriteError::InvalidMesh {
         path: path.to_path_buf(),
@@ -204,7 +210,8 @@ pub fn write_glb(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteErro
 
 /// Writes a binary glTF 2.0 file with several named meshes (e.g. one per person), one node per
 /// mesh carrying the same name and no transform, all in one scene: every mesh stays in the
-/// common coordinate frame its positions are given in.
+/// common coordinate frame its positions are given in. A mesh without vertices or triangles
+/// becomes a named node without a mesh (glTF does not allow empty buffers).
 pub fn write_scene_glb(
     path: impl AsRef<Path>,
     meshes: &[(&str, &TriMesh)],
@@ -292,6 +299,14 @@ fn encode_glb(meshes: &[(&str, &TriMesh)]) -> Result<Vec<u8>, String> {
     let mut nodes = Vec::with_capacity(meshes.len());
     for (name, mesh) in meshes {
         let n = mesh.positions.len();
+        if n == 0 || mesh.triangles.is_empty() {
+            // glTF forbids empty accessors and buffers: an empty mesh is a named node only.
+            nodes.push(root.push(json::Node {
+                name: Some((*name).to_owned()),
+                ..Default::default()
+            }));
+            continue;
+        }
         let mut attributes = std::collections::BTreeMap::new();
         let (lo, hi) = mesh.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
         let view = push_view(
@@ -549,6 +564,11 @@ mod tests {
         let a = TriMesh::icosphere(0.3, 2);
         let b = TriMesh::cuboid([1.0, 0.0, 2.0], [1.5, 1.8, 2.4]);
         write_scene_glb(&path, &[("person_0", &a), ("person_1", &b)]).unwrap();
+        let empty_path = dir.path().join("empty.glb");
+        write_scene_glb(&empty_path, &[("nobody", &TriMesh::default()), ("person_1", &b)]).unwrap();
+        let (doc, _, _) = gltf::import(&empty_path).unwrap();
+        let names: Vec<_> = doc.nodes().map(|n| (n.name().map(str::to_owned), n.mesh().is_some())).collect();
+        assert_eq!(names, vec![(Some("nobody".to_owned()), false), (Some("person_1".to_owned()), true)]);
         let (doc, buffers, _) = gltf::import(&path).unwrap();
         let scene = doc.default_scene().unwrap();
         let nodes: Vec<_> = scene.nodes().collect();

@@ -1,1 +1,120 @@
-fn main() {}
+//! `troupe-export`: writes each frame's meshes (OBJ, PLY, GLB per person, one scene GLB) and
+//! `scene.json`, and logs the meshes to Rerun under `world/`.
+
+use std::process::ExitCode;
+
+use troupe_export::{
+    frame_dir_name, to_file_mesh, write_frame, BodyEntry, ExportConfig, PersonEntry, SceneJson,
+    COORDINATE_FRAME,
+};
+use troupe_graph::recording::rerun;
+use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_schemas::{Frame, Meshes, People};
+
+const SPEC: StageSpec = StageSpec {
+    stage: "export",
+    about: "writes per-person OBJ/PLY/GLB, a scene GLB and scene.json for every frame",
+    inputs: &[
+        Port::required("frames", "FRAM"),
+        Port::optional("meshes", "MESH"),
+        Port::optional("people", "PEOP"),
+    ],
+    outputs: &[],
+};
+
+fn main() -> ExitCode {
+    let defaults = serde_json::to_value(ExportConfig::default()).unwrap_or_default();
+    stage::main(&SPEC, defaults, |stage| {
+        let config: ExportConfig = stage.ctx.config()?;
+        let root = stage.ctx.out_dir.join(&config.dir);
+        stage.for_each_frame(|ctx, joined| {
+            let frame: Frame = joined.get("frames")?;
+            let meshes: Option<Meshes> = if joined.has("meshes") {
+                Some(joined.get("meshes")?)
+            } else {
+                None
+            };
+            let people: Option<People> = if joined.has("people") {
+                Some(joined.get("people")?)
+            } else {
+                None
+            };
+            let mut scene = SceneJson {
+                format: "troupe-scene/1",
+                stream_id: joined.key.stream_id,
+                frame_index: joined.key.frame_index,
+                source: frame.name.to_string(),
+                camera: frame.info.camera,
+                coordinate_frame: COORDINATE_FRAME,
+                people: Vec::new(),
+                scene_file: None,
+            };
+            let mut file_meshes = Vec::new();
+            for m in meshes.iter().flat_map(|m| m.iter()) {
+                let body = people.as_ref().and_then(|p| {
+                    p.persons
+                        .iter()
+                        .position(|r| r.person_id == m.record.person_id)
+                        .map(|i| BodyEntry::new(&p.persons[i], p.bone_rotations_of(i)))
+                });
+                scene.people.push(PersonEntry {
+                    person_id: m.record.person_id,
+                    mesh_kind: if m.record.kind == 1 {
+                        "clothed"
+                    } else {
+                        "body"
+                    },
+                    vertices: m.positions.len(),
+                    triangles: m.triangles.len(),
+                    body,
+                    files: Vec::new(),
+                });
+                file_meshes.push((m.record.person_id, m.record.kind, to_file_mesh(&m)));
+            }
+            let dir = root.join(frame_dir_name(joined.key));
+            let scene = write_frame(&dir, &config, scene, &file_meshes)?;
+            if scene.people.is_empty() {
+                eprintln!(
+                    "warning: frame {}: no people; wrote an empty scene",
+                    joined.key.frame_index
+                );
+            }
+            if ctx.recorder.enabled() {
+                let summary = format!(
+                    "frame {}: {} people -> {}",
+                    joined.key.frame_index,
+                    scene.people.len(),
+                    dir.display()
+                );
+                let logged: Vec<(u32, Vec<[f32; 3]>, Vec<[u32; 3]>, [u8; 4])> = meshes
+                    .iter()
+                    .flat_map(|m| m.iter())
+                    .map(|m| {
+                        (
+                            m.record.person_id,
+                            m.positions.to_vec(),
+                            m.triangles.to_vec(),
+                            m.record.color,
+                        )
+                    })
+                    .collect();
+                ctx.recorder.log_frame(joined.key, move |rec| {
+                    rec.log_static("world", &rerun::ViewCoordinates::RDF()).ok();
+                    for (id, positions, triangles, color) in logged {
+                        rec.log(
+                            format!("world/people/{id}/mesh"),
+                            &rerun::Mesh3D::new(positions)
+                                .with_triangle_indices(triangles)
+                                .with_albedo_factor(rerun::Rgba32::from_unmultiplied_rgba(
+                                    color[0], color[1], color[2], color[3],
+                                )),
+                        )
+                        .ok();
+                    }
+                    rec.log("export/log", &rerun::TextLog::new(summary)).ok();
+                });
+            }
+            Ok(())
+        })
+    })
+}

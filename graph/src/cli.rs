@@ -1,0 +1,170 @@
+//! The `troupe` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use crate::file::{load_graph, Override};
+use crate::launch::{run_graph, RunOptions, RunOutcome};
+use crate::recording::{RerunSink, DEFAULT_VIEWER_URL};
+
+const USAGE: &str = "\
+troupe: reconstruct interacting, clothed people in 3D from images, as a graph of stage processes
+
+Usage:
+  troupe check FILE [--set stage.key=value ...]
+      Check a graph file: executables, ports, message types, queue settings, config keys, cycles.
+  troupe run FILE [--out DIR] [--rerun save|connect[=URL]|off] [--set stage.key=value ...] [--quiet]
+      Run a graph until its sources end. --out defaults to `out`; --rerun defaults to `save`
+      (one .rrd per stage under DIR/rerun/; open them with `rerun DIR/rerun/*.rrd`).
+
+Exit status: 0 done, 1 a stage failed, 2 bad command line or graph, 130 interrupted.
+";
+
+struct Args {
+    command: String,
+    file: Option<PathBuf>,
+    out: PathBuf,
+    rerun: RerunSink,
+    overrides: Vec<Override>,
+    quiet: bool,
+}
+
+fn parse(args: Vec<String>) -> Result<Args, String> {
+    let mut it = args.into_iter();
+    let command = it.next().ok_or("no command given")?;
+    let mut a = Args {
+        command,
+        file: None,
+        out: PathBuf::from("out"),
+        rerun: RerunSink::Off,
+        overrides: Vec::new(),
+        quiet: false,
+    };
+    let mut rerun = String::from("save");
+    while let Some(arg) = it.next() {
+        let mut value = |name: &str| it.next().ok_or(format!("`{name}` needs a value"));
+        match arg.as_str() {
+            "--out" => a.out = PathBuf::from(value("--out")?),
+            "--rerun" => rerun = value("--rerun")?,
+            "--set" => a.overrides.push(value("--set")?.parse()?),
+            "--quiet" => a.quiet = true,
+            s if s.starts_with("--out=") => a.out = PathBuf::from(&s[6..]),
+            s if s.starts_with("--rerun=") => rerun = s[8..].to_string(),
+            s if s.starts_with("--set=") => a.overrides.push(s[6..].parse()?),
+            s if s.starts_with('-') => return Err(format!("unknown option `{s}`")),
+            s if a.file.is_none() => a.file = Some(PathBuf::from(s)),
+            s => return Err(format!("unexpected argument `{s}`")),
+        }
+    }
+    a.rerun = match rerun.as_str() {
+        "save" => RerunSink::Save {
+            dir: a.out.join("rerun"),
+        },
+        "off" => RerunSink::Off,
+        "connect" => RerunSink::Connect {
+            url: DEFAULT_VIEWER_URL.into(),
+        },
+        s if s.starts_with("connect=") => RerunSink::Connect {
+            url: s["connect=".len()..].into(),
+        },
+        s => {
+            return Err(format!(
+                "`--rerun {s}`: choose from save, connect, connect=URL (e.g. {DEFAULT_VIEWER_URL}), off"
+            ));
+        }
+    };
+    Ok(a)
+}
+
+pub fn main() -> ExitCode {
+    let raw: Vec<String> = std::env::args().skip(1).collect();
+    if raw.is_empty()
+        || raw
+            .iter()
+            .any(|a| a == "--help" || a == "-h" || a == "help")
+    {
+        eprint!("{USAGE}");
+        return if raw.is_empty() {
+            ExitCode::from(2)
+        } else {
+            ExitCode::SUCCESS
+        };
+    }
+    let args = match parse(raw) {
+        Ok(a) => a,
+        Err(e) => {
+            eprintln!("troupe: {e}\n\n{USAGE}");
+            return ExitCode::from(2);
+        }
+    };
+    match args.command.as_str() {
+        "check" | "run" => {
+            let Some(file) = &args.file else {
+                eprintln!(
+                    "troupe {}: give a graph file, e.g. `troupe {} graph/graphs/image.toml`",
+                    args.command, args.command
+                );
+                return ExitCode::from(2);
+            };
+            let graph = match load_graph(file, &args.overrides) {
+                Ok(g) => g,
+                Err(errors) => {
+                    eprintln!("{errors}");
+                    eprintln!(
+                        "troupe: {} problem(s) in {}",
+                        errors.0.len(),
+                        file.display()
+                    );
+                    return ExitCode::from(2);
+                }
+            };
+            if args.command == "check" {
+                println!(
+                    "{}: ok, {} stages: {}",
+                    file.display(),
+                    graph.stages.len(),
+                    graph
+                        .stages
+                        .iter()
+                        .map(|s| s.id.as_str())
+                        .collect::<Vec<_>>()
+                        .join(" -> ")
+                );
+                return ExitCode::SUCCESS;
+            }
+            let options = RunOptions {
+                out_dir: args.out.clone(),
+                rerun: args.rerun.clone(),
+                quiet: args.quiet,
+            };
+            match run_graph(&graph, &options) {
+                Ok(RunOutcome::Completed) => {
+                    if let RerunSink::Save { dir } = &options.rerun {
+                        eprintln!(
+                            "troupe: recording in {0}; open it with `rerun {0}/*.rrd`",
+                            dir.display()
+                        );
+                    }
+                    ExitCode::SUCCESS
+                }
+                Ok(RunOutcome::Interrupted) => {
+                    eprintln!("troupe: interrupted; all stages stopped, shared memory removed");
+                    ExitCode::from(130)
+                }
+                Ok(RunOutcome::Failed(why)) => {
+                    eprintln!("troupe: {why}");
+                    eprintln!("troupe: run stopped; the other stages were stopped and the run's shared memory removed");
+                    ExitCode::FAILURE
+                }
+                Err(e) => {
+                    eprintln!("troupe: {e:#}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+        other => {
+            eprintln!("troupe: unknown command `{other}`\n\n{USAGE}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,599 @@
+//! Graph files: the raw TOML form ([`GraphFile`], which rejects unknown keys), and the checked form
+//! ([`ResolvedGraph`]) that the launcher runs. Every error names the file, the line and what to write.
+//!
+//! ```toml
+//! [[stage]]
+//! id = "source"
+//! exec = "troupe-source"
+//! config = { paths = ["examples/basketball1.png"] }
+//!
+//! [[stage]]
+//! id = "export"
+//! exec = "troupe-export"
+//! inputs.frames = "source.frames"                              # short form, policy "all", depth 4
+//! inputs.meshes = { from = "preprocess.meshes", policy = "latest", depth = 1 }
+//! ```
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::describe::{describe_executable, Describe};
+
+/// How an input's queue behaves when its stage falls behind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QueuePolicy {
+    /// Keep only the newest `depth` samples and never slow the producer (live video).
+    Latest,
+    /// Lose nothing: the producer waits while `depth` samples are unconsumed (offline work).
+    All,
+}
+
+pub const DEFAULT_DEPTH: usize = 4;
+pub const MAX_DEPTH: usize = 64;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraphFile {
+    /// Optional human-readable name of the graph.
+    pub name: Option<String>,
+    #[serde(default)]
+    pub stage: Vec<Spanned<StageEntry>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageEntry {
+    pub id: Spanned<String>,
+    pub exec: Spanned<String>,
+    pub config: Option<Spanned<toml::Table>>,
+    #[serde(default)]
+    pub inputs: BTreeMap<String, Spanned<InputEntry>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+pub enum InputEntry {
+    Short(String),
+    Long(InputTable),
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InputTable {
+    pub from: String,
+    pub policy: Option<String>,
+    pub depth: Option<i64>,
+}
+
+/// A problem in a graph file, with where it is and what to do.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GraphError {
+    pub file: PathBuf,
+    /// 1-based line, when the problem has one.
+    pub line: Option<usize>,
+    pub message: String,
+}
+
+impl fmt::Display for GraphError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.line {
+            Some(line) => write!(f, "{}:{}: {}", self.file.display(), line, self.message),
+            None => write!(f, "{}: {}", self.file.display(), self.message),
+        }
+    }
+}
+
+impl std::error::Error for GraphError {}
+
+/// All problems found in one graph file (checking goes on after the first).
+#[derive(Debug, Clone)]
+pub struct GraphErrors(pub Vec<GraphError>);
+
+impl fmt::Display for GraphErrors {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, e) in self.0.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            write!(f, "{e}")?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for GraphErrors {}
+
+/// One input of a checked stage.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ResolvedInput {
+    pub name: String,
+    pub from_stage: String,
+    pub from_output: String,
+    pub schema: String,
+    pub policy: QueuePolicy,
+    pub depth: usize,
+}
+
+/// A checked stage: its executable found, its ports known, its config complete.
+#[derive(Debug, Clone)]
+pub struct ResolvedStage {
+    pub id: String,
+    pub exec: PathBuf,
+    pub describe: Describe,
+    /// The graph's config for this stage as JSON (the stage's defaults fill in the rest).
+    pub config: serde_json::Value,
+    pub inputs: Vec<ResolvedInput>,
+    /// For each output name: the (stage id, input name) pairs it feeds.
+    pub consumers: BTreeMap<String, Vec<(String, String)>>,
+}
+
+#[derive(Debug, Clone)]
+pub struct ResolvedGraph {
+    pub file: PathBuf,
+    pub name: String,
+    /// In an order where every stage comes after the stages it reads from.
+    pub stages: Vec<ResolvedStage>,
+}
+
+/// One `--set stage.key=value` override.
+#[derive(Debug, Clone)]
+pub struct Override {
+    pub stage: String,
+    pub key: String,
+    pub value: toml::Value,
+}
+
+impl std::str::FromStr for Override {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (lhs, rhs) = s
+            .split_once('=')
+            .ok_or_else(|| format!("`--set {s}`: expected `--set stage.key=value`"))?;
+        let (stage, key) = lhs
+            .split_once('.')
+            .ok_or_else(|| format!("`--set {s}`: expected `--set stage.key=value`"))?;
+        if stage.is_empty() || key.is_empty() {
+            return Err(format!("`--set {s}`: expected `--set stage.key=value`"));
+        }
+        // The value is TOML (`3`, `true`, `[1, 2]`, `"x"`); anything else is taken as a string.
+        let value = toml::from_str::<toml::Table>(&format!("v = {rhs}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(rhs.to_string()));
+        Ok(Self {
+            stage: stage.into(),
+            key: key.into(),
+            value,
+        })
+    }
+}
+
+/// Turns byte offsets into 1-based line numbers.
+struct Lines(Vec<usize>);
+
+impl Lines {
+    fn new(text: &str) -> Self {
+        Self(
+            std::iter::once(0)
+                .chain(text.match_indices('\n').map(|(i, _)| i + 1))
+                .collect(),
+        )
+    }
+    fn line(&self, offset: usize) -> usize {
+        match self.0.binary_search(&offset) {
+            Ok(i) => i + 1,
+            Err(i) => i,
+        }
+    }
+}
+
+/// Reads and checks a graph file: parses it, finds each executable, asks it for `--describe`, and
+/// checks ids, inputs, types, queue settings, config keys and cycles.
+pub fn load_graph(path: &Path, overrides: &[Override]) -> Result<ResolvedGraph, GraphErrors> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        GraphErrors(vec![GraphError {
+            file: path.into(),
+            line: None,
+            message: format!("cannot read the graph file: {e}"),
+        }])
+    })?;
+    check_graph_text(path, &text, overrides, &mut describe_executable)
+}
+
+/// [`load_graph`] on text already read; `describe` finds an executable and returns its ports.
+pub fn check_graph_text(
+    path: &Path,
+    text: &str,
+    overrides: &[Override],
+    describe: &mut dyn FnMut(&str, &Path) -> Result<(PathBuf, Describe), String>,
+) -> Result<ResolvedGraph, GraphErrors> {
+    let lines = Lines::new(text);
+    let err = |offset: Option<usize>, message: String| GraphError {
+        file: path.into(),
+        line: offset.map(|o| lines.line(o)),
+        message,
+    };
+    let raw: GraphFile = toml::from_str(text).map_err(|e| {
+        let mut message = e.message().to_string();
+        if message.contains("unknown field") {
+            message.push_str(
+                "; a graph file has `name` and `[[stage]]` tables with `id`, `exec`, `config` and `inputs`",
+            );
+        }
+        if message.contains("did not match any variant") {
+            message = "an input is written `name = \"stage.output\"` or `name = { from = \"stage.output\", policy = \"all\" | \"latest\", depth = 4 }`".into();
+        }
+        GraphErrors(vec![err(e.span().map(|s| s.start), message)])
+    })?;
+
+    let mut errors = Vec::new();
+    if raw.stage.is_empty() {
+        errors.push(err(
+            None,
+            "the graph has no stages; add `[[stage]]` tables with `id` and `exec`".into(),
+        ));
+    }
+
+    // ids: present, well-formed, unique
+    let mut first_line: HashMap<String, usize> = HashMap::new();
+    for s in &raw.stage {
+        let id = s.get_ref().id.get_ref();
+        let at = s.get_ref().id.span().start;
+        if id.is_empty()
+            || !id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            errors.push(err(
+                Some(at),
+                format!("stage id `{id}` may only hold letters, digits, `_` and `-`; write e.g. `id = \"preprocess\"`"),
+            ));
+        }
+        if let Some(line) = first_line.get(id) {
+            errors.push(err(
+                Some(at),
+                format!("duplicate stage id `{id}` (first used on line {line}); give every stage its own id"),
+            ));
+        } else {
+            first_line.insert(id.clone(), lines.line(at));
+        }
+    }
+    for o in overrides {
+        if !first_line.contains_key(&o.stage) {
+            errors.push(err(
+                None,
+                format!(
+                    "`--set {}.{}`: no stage `{}`; stages are: {}",
+                    o.stage,
+                    o.key,
+                    o.stage,
+                    sorted_keys(&first_line)
+                ),
+            ));
+        }
+    }
+
+    // executables and their ports
+    let mut described: HashMap<String, (PathBuf, Describe)> = HashMap::new();
+    let graph_dir = path.parent().unwrap_or(Path::new("."));
+    for s in &raw.stage {
+        let st = s.get_ref();
+        match describe(st.exec.get_ref(), graph_dir) {
+            Ok(d) => {
+                described.insert(st.id.get_ref().clone(), d);
+            }
+            Err(why) => errors.push(err(
+                Some(st.exec.span().start),
+                format!("stage `{}`: {why}", st.id.get_ref()),
+            )),
+        }
+    }
+
+    // inputs
+    let mut stages = Vec::new();
+    for s in &raw.stage {
+        let st = s.get_ref();
+        let id = st.id.get_ref().clone();
+        let mut inputs = Vec::new();
+        let desc = described.get(&id).map(|(_, d)| d);
+        for (name, entry) in &st.inputs {
+            let at = Some(entry.span().start);
+            let (from, policy, depth) = match entry.get_ref() {
+                InputEntry::Short(f) => (f.clone(), None, None),
+                InputEntry::Long(t) => (t.from.clone(), t.policy.clone(), t.depth),
+            };
+            let policy = match policy.as_deref() {
+                None | Some("all") => QueuePolicy::All,
+                Some("latest") => QueuePolicy::Latest,
+                Some(other) => {
+                    errors.push(err(at, format!(
+                        "stage `{id}`, input `{name}`: unknown queue policy `{other}`; write `policy = \"all\"` (lose nothing, offline) or `policy = \"latest\"` (keep the newest, live video)"
+                    )));
+                    QueuePolicy::All
+                }
+            };
+            let depth = match depth {
+                None => DEFAULT_DEPTH,
+                Some(d) if (1..=MAX_DEPTH as i64).contains(&d) => d as usize,
+                Some(d) => {
+                    errors.push(err(at, format!(
+                        "stage `{id}`, input `{name}`: queue depth {d} is out of range; write a depth from 1 to {MAX_DEPTH}"
+                    )));
+                    DEFAULT_DEPTH
+                }
+            };
+            let Some((from_stage, from_output)) = from.split_once('.') else {
+                errors.push(err(at, format!(
+                    "stage `{id}`, input `{name}`: `{from}` is not of the form `stage.output`; write e.g. `{name} = \"source.frames\"`"
+                )));
+                continue;
+            };
+            if let Some(d) = desc {
+                if !d.inputs.iter().any(|p| p.name == *name) {
+                    errors.push(err(
+                        at,
+                        format!(
+                            "stage `{id}` ({}) has no input `{name}`; its inputs are: {}",
+                            st.exec.get_ref(),
+                            port_list(&d.inputs)
+                        ),
+                    ));
+                    continue;
+                }
+            }
+            let Some((_, from_desc)) = described.get(from_stage) else {
+                if !first_line.contains_key(from_stage) {
+                    errors.push(err(
+                        at,
+                        format!(
+                            "stage `{id}`, input `{name}`: no stage `{from_stage}`; stages are: {}",
+                            sorted_keys(&first_line)
+                        ),
+                    ));
+                }
+                continue;
+            };
+            let Some(out) = from_desc.outputs.iter().find(|p| p.name == from_output) else {
+                errors.push(err(at, format!(
+                    "stage `{id}`, input `{name}`: stage `{from_stage}` has no output `{from_output}`; its outputs are: {}",
+                    port_list(&from_desc.outputs)
+                )));
+                continue;
+            };
+            if let Some(inp) = desc.and_then(|d| d.inputs.iter().find(|p| p.name == *name)) {
+                if inp.schema != out.schema {
+                    errors.push(err(at, format!(
+                        "stage `{id}`, input `{name}` takes {} messages but `{from_stage}.{from_output}` sends {}; connect an output of type {}{}",
+                        troupe_schemas::schema_title(&inp.schema),
+                        troupe_schemas::schema_title(&out.schema),
+                        troupe_schemas::schema_title(&inp.schema),
+                        suggest_outputs(&described, &inp.schema),
+                    )));
+                    continue;
+                }
+            }
+            inputs.push(ResolvedInput {
+                name: name.clone(),
+                from_stage: from_stage.into(),
+                from_output: from_output.into(),
+                schema: out.schema.clone(),
+                policy,
+                depth,
+            });
+        }
+        if let Some(d) = desc {
+            for p in d.inputs.iter().filter(|p| p.required) {
+                if !st.inputs.contains_key(&p.name) {
+                    errors.push(err(Some(st.id.span().start), format!(
+                        "stage `{id}` needs input `{}` ({}); add `inputs.{} = \"<stage>.<output>\"`{}",
+                        p.name,
+                        troupe_schemas::schema_title(&p.schema),
+                        p.name,
+                        suggest_outputs(&described, &p.schema),
+                    )));
+                }
+            }
+        }
+
+        // config: the graph's table, overrides applied, keys known to the stage
+        let mut config = st
+            .config
+            .as_ref()
+            .map(|c| c.get_ref().clone())
+            .unwrap_or_default();
+        let config_at = st
+            .config
+            .as_ref()
+            .map(|c| c.span().start)
+            .unwrap_or(st.id.span().start);
+        for o in overrides.iter().filter(|o| o.stage == id) {
+            config.insert(o.key.clone(), o.value.clone());
+        }
+        if let Some(d) = desc {
+            if let Some(known) = d.config.as_object() {
+                for key in config.keys() {
+                    if !known.contains_key(key) {
+                        let from_set = overrides.iter().any(|o| o.stage == id && &o.key == key);
+                        errors.push(err(
+                            (!from_set).then_some(config_at),
+                            format!(
+                                "stage `{id}` has no config key `{key}`; its keys are: {}",
+                                if known.is_empty() {
+                                    "(none)".to_string()
+                                } else {
+                                    known.keys().cloned().collect::<Vec<_>>().join(", ")
+                                }
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        let config = serde_json::to_value(&config).unwrap_or(serde_json::Value::Null);
+        if let Some((exec, d)) = described.get(&id) {
+            stages.push(ResolvedStage {
+                id: id.clone(),
+                exec: exec.clone(),
+                describe: d.clone(),
+                config,
+                inputs,
+                consumers: BTreeMap::new(),
+            });
+        }
+    }
+
+    // cycles (on the edges that resolved)
+    let order = match topological_order(&stages) {
+        Ok(order) => order,
+        Err(cycle) => {
+            let at = raw
+                .stage
+                .iter()
+                .find(|s| s.get_ref().id.get_ref() == &cycle[0])
+                .map(|s| s.get_ref().id.span().start);
+            errors.push(err(at, format!(
+                "the stages form a cycle: {} -> {}; a graph must flow one way: remove one of these inputs",
+                cycle.join(" -> "),
+                cycle[0]
+            )));
+            (0..stages.len()).collect()
+        }
+    };
+
+    if !errors.is_empty() {
+        errors.sort_by_key(|e| e.line);
+        return Err(GraphErrors(errors));
+    }
+
+    let mut stages: Vec<ResolvedStage> = order.into_iter().map(|i| stages[i].clone()).collect();
+    let edges: Vec<(String, String, String, String)> = stages
+        .iter()
+        .flat_map(|s| {
+            s.inputs.iter().map(|i| {
+                (
+                    i.from_stage.clone(),
+                    i.from_output.clone(),
+                    s.id.clone(),
+                    i.name.clone(),
+                )
+            })
+        })
+        .collect();
+    for s in &mut stages {
+        for p in &s.describe.outputs {
+            s.consumers.insert(p.name.clone(), Vec::new());
+        }
+        for (fs, fo, ts, ti) in &edges {
+            if *fs == s.id {
+                s.consumers
+                    .entry(fo.clone())
+                    .or_default()
+                    .push((ts.clone(), ti.clone()));
+            }
+        }
+    }
+    Ok(ResolvedGraph {
+        file: path.into(),
+        name: raw.name.unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "graph".into())
+        }),
+        stages,
+    })
+}
+
+fn sorted_keys(m: &HashMap<String, usize>) -> String {
+    let mut k: Vec<_> = m.keys().cloned().collect();
+    k.sort();
+    k.join(", ")
+}
+
+fn port_list(ports: &[crate::describe::PortDescribe]) -> String {
+    if ports.is_empty() {
+        return "(none)".into();
+    }
+    ports
+        .iter()
+        .map(|p| format!("{} ({})", p.name, troupe_schemas::schema_title(&p.schema)))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn suggest_outputs(described: &HashMap<String, (PathBuf, Describe)>, schema: &str) -> String {
+    let mut fits: Vec<String> = described
+        .iter()
+        .flat_map(|(id, (_, d))| {
+            d.outputs
+                .iter()
+                .filter(|o| o.schema == schema)
+                .map(move |o| format!("`{id}.{}`", o.name))
+        })
+        .collect();
+    fits.sort();
+    if fits.is_empty() {
+        String::new()
+    } else {
+        format!(" such as {}", fits.join(", "))
+    }
+}
+
+/// Kahn's algorithm; on a cycle returns the stage ids along one cycle.
+fn topological_order(stages: &[ResolvedStage]) -> Result<Vec<usize>, Vec<String>> {
+    let index: HashMap<&str, usize> = stages
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.id.as_str(), i))
+        .collect();
+    let preds: Vec<Vec<usize>> = stages
+        .iter()
+        .map(|s| {
+            s.inputs
+                .iter()
+                .filter_map(|i| index.get(i.from_stage.as_str()).copied())
+                .collect()
+        })
+        .collect();
+    let mut indegree: Vec<usize> = preds.iter().map(|p| p.len()).collect();
+    let mut order = Vec::new();
+    let mut ready: Vec<usize> = (0..stages.len()).filter(|&i| indegree[i] == 0).collect();
+    ready.reverse();
+    while let Some(i) = ready.pop() {
+        order.push(i);
+        for (j, p) in preds.iter().enumerate() {
+            for &q in p {
+                if q == i {
+                    indegree[j] -= 1;
+                    if indegree[j] == 0 {
+                        ready.insert(0, j);
+                    }
+                }
+            }
+        }
+    }
+    if order.len() == stages.len() {
+        return Ok(order);
+    }
+    // walk predecessors from a stage left over until one repeats
+    let mut at = (0..stages.len()).find(|&i| indegree[i] > 0).unwrap_or(0);
+    let mut seen = vec![at];
+    loop {
+        let Some(&p) = preds[at].iter().find(|&&p| indegree[p] > 0) else {
+            break;
+        };
+        if let Some(pos) = seen.iter().position(|&s| s == p) {
+            let mut cycle: Vec<String> =
+                seen[pos..].iter().map(|&i| stages[i].id.clone()).collect();
+            cycle.reverse();
+            return Err(cycle);
+        }
+        seen.push(p);
+        at = p;
+    }
+    Err(vec![stages[at].id.clone()])
+}

@@ -1,0 +1,582 @@
+//! The runtime every stage binary uses: `--describe`, typed ports over iceoryx2 edges, event-driven
+//! waiting, joins of inputs on (stream id, frame index), end-of-stream, stop on SIGINT/SIGTERM, and
+//! the Rerun recording.
+//!
+//! A stage's `main` is one call:
+//! ```no_run
+//! use troupe_graph::stage::{self, Port, StageSpec};
+//! use troupe_schemas::{Decode, Frame};
+//!
+//! const SPEC: StageSpec = StageSpec {
+//!     stage: "count",
+//!     about: "counts frames",
+//!     inputs: &[Port::required("frames", "FRAM")],
+//!     outputs: &[],
+//! };
+//!
+//! fn main() -> std::process::ExitCode {
+//!     stage::main(&SPEC, serde_json::json!({}), |stage| {
+//!         let mut n = 0;
+//!         stage.for_each_frame(|_ctx, joined| {
+//!             let frame: Frame = joined.get("frames")?;
+//!             n += frame.pixels.len();
+//!             Ok(())
+//!         })
+//!     })
+//! }
+//! ```
+
+use std::collections::BTreeMap;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use anyhow::{anyhow, bail, Context as _};
+use iceoryx2::prelude::*;
+use troupe_schemas::{
+    layout_arrays, payload_len_for, Decode, Encode, FrameKey, MessageHeader, FLAG_END_OF_STREAM,
+};
+
+use crate::describe::{Describe, PortDescribe};
+use crate::file::QueuePolicy;
+use crate::recording::{Recorder, RerunSink};
+use crate::transport::{
+    create_node, write_message, EdgeReceiver, EdgeSender, EdgeSpec, Ipc, Received, RunResources,
+    TransportError, WAKE_INTERVAL,
+};
+
+/// The environment variable through which the launcher hands a stage its [`Launch`].
+pub const LAUNCH_ENV: &str = "TROUPE_LAUNCH";
+
+/// One port of a stage.
+#[derive(Debug, Clone, Copy)]
+pub struct Port {
+    pub name: &'static str,
+    /// Schema name, e.g. `"FRAM"`.
+    pub schema: &'static str,
+    /// Inputs only: the graph must connect it.
+    pub required: bool,
+}
+
+impl Port {
+    pub const fn required(name: &'static str, schema: &'static str) -> Self {
+        Self {
+            name,
+            schema,
+            required: true,
+        }
+    }
+    pub const fn optional(name: &'static str, schema: &'static str) -> Self {
+        Self {
+            name,
+            schema,
+            required: false,
+        }
+    }
+    pub const fn output(name: &'static str, schema: &'static str) -> Self {
+        Self {
+            name,
+            schema,
+            required: false,
+        }
+    }
+}
+
+/// What a stage binary is: its kind, ports and (given to [`main`]) config defaults.
+#[derive(Debug, Clone, Copy)]
+pub struct StageSpec {
+    pub stage: &'static str,
+    pub about: &'static str,
+    pub inputs: &'static [Port],
+    pub outputs: &'static [Port],
+}
+
+impl StageSpec {
+    pub fn describe(&self, config_defaults: &serde_json::Value) -> Describe {
+        let ports = |ps: &[Port]| {
+            ps.iter()
+                .map(|p| PortDescribe {
+                    name: p.name.into(),
+                    schema: p.schema.into(),
+                    required: p.required,
+                })
+                .collect()
+        };
+        Describe {
+            stage: self.stage.into(),
+            about: self.about.into(),
+            inputs: ports(self.inputs),
+            outputs: ports(self.outputs),
+            config: config_defaults.clone(),
+        }
+    }
+}
+
+/// Everything the launcher tells a stage process.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Launch {
+    pub run_id: String,
+    pub recording_id: String,
+    /// This stage's id in the graph.
+    pub stage_id: String,
+    /// The graph's config table for this stage (the stage's defaults fill in the rest).
+    pub config: serde_json::Value,
+    /// Input name -> the edge feeding it.
+    pub inputs: BTreeMap<String, EdgeSpec>,
+    /// Output name -> the edges it feeds (one per consuming input).
+    pub outputs: BTreeMap<String, Vec<EdgeSpec>>,
+    pub rerun: RerunSink,
+    /// The run's output folder.
+    pub out_dir: std::path::PathBuf,
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::Relaxed);
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe {
+        let mut action: libc::sigaction = std::mem::zeroed();
+        action.sa_sigaction = on_signal as *const () as usize;
+        libc::sigemptyset(&mut action.sa_mask);
+        libc::sigaction(libc::SIGINT, &action, std::ptr::null_mut());
+        libc::sigaction(libc::SIGTERM, &action, std::ptr::null_mut());
+    }
+}
+
+/// Runs a stage: answers `--describe`, or reads its [`Launch`], opens its ports and recording, and
+/// calls `body`. Errors are printed once, with their causes; the exit code is 1 on error, 0 when
+/// the stage ended or was asked to stop.
+pub fn main(
+    spec: &StageSpec,
+    config_defaults: serde_json::Value,
+    body: impl FnOnce(&mut Stage) -> anyhow::Result<()>,
+) -> ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "--describe") {
+        let d = spec.describe(&config_defaults);
+        println!("{}", serde_json::to_string_pretty(&d).unwrap_or_default());
+        return ExitCode::SUCCESS;
+    }
+    if args.iter().any(|a| a == "--help" || a == "-h") || std::env::var_os(LAUNCH_ENV).is_none() {
+        eprintln!(
+            "{}: Troupe `{}` stage: {}\n\nStages are started by the launcher: `troupe run GRAPH.toml`.\n`--describe` prints this stage's ports and config as JSON.",
+            std::env::args().next().unwrap_or_default(),
+            spec.stage,
+            spec.about
+        );
+        return if args.is_empty() {
+            ExitCode::from(2)
+        } else {
+            ExitCode::SUCCESS
+        };
+    }
+    install_signal_handlers();
+    let result = Stage::open(spec, config_defaults).and_then(|mut stage| {
+        let r = body(&mut stage);
+        let finished = stage.finish(r.is_ok());
+        r.and(finished)
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) if is_stop(&e) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn is_stop(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<TransportError>(),
+        Some(TransportError::Stopped)
+    )
+}
+
+/// What a stage body gets: its config, outputs and recording ([`Context`]) and its inputs.
+pub struct Stage {
+    pub ctx: Context,
+    inputs: Vec<EdgeReceiver>,
+    input_names: Vec<String>,
+    _node: Node<Ipc>,
+}
+
+/// A stage's outputs, config and recording; handed to the per-frame handler.
+pub struct Context {
+    pub stage_id: String,
+    pub run_id: u64,
+    pub out_dir: std::path::PathBuf,
+    pub recorder: Recorder,
+    config: serde_json::Value,
+    outputs: BTreeMap<String, Vec<EdgeSender>>,
+    frames_done: u64,
+    last_key: Option<FrameKey>,
+    counts_sends: bool,
+}
+
+impl Stage {
+    fn open(spec: &StageSpec, defaults: serde_json::Value) -> anyhow::Result<Self> {
+        let raw = std::env::var(LAUNCH_ENV).unwrap_or_default();
+        let launch: Launch = serde_json::from_str(&raw)
+            .with_context(|| format!("{LAUNCH_ENV} does not hold a stage launch description"))?;
+        let mut config = defaults;
+        if let (Some(c), Some(given)) = (config.as_object_mut(), launch.config.as_object()) {
+            for (k, v) in given {
+                c.insert(k.clone(), v.clone());
+            }
+        }
+        let resources = RunResources::new(&launch.run_id);
+        let node = create_node(&launch.stage_id, &resources.config()?)?;
+        let mut inputs = Vec::new();
+        let mut input_names = Vec::new();
+        for (name, edge) in &launch.inputs {
+            if !spec.inputs.iter().any(|p| p.name == name) {
+                bail!("the launcher connected unknown input `{name}`");
+            }
+            inputs.push(EdgeReceiver::create(&node, edge)?);
+            input_names.push(name.clone());
+        }
+        let mut outputs = BTreeMap::new();
+        for p in spec.outputs {
+            let mut senders = Vec::new();
+            for edge in launch.outputs.get(p.name).into_iter().flatten() {
+                senders.push(EdgeSender::create(&node, edge, 64 * 1024)?);
+            }
+            outputs.insert(p.name.to_string(), senders);
+        }
+        let recorder = Recorder::open(&launch.rerun, &launch.recording_id, &launch.stage_id)
+            .map_err(|e| anyhow!("Rerun recording: {e}"))?;
+        Ok(Self {
+            ctx: Context {
+                run_id: run_id_number(&launch.run_id),
+                stage_id: launch.stage_id,
+                out_dir: launch.out_dir,
+                recorder,
+                config,
+                outputs,
+                frames_done: 0,
+                last_key: None,
+                counts_sends: inputs.is_empty(),
+            },
+            inputs,
+            input_names,
+            _node: node,
+        })
+    }
+
+    /// Waits for inputs and calls `handler` once per frame key for which every connected input has a
+    /// message, in key order, until every input has ended (or a stop is requested).
+    pub fn for_each_frame(
+        &mut self,
+        mut handler: impl FnMut(&mut Context, &Joined) -> anyhow::Result<()>,
+    ) -> anyhow::Result<()> {
+        let n = self.inputs.len();
+        if n == 0 {
+            bail!(
+                "stage `{}` has no connected inputs to wait for",
+                self.ctx.stage_id
+            );
+        }
+        let any_latest = self
+            .inputs
+            .iter()
+            .any(|i| i.policy() == QueuePolicy::Latest);
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| anyhow!("cannot create a wait set: {e:?}"))?;
+        let mut guards = Vec::new();
+        for i in &self.inputs {
+            guards.push(
+                waitset
+                    .attach_notification(i.listener())
+                    .map_err(|e| anyhow!("cannot wait on `{}`: {e:?}", i.name()))?,
+            );
+        }
+        let mut pending: BTreeMap<FrameKey, Vec<Option<Received>>> = BTreeMap::new();
+        let mut ended = vec![false; n];
+        let mut stale = 0u64;
+        loop {
+            // drain every input
+            for (i, input) in self.inputs.iter().enumerate() {
+                input.clear_event();
+                while let Some(sample) = input.receive()? {
+                    let header = *sample.user_header();
+                    if header.is_end_of_stream() {
+                        ended[i] = true;
+                        drop(sample);
+                        input.ack(1)?;
+                        continue;
+                    }
+                    let slot = pending
+                        .entry(header.key())
+                        .or_insert_with(|| (0..n).map(|_| None).collect());
+                    if slot[i].replace(sample).is_some() {
+                        // a second message for one key on one input replaces the first
+                        input.ack(1)?;
+                    }
+                }
+                // `latest`: keep only the newest `depth` waiting messages of this input
+                if input.policy() == QueuePolicy::Latest {
+                    let waiting: Vec<FrameKey> = pending
+                        .iter()
+                        .filter(|(_, s)| s[i].is_some())
+                        .map(|(k, _)| *k)
+                        .collect();
+                    for k in waiting
+                        .iter()
+                        .take(waiting.len().saturating_sub(input.depth()))
+                    {
+                        if let Some(s) = pending.get_mut(k) {
+                            s[i] = None;
+                            input.ack(1)?;
+                            stale += 1;
+                        }
+                    }
+                }
+            }
+            // handle every complete key, oldest first
+            let complete: Vec<FrameKey> = pending
+                .iter()
+                .filter(|(_, s)| s.iter().all(Option::is_some))
+                .map(|(k, _)| *k)
+                .collect();
+            for key in complete {
+                let Some(samples) = pending.remove(&key) else {
+                    continue;
+                };
+                let joined = Joined {
+                    key,
+                    names: &self.input_names,
+                    samples,
+                };
+                handler(&mut self.ctx, &joined).with_context(|| {
+                    format!("frame {} of stream {}", key.frame_index, key.stream_id)
+                })?;
+                drop(joined);
+                for input in self.inputs.iter() {
+                    input.ack(1)?;
+                }
+                self.ctx.frame_done(key);
+                if any_latest {
+                    // live inputs: older incomplete frames will never be wanted
+                    let older: Vec<FrameKey> = pending.range(..key).map(|(k, _)| *k).collect();
+                    for k in older {
+                        if let Some(s) = pending.remove(&k) {
+                            for (i, slot) in s.into_iter().enumerate() {
+                                if slot.is_some() {
+                                    self.inputs[i].ack(1)?;
+                                    stale += 1;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            if ended.iter().all(|&e| e) {
+                break;
+            }
+            if STOP.load(Ordering::Relaxed) {
+                return Err(TransportError::Stopped.into());
+            }
+            waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, WAKE_INTERVAL)
+                .map_err(|e| anyhow!("waiting for inputs failed: {e:?}"))?;
+        }
+        if !pending.is_empty() {
+            let missing: Vec<String> = pending
+                .iter()
+                .map(|(k, s)| {
+                    let absent: Vec<&str> = s
+                        .iter()
+                        .zip(&self.input_names)
+                        .filter(|(x, _)| x.is_none())
+                        .map(|(_, n)| n.as_str())
+                        .collect();
+                    format!("frame {} (no {})", k.frame_index, absent.join(", "))
+                })
+                .collect();
+            eprintln!(
+                "warning: {} frame(s) never had all inputs and were not processed: {}",
+                missing.len(),
+                missing.join("; ")
+            );
+        }
+        if stale > 0 {
+            eprintln!(
+                "info: {stale} older message(s) were skipped under the `latest` queue policy"
+            );
+        }
+        Ok(())
+    }
+
+    /// Sends end-of-stream on every output and waits until consumers have taken what is in flight.
+    fn finish(&mut self, ok: bool) -> anyhow::Result<()> {
+        let mut result = Ok(());
+        if ok {
+            let header = MessageHeader {
+                flags: FLAG_END_OF_STREAM,
+                run_id: self.ctx.run_id,
+                ..Default::default()
+            };
+            for senders in self.ctx.outputs.values_mut() {
+                for s in senders.iter_mut() {
+                    if let Err(e) = s.send_with(&header, 0, &STOP, |_| {}) {
+                        result = Err(e.into());
+                    }
+                }
+            }
+            for senders in self.ctx.outputs.values_mut() {
+                for s in senders.iter_mut() {
+                    if let Err(e) = s.flush(&STOP, Duration::from_secs(30)) {
+                        if !matches!(e, TransportError::ConsumerGone { .. }) {
+                            result = Err(e.into());
+                        }
+                    }
+                }
+            }
+        }
+        let recorder = std::mem::replace(
+            &mut self.ctx.recorder,
+            Recorder::open(&RerunSink::Off, "", "").map_err(|e| anyhow!(e))?,
+        );
+        recorder.close();
+        result
+    }
+}
+
+/// Messages of all inputs for one frame key.
+pub struct Joined<'s> {
+    pub key: FrameKey,
+    names: &'s [String],
+    samples: Vec<Option<Received>>,
+}
+
+impl Joined<'_> {
+    fn sample(&self, input: &str) -> anyhow::Result<&Received> {
+        let i = self
+            .names
+            .iter()
+            .position(|n| n == input)
+            .ok_or_else(|| anyhow!("input `{input}` is not connected in this graph"))?;
+        self.samples[i]
+            .as_ref()
+            .ok_or_else(|| anyhow!("input `{input}` has no message for this frame"))
+    }
+
+    /// Whether the graph connects `input`.
+    pub fn has(&self, input: &str) -> bool {
+        self.names.iter().any(|n| n == input)
+    }
+
+    /// Header of `input`'s message.
+    pub fn header(&self, input: &str) -> anyhow::Result<&MessageHeader> {
+        Ok(self.sample(input)?.user_header())
+    }
+
+    /// `input`'s message, read in place.
+    pub fn get<'a, M: Decode<'a>>(&'a self, input: &str) -> anyhow::Result<M> {
+        let s = self.sample(input)?;
+        M::decode(s.user_header(), s.payload()).with_context(|| format!("input `{input}`"))
+    }
+
+    /// The timestamp of the frame (from the first input).
+    pub fn timestamp_ns(&self) -> u64 {
+        self.samples
+            .iter()
+            .flatten()
+            .next()
+            .map(|s| s.user_header().timestamp_ns)
+            .unwrap_or(0)
+    }
+}
+
+impl Context {
+    /// The stage's config: the stage's defaults overridden by the graph file and `--set`.
+    pub fn config<T: serde::de::DeserializeOwned>(&self) -> anyhow::Result<T> {
+        serde_json::from_value(self.config.clone()).map_err(|e| {
+            anyhow!(
+                "config of stage `{}`: {e}; fix the stage's `config` table in the graph file",
+                self.stage_id
+            )
+        })
+    }
+
+    /// Whether a stop (SIGINT, SIGTERM) has been requested; long computations should check it.
+    pub fn stopping(&self) -> bool {
+        STOP.load(Ordering::Relaxed)
+    }
+
+    /// Sends `msg` for frame `key` on `output` to every input it feeds.
+    pub fn send<M: Encode>(
+        &mut self,
+        output: &str,
+        key: FrameKey,
+        timestamp_ns: u64,
+        msg: &M,
+    ) -> anyhow::Result<()> {
+        let arrays = msg.arrays();
+        let lens: Vec<usize> = arrays.iter().map(|a| a.len()).collect();
+        let mut header = MessageHeader {
+            run_id: self.run_id,
+            stream_id: key.stream_id,
+            frame_index: key.frame_index,
+            timestamp_ns,
+            ..Default::default()
+        };
+        layout_arrays::<M::Schema>(&mut header, &lens);
+        let len = payload_len_for(&lens);
+        let senders = self
+            .outputs
+            .get_mut(output)
+            .ok_or_else(|| anyhow!("stage `{}` has no output `{output}`", self.stage_id))?;
+        for s in senders.iter_mut() {
+            s.send_with(&header, len, &STOP, |payload| {
+                write_message(&arrays, payload)
+            })?;
+        }
+        // sources count a frame when they send it; stages with inputs count in `for_each_frame`
+        if self.counts_sends && self.last_key != Some(key) {
+            self.frame_done(key);
+        }
+        Ok(())
+    }
+
+    fn frame_done(&mut self, key: FrameKey) {
+        self.last_key = Some(key);
+        self.frames_done += 1;
+        // progress for the launcher, on stdout (logs go to stderr)
+        println!("@troupe progress {}", self.frames_done);
+    }
+
+    /// Whether `output` feeds any input in this graph.
+    pub fn is_connected(&self, output: &str) -> bool {
+        self.outputs.get(output).is_some_and(|s| !s.is_empty())
+    }
+}
+
+/// A new run id: 16 hex digits from the clock and the process id.
+pub fn new_run_id() -> String {
+    let t = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let mixed = (t as u64) ^ ((std::process::id() as u64) << 40) ^ ((t >> 64) as u64);
+    // splitmix64 so that runs started in the same nanosecond range still differ
+    let mut z = mixed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    format!("{:016x}", z ^ (z >> 31))
+}
+
+fn run_id_number(run_id: &str) -> u64 {
+    u64::from_str_radix(run_id, 16).unwrap_or_else(|_| {
+        run_id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+        })
+    })
+}
