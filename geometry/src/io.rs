@@ -565,10 +565,23 @@ mod tests {
         let b = TriMesh::cuboid([1.0, 0.0, 2.0], [1.5, 1.8, 2.4]);
         write_scene_glb(&path, &[("person_0", &a), ("person_1", &b)]).unwrap();
         let empty_path = dir.path().join("empty.glb");
-        write_scene_glb(&empty_path, &[("nobody", &TriMesh::default()), ("person_1", &b)]).unwrap();
+        write_scene_glb(
+            &empty_path,
+            &[("nobody", &TriMesh::default()), ("person_1", &b)],
+        )
+        .unwrap();
         let (doc, _, _) = gltf::import(&empty_path).unwrap();
-        let names: Vec<_> = doc.nodes().map(|n| (n.name().map(str::to_owned), n.mesh().is_some())).collect();
-        assert_eq!(names, vec![(Some("nobody".to_owned()), false), (Some("person_1".to_owned()), true)]);
+        let names: Vec<_> = doc
+            .nodes()
+            .map(|n| (n.name().map(str::to_owned), n.mesh().is_some()))
+            .collect();
+        assert_eq!(
+            names,
+            vec![
+                (Some("nobody".to_owned()), false),
+                (Some("person_1".to_owned()), true)
+            ]
+        );
         let (doc, buffers, _) = gltf::import(&path).unwrap();
         let scene = doc.default_scene().unwrap();
         let nodes: Vec<_> = scene.nodes().collect();
