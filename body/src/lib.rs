@@ -30,6 +30,7 @@ mod error;
 mod file;
 // pub mod glb;
 mod keypoints;
+mod linalg;
 mod model;
 pub mod rotation;
 // pub mod smpl;

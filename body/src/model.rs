@@ -6,6 +6,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::error::{LoadError, ParamsError};
 use crate::file::Reader;
+use crate::linalg::{dot, dot8, dot8_f32, dot_f32, Coef8};
 use crate::rotation;
 
 /// The body model file format version this build reads.
@@ -162,8 +163,8 @@ struct ShapeState {
 
 #[derive(Debug, Clone)]
 struct ShapeDerivatives {
-    /// `dcoef / dphenotype_p`, one vector per phenotype.
-    coefficients: [Vec<f64>; SHAPE_COUNT],
+    /// Per basis shape: the coefficient, then its derivatives along the 6 phenotypes.
+    coef8: Vec<Coef8>,
     joints: Vec<[Vector3<f64>; SHAPE_COUNT]>,
     orientations: Vec<[Matrix3<f64>; SHAPE_COUNT]>,
 }
@@ -362,9 +363,11 @@ impl BodyModel {
             let parent = match (b, p) {
                 (0, p) if p < 0 => None,
                 (b, p) if p >= 0 && (p as usize) < b => Some(p as usize),
-                _ => return Err(r.fail(format!(
+                _ => {
+                    return Err(r.fail(format!(
                     "bone {b} has parent {p}; the root must come first and parents before children"
-                ))),
+                )))
+                }
             };
             parents.push(parent);
         }
@@ -776,61 +779,68 @@ impl BodyModel {
                 }
             }
         }
-        let dot =
-            |basis: &[f64], c: &[f64]| -> f64 { basis.iter().zip(c).map(|(a, b)| a * b).sum() };
         let n_bones = self.bone_names.len();
         let mut joints = Vec::with_capacity(n_bones);
         let mut orientations = Vec::with_capacity(n_bones);
-        let mut polar = Vec::with_capacity(n_bones);
-        let mut matrices = Vec::with_capacity(n_bones);
+        let coef8: Vec<Coef8> = if derivatives {
+            (0..na)
+                .map(|a| {
+                    let mut c = [0.0; 8];
+                    c[0] = coefficients[a];
+                    for q in 0..SHAPE_COUNT {
+                        c[q + 1] = dcoef[q][a];
+                    }
+                    c
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let n_der = if derivatives { n_bones } else { 0 };
+        let mut dj = vec![[Vector3::zeros(); SHAPE_COUNT]; n_der];
+        let mut dr = vec![[Matrix3::zeros(); SHAPE_COUNT]; n_der];
         for b in 0..n_bones {
+            let jrow = |d: usize| &self.joint_basis[(b * 3 + d) * na..(b * 3 + d + 1) * na];
+            let orow = |e: usize| &self.orientation_basis[(b * 9 + e) * na..(b * 9 + e + 1) * na];
             let mut h = self.joint_template[b];
-            for d in 0..3 {
-                h[d] += dot(
-                    &self.joint_basis[(b * 3 + d) * na..(b * 3 + d + 1) * na],
-                    &coefficients,
-                );
-            }
-            joints.push(h);
             let mut m = self.orientation_template[b];
-            for e in 0..9 {
-                m[(e / 3, e % 3)] += dot(
-                    &self.orientation_basis[(b * 9 + e) * na..(b * 9 + e + 1) * na],
-                    &coefficients,
-                );
-            }
-            let (r, s) = rotation::special_procrustes(&m);
-            orientations.push(r);
-            polar.push(s);
-            matrices.push(m);
-        }
-        let derivatives = derivatives.then(|| {
-            let mut dj = vec![[Vector3::zeros(); SHAPE_COUNT]; n_bones];
-            let mut dr = vec![[Matrix3::zeros(); SHAPE_COUNT]; n_bones];
-            for b in 0..n_bones {
-                for q in 0..SHAPE_COUNT {
-                    for d in 0..3 {
-                        dj[b][q][d] = dot(
-                            &self.joint_basis[(b * 3 + d) * na..(b * 3 + d + 1) * na],
-                            &dcoef[q],
-                        );
+            let mut dm = [Matrix3::zeros(); SHAPE_COUNT];
+            if derivatives {
+                for d in 0..3 {
+                    let v = dot8(jrow(d), &coef8);
+                    h[d] += v[0];
+                    for q in 0..SHAPE_COUNT {
+                        dj[b][q][d] = v[q + 1];
                     }
-                    let mut dm = Matrix3::zeros();
-                    for e in 0..9 {
-                        dm[(e / 3, e % 3)] = dot(
-                            &self.orientation_basis[(b * 9 + e) * na..(b * 9 + e + 1) * na],
-                            &dcoef[q],
-                        );
+                }
+                for e in 0..9 {
+                    let v = dot8(orow(e), &coef8);
+                    m[(e / 3, e % 3)] += v[0];
+                    for q in 0..SHAPE_COUNT {
+                        dm[q][(e / 3, e % 3)] = v[q + 1];
                     }
-                    dr[b][q] =
-                        rotation::special_procrustes_derivative(&orientations[b], &polar[b], &dm);
+                }
+            } else {
+                for d in 0..3 {
+                    h[d] += dot(jrow(d), &coefficients);
+                }
+                for e in 0..9 {
+                    m[(e / 3, e % 3)] += dot(orow(e), &coefficients);
                 }
             }
-            ShapeDerivatives {
-                coefficients: dcoef,
-                joints: dj,
-                orientations: dr,
+            let (r, s) = rotation::special_procrustes(&m);
+            if derivatives {
+                for q in 0..SHAPE_COUNT {
+                    dr[b][q] = rotation::special_procrustes_derivative(&r, &s, &dm[q]);
+                }
             }
+            joints.push(h);
+            orientations.push(r);
+        }
+        let derivatives = derivatives.then(|| ShapeDerivatives {
+            coef8,
+            joints: dj,
+            orientations: dr,
         });
         ShapeState {
             phenotypes,
@@ -847,12 +857,7 @@ impl BodyModel {
         let na = self.n_basis;
         let mut out = vec3(&self.template, v);
         for d in 0..3 {
-            let row = &self.basis[(v * 3 + d) * na..(v * 3 + d + 1) * na];
-            let mut acc = 0.0;
-            for (&b, &ci) in row.iter().zip(c) {
-                acc += f64::from(b) * ci;
-            }
-            out[d] += acc;
+            out[d] += dot_f32(&self.basis[(v * 3 + d) * na..(v * 3 + d + 1) * na], c);
         }
         out
     }
@@ -870,19 +875,13 @@ impl BodyModel {
             return (self.rest_vertex(v, &state.coefficients), dx);
         };
         for d in 0..3 {
-            let row = &self.basis[(v * 3 + d) * na..(v * 3 + d + 1) * na];
-            let mut acc = 0.0;
-            let mut dacc = [0.0; SHAPE_COUNT];
-            for (a, &b) in row.iter().enumerate() {
-                let b = f64::from(b);
-                acc += b * state.coefficients[a];
-                for q in 0..SHAPE_COUNT {
-                    dacc[q] += b * der.coefficients[q][a];
-                }
-            }
-            x[d] += acc;
+            let acc = dot8_f32(
+                &self.basis[(v * 3 + d) * na..(v * 3 + d + 1) * na],
+                &der.coef8,
+            );
+            x[d] += acc[0];
             for q in 0..SHAPE_COUNT {
-                dx[q][d] = dacc[q];
+                dx[q][d] = acc[q + 1];
             }
         }
         (x, dx)
@@ -1007,19 +1006,15 @@ impl BodyModel {
             let mut dx = [Vector3::zeros(); SHAPE_COUNT];
             for d in 0..3 {
                 let row = &kp.basis[(e * 3 + d) * na..(e * 3 + d + 1) * na];
-                x[d] += row
-                    .iter()
-                    .zip(&state.coefficients)
-                    .map(|(a, b)| a * b)
-                    .sum::<f64>();
-                if let Some(der) = &state.derivatives {
-                    for q in 0..SHAPE_COUNT {
-                        dx[q][d] = row
-                            .iter()
-                            .zip(&der.coefficients[q])
-                            .map(|(a, b)| a * b)
-                            .sum();
+                match &state.derivatives {
+                    Some(der) => {
+                        let acc = dot8(row, &der.coef8);
+                        x[d] += acc[0];
+                        for q in 0..SHAPE_COUNT {
+                            dx[q][d] = acc[q + 1];
+                        }
                     }
+                    None => x[d] += dot(row, &state.coefficients),
                 }
             }
             out.push(Pair {
