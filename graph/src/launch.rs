@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use crate::file::ResolvedGraph;
 use crate::recording::RerunSink;
-use crate::stage::{new_run_id, Launch, LAUNCH_ENV};
+use crate::stage::{new_run_id, Launch, LAUNCH_ENV, PEER_GONE_EXIT};
 use crate::transport::{EdgeSpec, RunResources};
 
 /// Lines of each stage's log kept to show when it fails.
@@ -173,27 +173,54 @@ pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<
         for r in running.iter_mut().filter(|r| r.status.is_none()) {
             if let Ok(Some(status)) = r.child.try_wait() {
                 r.status = Some(status);
-                if !status.success() {
-                    // let the log readers catch the last lines
-                    std::thread::sleep(Duration::from_millis(100));
-                    let tail: Vec<String> = r
-                        .tail
-                        .lock()
-                        .map(|t| t.iter().cloned().collect())
-                        .unwrap_or_default();
-                    outcome = Some(RunOutcome::Failed(format!(
-                        "stage `{}` failed: {}{}",
-                        r.id,
-                        describe_status(&status),
-                        if tail.is_empty() {
-                            String::from(" (it printed nothing)")
-                        } else {
-                            format!("; its last log lines:\n  | {}", tail.join("\n  | "))
+            }
+        }
+        if let Some(first) = running
+            .iter()
+            .position(|r| r.status.is_some_and(|s| !s.success()))
+        {
+            // A stage that stopped because the stage it feeds went away is a consequence: give the
+            // cause a moment to show, and report it instead.
+            let secondary =
+                |r: &Running| r.status.and_then(|s| s.code()) == Some(PEER_GONE_EXIT as i32);
+            let mut culprit = first;
+            if secondary(&running[first]) {
+                let until = Instant::now() + Duration::from_secs(1);
+                while Instant::now() < until {
+                    for r in running.iter_mut().filter(|r| r.status.is_none()) {
+                        if let Ok(Some(status)) = r.child.try_wait() {
+                            r.status = Some(status);
                         }
-                    )));
-                    break;
+                    }
+                    if let Some(i) = running
+                        .iter()
+                        .position(|r| r.status.is_some_and(|s| !s.success()) && !secondary(r))
+                    {
+                        culprit = i;
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
                 }
             }
+            // let the log readers catch the last lines
+            std::thread::sleep(Duration::from_millis(100));
+            let r = &running[culprit];
+            let status = r.status.expect("failed stage has a status");
+            let tail: Vec<String> = r
+                .tail
+                .lock()
+                .map(|t| t.iter().cloned().collect())
+                .unwrap_or_default();
+            outcome = Some(RunOutcome::Failed(format!(
+                "stage `{}` failed: {}{}",
+                r.id,
+                describe_status(&status),
+                if tail.is_empty() {
+                    String::from(" (it printed nothing)")
+                } else {
+                    format!("; its last log lines:\n  | {}", tail.join("\n  | "))
+                }
+            )));
         }
         if outcome.is_some() {
             break;

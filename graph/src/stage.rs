@@ -183,11 +183,28 @@ pub fn main(
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) if is_stop(&e) => ExitCode::SUCCESS,
+        Err(e) if is_peer_gone(&e) => {
+            eprintln!("stopping: {e:#}");
+            ExitCode::from(PEER_GONE_EXIT)
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }
+}
+
+/// Exit status of a stage that stopped because a stage it feeds went away: a consequence of another
+/// failure, which the launcher reports instead where it can.
+pub const PEER_GONE_EXIT: u8 = 3;
+
+fn is_peer_gone(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<TransportError>(),
+            Some(TransportError::ConsumerGone { .. })
+        )
+    })
 }
 
 fn is_stop(e: &anyhow::Error) -> bool {

@@ -1,0 +1,62 @@
+//! Test stage: checks every message against the known content and writes a report at the end.
+
+use std::process::ExitCode;
+
+use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_schemas::{Contacts, Frame, Meshes, People, Scene};
+use troupe_tests::*;
+
+const SPEC: StageSpec = StageSpec {
+    stage: "test-check",
+    about: "test stage: verifies known content and reports what arrived",
+    inputs: &[
+        Port::required("frames", "FRAM"),
+        Port::optional("people", "PEOP"),
+        Port::optional("meshes", "MESH"),
+        Port::optional("contacts", "CONT"),
+        Port::optional("scene", "SCEN"),
+    ],
+    outputs: &[],
+};
+
+fn main() -> ExitCode {
+    stage::main(&SPEC, serde_json::json!({ "delay_ms": 0 }), |stage| {
+        let delay_ms = stage.ctx.config::<serde_json::Value>()?["delay_ms"]
+            .as_u64()
+            .unwrap_or(0);
+        write_pid(&stage.ctx.out_dir, &stage.ctx.stage_id)?;
+        let mut report = CheckReport::default();
+        stage.for_each_frame(|_ctx, joined| {
+            let i = joined.key.frame_index;
+            report.frames.push(i);
+            let mut note = |schema: &str, r: Result<(), String>| match r {
+                Ok(()) => *report.intact.entry(schema.into()).or_default() += 1,
+                Err(e) => report.errors.push(e),
+            };
+            let f: Frame = joined.get("frames")?;
+            note("FRAM", check_frame(i, &f));
+            if joined.has("people") {
+                note("PEOP", check_people(i, &joined.get::<People>("people")?));
+            }
+            if joined.has("meshes") {
+                note("MESH", check_meshes(i, &joined.get::<Meshes>("meshes")?));
+            }
+            if joined.has("contacts") {
+                note(
+                    "CONT",
+                    check_contacts(i, &joined.get::<Contacts>("contacts")?),
+                );
+            }
+            if joined.has("scene") {
+                note("SCEN", check_scene(i, &joined.get::<Scene>("scene")?));
+            }
+            if delay_ms > 0 {
+                std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+            }
+            Ok(())
+        })?;
+        let path = report_path(&stage.ctx.out_dir, &stage.ctx.stage_id);
+        std::fs::write(&path, serde_json::to_vec_pretty(&report)?)?;
+        Ok(())
+    })
+}

@@ -1,0 +1,45 @@
+//! Test stage: passes frames on, optionally slowly, optionally failing at a given frame.
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::bail;
+use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_schemas::Frame;
+use troupe_tests::write_pid;
+
+const SPEC: StageSpec = StageSpec {
+    stage: "test-relay",
+    about: "test stage: forwards frames",
+    inputs: &[Port::required("frames", "FRAM")],
+    outputs: &[Port::output("frames", "FRAM")],
+};
+
+#[derive(serde::Deserialize)]
+struct Config {
+    delay_ms: u64,
+    /// Exit with an error at this frame index (-1: never).
+    fail_at: i64,
+}
+
+fn main() -> ExitCode {
+    stage::main(
+        &SPEC,
+        serde_json::json!({ "delay_ms": 0, "fail_at": -1 }),
+        |stage| {
+            let c: Config = stage.ctx.config()?;
+            write_pid(&stage.ctx.out_dir, &stage.ctx.stage_id)?;
+            stage.for_each_frame(|ctx, joined| {
+                let frame: Frame = joined.get("frames")?;
+                if joined.key.frame_index as i64 == c.fail_at {
+                    eprintln!("relay: about to fail on purpose");
+                    bail!("failing on purpose at frame {}", c.fail_at);
+                }
+                if c.delay_ms > 0 {
+                    std::thread::sleep(Duration::from_millis(c.delay_ms));
+                }
+                ctx.send("frames", joined.key, joined.timestamp_ns(), &frame)
+            })
+        },
+    )
+}
