@@ -48,6 +48,7 @@ fn main() {
             height: side,
         };
         for (what, meshes, cull) in [
+            ("no mesh (fixed cost)      ", vec![], false),
             ("1 mesh, back faces drawn ", vec![&sphere], false),
             ("1 mesh, back faces culled", vec![&sphere], true),
             ("2 meshes, back faces drawn", vec![&sphere, &second], false),

@@ -20,9 +20,27 @@ where
     R: Send,
     F: Fn(&T) -> R + Sync,
 {
-    let workers = threads().min(items.len() / MIN_ITEMS_PER_THREAD).max(1);
+    let parts = par_chunks(items, MIN_ITEMS_PER_THREAD, |_, part| {
+        part.iter().map(&f).collect::<Vec<R>>()
+    });
+    let mut out = Vec::with_capacity(items.len());
+    for mut part in parts {
+        out.append(&mut part);
+    }
+    out
+}
+
+/// Splits `items` into one contiguous chunk per core (at least `min_per_thread` items each)
+/// and returns `f(offset of the chunk, chunk)` for each, in order.
+pub(crate) fn par_chunks<T, R, F>(items: &[T], min_per_thread: usize, f: F) -> Vec<R>
+where
+    T: Sync,
+    R: Send,
+    F: Fn(usize, &[T]) -> R + Sync,
+{
+    let workers = threads().min(items.len() / min_per_thread.max(1)).max(1);
     if workers == 1 {
-        return items.iter().map(f).collect();
+        return vec![f(0, items)];
     }
     let chunk = items.len().div_ceil(workers);
     let f = &f;
@@ -33,16 +51,16 @@ where
             .map(|(i, part)| {
                 std::thread::Builder::new()
                     .name(format!("geometry-par-{i}"))
-                    .spawn_scoped(scope, move || part.iter().map(f).collect::<Vec<R>>())
+                    .spawn_scoped(scope, move || f(i * chunk, part))
             })
             .collect();
-        let mut out = Vec::with_capacity(items.len());
-        for (handle, part) in handles.into_iter().zip(items.chunks(chunk)) {
+        let mut out = Vec::with_capacity(workers);
+        for (i, (handle, part)) in handles.into_iter().zip(items.chunks(chunk)).enumerate() {
             match handle.map(|h| h.join()) {
-                Ok(Ok(mut v)) => out.append(&mut v),
+                Ok(Ok(r)) => out.push(r),
                 Ok(Err(panic)) => std::panic::resume_unwind(panic),
                 // The thread could not be started: do its share here.
-                Err(_) => out.extend(part.iter().map(f)),
+                Err(_) => out.push(f(i * chunk, part)),
             }
         }
         out
@@ -58,5 +76,12 @@ mod tests {
         let seq: Vec<u64> = v.iter().map(|x| x * x + 1).collect();
         assert_eq!(par, seq);
         assert!(super::par_map(&[] as &[u64], |x| *x).is_empty());
+        let offsets = super::par_chunks(&v, 1000, |first, part| (first, part.len()));
+        let mut next = 0;
+        for (first, len) in offsets {
+            assert_eq!(first, next);
+            next += len;
+        }
+        assert_eq!(next, v.len());
     }
 }

@@ -20,6 +20,7 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::mesh::{MeshError, TriMesh};
+use crate::parallel;
 
 /// Label of pixels that show the background or a mesh without labels.
 pub const NO_LABEL: u16 = u16::MAX;
@@ -33,6 +34,10 @@ const SUBPIXEL: f64 = (1u32 << SUBPIXEL_BITS) as f64;
 /// Triangles are clipped to the image grown by this many pixels on each side, which bounds the
 /// fixed-point coordinates (and so keeps the 64-bit edge functions exact).
 const GUARD_BAND: f32 = 8192.0;
+/// Images smaller than this are rasterised on one thread.
+const PARALLEL_MIN_PIXELS: usize = 128 * 128;
+/// Meshes with fewer triangles are set up on one thread.
+const SETUP_MIN_TRIANGLES: usize = 2048;
 
 /// Pinhole intrinsics and image size.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -137,6 +142,9 @@ pub enum RenderError {
     /// The camera cannot be used.
     #[error("invalid camera: {0}")]
     InvalidCamera(String),
+    /// A worker thread could not be started.
+    #[error("could not start a rendering thread: {0}")]
+    Thread(String),
     /// More meshes than instance ids.
     #[error("{0} meshes given, at most 65534 can be told apart in the u16 instance image")]
     TooManyMeshes(usize),
@@ -179,6 +187,17 @@ pub fn render(
     meshes: &[&TriMesh],
     options: &RenderOptions,
 ) -> Result<Rendering, RenderError> {
+    render_with_threads(camera, camera_from_world, meshes, options, None)
+}
+
+/// [`render`] with the number of row bands (threads) given, or chosen from the image size.
+fn render_with_threads(
+    camera: &PinholeCamera,
+    camera_from_world: &Isometry3<f32>,
+    meshes: &[&TriMesh],
+    options: &RenderOptions,
+    threads: Option<usize>,
+) -> Result<Rendering, RenderError> {
     check_camera(camera, options)?;
     if meshes.len() >= u16::MAX as usize {
         return Err(RenderError::TooManyMeshes(meshes.len()));
@@ -195,22 +214,28 @@ pub fn render(
         bary: vec![[0.0; 2]; n],
     };
     let mut in_camera: Vec<Vec<Vector3<f32>>> = Vec::with_capacity(meshes.len());
+    let mut screen = Vec::new();
     for (mesh_index, mesh) in meshes.iter().enumerate() {
         let points: Vec<Vector3<f32>> = mesh
             .positions
             .iter()
             .map(|p| (camera_from_world * Point3::from(*p)).coords)
             .collect();
-        draw_mesh(
-            camera,
-            options,
-            mesh,
-            &points,
-            (mesh_index + 1) as u16,
-            &mut vis,
-        );
+        let instance = (mesh_index + 1) as u16;
+        let parts = parallel::par_chunks(&mesh.triangles, SETUP_MIN_TRIANGLES, |first, part| {
+            setup_triangles(camera, options, mesh, &points, instance, first, part)
+        });
+        for part in parts {
+            screen.extend(part);
+        }
         in_camera.push(points);
     }
+    let threads = match threads {
+        Some(t) => t,
+        None if n >= PARALLEL_MIN_PIXELS => parallel::threads(),
+        None => 1,
+    };
+    raster_all(camera, &screen, &mut vis, threads)?;
     Ok(resolve(
         camera,
         camera_from_world,
@@ -292,19 +317,41 @@ fn clip_polygon(input: &[ClipVertex], plane: &(Vector3<f32>, f32), output: &mut 
     }
 }
 
-fn draw_mesh(
+/// A triangle ready for scan conversion.
+struct ScreenTriangle {
+    /// Fixed-point screen corners, ordered so that the area is positive.
+    q: [[i64; 2]; 3],
+    /// Camera-space depth of each corner.
+    z: [f32; 3],
+    /// Barycentrics of each corner in the original mesh triangle.
+    bary: [[f32; 3]; 3],
+    /// Twice the area, in fixed-point units (positive).
+    area: i64,
+    /// Inclusive pixel range `[min_x, min_y, max_x, max_y]`, clipped to the image.
+    bbox: [i64; 4],
+    instance: u16,
+    triangle: u32,
+}
+
+/// Clips, projects and snaps triangles `range` of one mesh.
+#[allow(clippy::too_many_arguments)]
+fn setup_triangles(
     camera: &PinholeCamera,
     options: &RenderOptions,
     mesh: &TriMesh,
     points: &[Vector3<f32>],
     instance: u16,
-    vis: &mut Visibility,
-) {
+    first: usize,
+    triangles: &[[u32; 3]],
+) -> Vec<ScreenTriangle> {
     let planes = clip_planes(camera, options.near);
     let (w, h) = (camera.width as f32, camera.height as f32);
+    let mut out = Vec::with_capacity(triangles.len());
     let mut poly_a: Vec<ClipVertex> = Vec::with_capacity(9);
     let mut poly_b: Vec<ClipVertex> = Vec::with_capacity(9);
-    for (t, tri) in mesh.triangles.iter().enumerate() {
+    debug_assert!(first + triangles.len() <= mesh.triangles.len());
+    for (k, tri) in triangles.iter().enumerate() {
+        let t = (first + k) as u32;
         let p = [
             points[tri[0] as usize],
             points[tri[1] as usize],
@@ -339,7 +386,7 @@ fn draw_mesh(
             if max_u < -0.5 || max_v < -0.5 || min_u > w + 0.5 || min_v > h + 0.5 {
                 continue;
             }
-            raster_triangle(camera, options, &v, &uv, instance, t as u32, vis);
+            out.extend(setup_triangle(camera, options, &v, &uv, instance, t));
         } else {
             poly_a.clear();
             poly_a.extend([corners(0), corners(1), corners(2)]);
@@ -353,10 +400,11 @@ fn draw_mesh(
             for k in 1..poly_a.len().saturating_sub(1) {
                 let v = [poly_a[0], poly_a[k], poly_a[k + 1]];
                 let uv = v.map(|c| project(camera, &c.p));
-                raster_triangle(camera, options, &v, &uv, instance, t as u32, vis);
+                out.extend(setup_triangle(camera, options, &v, &uv, instance, t));
             }
         }
     }
+    out
 }
 
 #[inline]
@@ -372,94 +420,115 @@ fn project(camera: &PinholeCamera, p: &Vector3<f32>) -> [f32; 2] {
     ]
 }
 
-/// Rasterises one (clipped) triangle into the visibility buffer.
-#[allow(clippy::too_many_arguments)]
-fn raster_triangle(
+const ONE: i64 = 1 << SUBPIXEL_BITS;
+
+/// Snaps a (clipped) triangle to the fixed-point grid, orients it and finds its pixel range;
+/// `None` when it is degenerate, culled or covers no pixel centre.
+fn setup_triangle(
     camera: &PinholeCamera,
     options: &RenderOptions,
     v: &[ClipVertex; 3],
     uv: &[[f32; 2]; 3],
     instance: u16,
     triangle: u32,
-    vis: &mut Visibility,
-) {
-    // Snap to the fixed-point grid.
-    let fx = |x: f32| (x as f64 * SUBPIXEL).round() as i64;
-    let mut q = [[0i64; 2]; 3];
-    for k in 0..3 {
-        q[k] = [fx(uv[k][0]), fx(uv[k][1])];
-    }
-    let mut order = [0usize, 1, 2];
+) -> Option<ScreenTriangle> {
+    let snap = |x: f32| (x as f64 * SUBPIXEL).round() as i64;
+    let q = uv.map(|c| [snap(c[0]), snap(c[1])]);
     let mut area = cross(q[0], q[1], q[2]);
     if area == 0 {
-        return;
+        return None;
     }
     // Positive area in x-right/y-down pixels is clockwise on screen, which is a back face for
     // counter-clockwise (outward) meshes.
     if area > 0 && options.cull_back_faces {
-        return;
+        return None;
     }
+    let mut order = [0usize, 1, 2];
     if area < 0 {
         order = [0, 2, 1];
         area = -area;
     }
     let q = order.map(|k| q[k]);
-    let z = order.map(|k| v[k].p.z);
-    let bary = order.map(|k| v[k].bary);
-
-    let one = 1i64 << SUBPIXEL_BITS;
     // Pixel range whose centres (integer coordinates) can be inside.
-    let ceil_div = |a: i64| (a + one - 1).div_euclid(one);
-    let floor_div = |a: i64| a.div_euclid(one);
+    let ceil_div = |a: i64| (a + ONE - 1).div_euclid(ONE);
+    let floor_div = |a: i64| a.div_euclid(ONE);
     let min_x = ceil_div(q[0][0].min(q[1][0]).min(q[2][0])).max(0);
     let min_y = ceil_div(q[0][1].min(q[1][1]).min(q[2][1])).max(0);
     let max_x = floor_div(q[0][0].max(q[1][0]).max(q[2][0])).min(camera.width as i64 - 1);
     let max_y = floor_div(q[0][1].max(q[1][1]).max(q[2][1])).min(camera.height as i64 - 1);
     if min_x > max_x || min_y > max_y {
+        return None;
+    }
+    Some(ScreenTriangle {
+        q,
+        z: order.map(|k| v[k].p.z),
+        bary: order.map(|k| v[k].bary),
+        area,
+        bbox: [min_x, min_y, max_x, max_y],
+        instance,
+        triangle,
+    })
+}
+
+/// The rows `first_row .. first_row + rows` of the visibility buffer.
+struct Band<'a> {
+    first_row: i64,
+    rows: i64,
+    zbuf: &'a mut [f32],
+    instance: &'a mut [u16],
+    triangle: &'a mut [u32],
+    bary: &'a mut [[f32; 2]],
+}
+
+/// Scan-converts the part of `tri` that falls in `band`.
+fn raster_into_band(tri: &ScreenTriangle, width: usize, band: &mut Band) {
+    let [min_x, min_y, max_x, max_y] = tri.bbox;
+    let min_y = min_y.max(band.first_row);
+    let max_y = max_y.min(band.first_row + band.rows - 1);
+    if min_y > max_y {
         return;
     }
-
+    let q = &tri.q;
     // Edge k is opposite corner k, from corner k+1 to corner k+2; its function is positive
-    // inside (area > 0 now) and equals the area at corner k.
-    let edge = |k: usize| (q[(k + 1) % 3], q[(k + 2) % 3]);
+    // inside and equals the area at corner k.
     let mut e_row = [0i64; 3];
     let mut step_x = [0i64; 3];
     let mut step_y = [0i64; 3];
-    let p0 = [min_x * one, min_y * one];
+    let p0 = [min_x * ONE, min_y * ONE];
     for k in 0..3 {
-        let (a, b) = edge(k);
+        let (a, b) = (q[(k + 1) % 3], q[(k + 2) % 3]);
         let d = [b[0] - a[0], b[1] - a[1]];
         // Top-left rule, for this (clockwise on screen, y down) orientation: a top edge is
         // horizontal going right, a left edge goes up. Pixels exactly on other edges are out.
         let top_left = (d[1] == 0 && d[0] > 0) || d[1] < 0;
         let bias = if top_left { 0 } else { -1 };
         e_row[k] = d[0] * (p0[1] - a[1]) - d[1] * (p0[0] - a[0]) + bias;
-        step_x[k] = -d[1] * one;
-        step_y[k] = d[0] * one;
+        step_x[k] = -d[1] * ONE;
+        step_y[k] = d[0] * ONE;
     }
-    let inv_area = 1.0 / area as f64;
-    let inv_z = [1.0 / z[0], 1.0 / z[1], 1.0 / z[2]];
-    let width = camera.width as usize;
+    let inv_area = 1.0 / tri.area as f64;
+    let inv_z = tri.z.map(|z| 1.0 / z);
+    let bary = &tri.bary;
     for y in min_y..=max_y {
         let mut e = e_row;
-        let row = y as usize * width;
+        let row = (y - band.first_row) as usize * width;
         for x in min_x..=max_x {
             if (e[0] | e[1] | e[2]) >= 0 {
-                // Undo the bias for the weights; it is at most 1/65536 of a pixel².
+                // The bias is left in the weights; it is at most 1/65536 of a pixel².
                 let l = [0, 1, 2].map(|k| (e[k] as f64 * inv_area) as f32);
                 let w = [l[0] * inv_z[0], l[1] * inv_z[1], l[2] * inv_z[2]];
                 let sum = w[0] + w[1] + w[2];
                 if sum > 0.0 {
                     let depth = 1.0 / sum;
                     let i = row + x as usize;
-                    if depth < vis.zbuf[i] {
+                    if depth < band.zbuf[i] {
                         let b = [w[0] * depth, w[1] * depth, w[2] * depth];
-                        vis.zbuf[i] = depth;
-                        vis.instance[i] = instance;
-                        vis.triangle[i] = triangle;
+                        band.zbuf[i] = depth;
+                        band.instance[i] = tri.instance;
+                        band.triangle[i] = tri.triangle;
                         let b1 = b[0] * bary[0][1] + b[1] * bary[1][1] + b[2] * bary[2][1];
                         let b2 = b[0] * bary[0][2] + b[1] * bary[1][2] + b[2] * bary[2][2];
-                        vis.bary[i] = [b1, b2];
+                        band.bary[i] = [b1, b2];
                     }
                 }
             }
@@ -471,6 +540,63 @@ fn raster_triangle(
             e_row[k] += step_y[k];
         }
     }
+}
+
+/// Scan-converts all triangles, in order, splitting the image into horizontal bands that are
+/// filled on separate threads (each band sees the triangles in the same order, so the result
+/// does not depend on the number of threads).
+fn raster_all(
+    camera: &PinholeCamera,
+    tris: &[ScreenTriangle],
+    vis: &mut Visibility,
+    threads: usize,
+) -> Result<(), RenderError> {
+    let width = camera.width as usize;
+    let height = camera.height as usize;
+    let rows_per_band = height.div_ceil(threads.clamp(1, height));
+    let chunk = rows_per_band * width;
+    let bands = vis
+        .zbuf
+        .chunks_mut(chunk)
+        .zip(vis.instance.chunks_mut(chunk))
+        .zip(vis.triangle.chunks_mut(chunk))
+        .zip(vis.bary.chunks_mut(chunk))
+        .enumerate()
+        .map(|(i, (((zbuf, instance), triangle), bary))| Band {
+            first_row: (i * rows_per_band) as i64,
+            rows: (zbuf.len() / width) as i64,
+            zbuf,
+            instance,
+            triangle,
+            bary,
+        });
+    let fill = move |mut band: Band| {
+        for tri in tris {
+            raster_into_band(tri, width, &mut band);
+        }
+    };
+    std::thread::scope(|scope| {
+        let mut handles = Vec::new();
+        let mut bands = bands;
+        // The first band is filled on this thread, the others each on their own.
+        let first = bands.next();
+        for (i, band) in bands.enumerate() {
+            let handle = std::thread::Builder::new()
+                .name(format!("raster-band-{}", i + 1))
+                .spawn_scoped(scope, move || fill(band))
+                .map_err(|e| RenderError::Thread(e.to_string()))?;
+            handles.push(handle);
+        }
+        if let Some(band) = first {
+            fill(band);
+        }
+        for handle in handles {
+            if let Err(panic) = handle.join() {
+                std::panic::resume_unwind(panic);
+            }
+        }
+        Ok(())
+    })
 }
 
 /// Twice the signed area of a fixed-point triangle.
@@ -893,6 +1019,28 @@ mod tests {
         // Lambert: 0.2 + 0.8·cos(45°) = 0.766 of 255.
         let expected = (255.0 * (0.2 + 0.8 * std::f32::consts::FRAC_1_SQRT_2)).round() as u8;
         assert_eq!(r.rgb[r.index(50, 50)], [expected, 0, 0]);
+    }
+
+    #[test]
+    fn bands_give_the_same_images_as_one_thread() {
+        let cam = camera(97, 61);
+        let a = TriMesh::icosphere(0.3, 8).translated([0.05, 0.0, 1.5]);
+        let b = TriMesh::cuboid([-0.4, -0.2, 1.6], [0.1, 0.3, 2.0]);
+        let options = RenderOptions::default();
+        let one = render_with_threads(&cam, &Isometry3::identity(), &[&a, &b], &options, Some(1))
+            .unwrap();
+        assert!(one.instance.iter().any(|&i| i == 1) && one.instance.iter().any(|&i| i == 2));
+        for threads in [2, 3, 7, 61, 200] {
+            let many = render_with_threads(
+                &cam,
+                &Isometry3::identity(),
+                &[&a, &b],
+                &options,
+                Some(threads),
+            )
+            .unwrap();
+            assert_eq!(one, many, "{threads} bands");
+        }
     }
 
     #[test]
