@@ -647,6 +647,61 @@ def save_safetensors(path, tensors, metadata):
             f.write(blob)
 
 
+def render_regions(path, title, vertices, faces, vertex_labels, face_region, region_names, region_mirror):
+    """Front and back orthographic views of the rest mesh, faces coloured by region (mirror
+    pairs share a colour), Lambert-shaded, region names at their centres."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.collections import PolyCollection
+
+    rng = np.random.default_rng(7)
+    palette = plt.get_cmap("tab20")(np.arange(20))[:, :3]
+    palette = np.concatenate([palette, plt.get_cmap("tab20b")(np.arange(20))[:, :3]])
+    rng.shuffle(palette)
+    colour = np.zeros((len(region_names), 3))
+    pair = 0
+    for r in range(len(region_names)):
+        if region_mirror[r] >= r:
+            colour[r] = palette[pair % len(palette)]
+            colour[region_mirror[r]] = colour[r]
+            pair += 1
+    tri = vertices[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
+    fig, axes = plt.subplots(1, 2, figsize=(14, 11))
+    for ax, (view, sign) in zip(axes, [("front (-Y)", -1.0), ("back (+Y)", 1.0)]):
+        facing = normals[:, 1] * sign > 0
+        # Screen x: the viewer's right. From the front the body's left (+X) is on the viewer's right.
+        sx = tri[..., 0] * (-sign)
+        sy = tri[..., 2]
+        depth = tri[..., 1].mean(1) * -sign  # larger = farther from the viewer
+        order = np.argsort(-depth[facing])
+        ids = np.nonzero(facing)[0][order]
+        shade = 0.35 + 0.65 * np.abs(normals[ids] @ np.array([0.3 * -sign, sign, 0.4]) / np.linalg.norm([0.3, 1.0, 0.4]))
+        polys = np.stack([sx[ids], sy[ids]], -1)
+        ax.add_collection(PolyCollection(polys, facecolors=colour[face_region[ids]] * shade[:, None], edgecolors="none"))
+        areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        for r, name in enumerate(region_names):
+            in_region = face_region == r
+            toward = areas[in_region & facing].sum()
+            away = areas[in_region & ~facing].sum()
+            if toward >= 0.5 * away:
+                c = (tri[in_region & facing].mean(1) * areas[in_region & facing, None]).sum(0) / max(toward, 1e-12)
+                ax.text(c[0] * (-sign), c[2], name, fontsize=5.5, ha="center", va="center")
+        ax.set_xlim(sx.min() - 0.05, sx.max() + 0.05)
+        ax.set_ylim(sy.min() - 0.05, sy.max() + 0.05)
+        ax.set_aspect("equal")
+        ax.axis("off")
+        ax.set_title(view)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def sha256(path):
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -661,6 +716,7 @@ def main() -> None:
     parser.add_argument("--fixtures", default="body/tests/fixtures", help="fixture folder")
     parser.add_argument("--cases", type=int, default=3, help="random poses per fixture file")
     parser.add_argument("--seed", type=int, default=20240107)
+    parser.add_argument("--render", default="docs", help="folder for the region pictures ('' to skip)")
     args = parser.parse_args()
     ensure_venv()
 
@@ -698,6 +754,19 @@ def main() -> None:
         print(f"  region vertex counts: min {counts.min()}, max {counts.max()}")
         written.append(export_topology(t, model, (kp, keypoint_names), regions[t], out_dir))
         written.append(write_fixtures(t, model, cases, kp[:3], source, source_weights, fixtures_dir))
+    if args.render:
+        import numpy as np
+
+        for t in TOPOLOGIES:
+            rest = models[t]()["rest_vertices"][0].detach().numpy()
+            faces = models[t].faces.numpy().astype(np.int64)
+            lab, names, mirror_r, _ = regions[t]
+            area = np.bincount(lab, weights=vertex_areas(rest, faces), minlength=N_REGIONS)
+            suffix = "" if t == "notoes" else f"-{t.split('_')[-1]}"
+            picture = REPO / args.render / f"body-regions{suffix}.png"
+            picture.parent.mkdir(parents=True, exist_ok=True)
+            render_regions(picture, f"Troupe's 75 contact regions on Anny '{t}' (rest pose, default shape)", rest, faces, lab, face_labels(lab, faces, area), names, mirror_r)
+            print(f"wrote {picture.relative_to(REPO)}")
     for path in written:
         print(f"{sha256(path)}  {path.relative_to(REPO)}  ({path.stat().st_size / 1e6:.2f} MB)")
 

@@ -238,6 +238,8 @@ pub struct BodyModel {
     fitted: Vec<usize>,
     /// Per bone, the fitted bones among itself and its ancestors (indices into `fitted`).
     fitted_ancestors: Vec<Vec<usize>>,
+    /// Bones that move some keypoint (skinning a keypoint vertex, or an ancestor of one).
+    keypoint_bones: Vec<bool>,
     regions: Vec<Region>,
     vertex_regions: Vec<u8>,
     face_regions: Vec<u8>,
@@ -479,6 +481,15 @@ impl BodyModel {
             keypoints.offsets.push(keypoints.bone.len());
         }
 
+        let mut keypoint_bones = vec![false; n_bones];
+        for &b in &keypoints.bone {
+            let mut cur = Some(b);
+            while let Some(c) = cur {
+                keypoint_bones[c] = true;
+                cur = parents[c];
+            }
+        }
+
         // Fitted bones.
         let mut fitted = Vec::with_capacity(fitted_names.len());
         for name in &fitted_names {
@@ -571,6 +582,7 @@ impl BodyModel {
             phenotype_names,
             fitted,
             fitted_ancestors,
+            keypoint_bones,
             regions,
             vertex_regions,
             face_regions,
@@ -736,7 +748,13 @@ impl BodyModel {
         (w, dw)
     }
 
-    fn shape_state(&self, phenotypes: [f64; SHAPE_COUNT], derivatives: bool) -> ShapeState {
+    /// `derivatives`: none, or the bones whose rest joint and orientation need them.
+    fn shape_state(
+        &self,
+        phenotypes: [f64; SHAPE_COUNT],
+        derivative_bones: Option<&[bool]>,
+    ) -> ShapeState {
+        let derivatives = derivative_bones.is_some();
         let na = self.n_basis;
         let hats: Vec<(Vec<f64>, Vec<f64>)> = (0..SHAPE_COUNT)
             .map(|q| self.hat(q, phenotypes[q]))
@@ -805,7 +823,8 @@ impl BodyModel {
             let mut h = self.joint_template[b];
             let mut m = self.orientation_template[b];
             let mut dm = [Matrix3::zeros(); SHAPE_COUNT];
-            if derivatives {
+            let bone_derivatives = derivative_bones.is_some_and(|mask| mask[b]);
+            if bone_derivatives {
                 for d in 0..3 {
                     let v = dot8(jrow(d), &coef8);
                     h[d] += v[0];
@@ -829,7 +848,7 @@ impl BodyModel {
                 }
             }
             let (r, s) = rotation::special_procrustes(&m);
-            if derivatives {
+            if bone_derivatives {
                 for q in 0..SHAPE_COUNT {
                     dr[b][q] = rotation::special_procrustes_derivative(&r, &s, &dm[q]);
                 }
@@ -889,7 +908,7 @@ impl BodyModel {
 
     /// Rest vertices and joints of one shape (the 6 phenotypes).
     pub fn rest(&self, shape: &[f64]) -> Result<RestBody, ParamsError> {
-        let state = self.shape_state(self.phenotypes(shape)?, false);
+        let state = self.shape_state(self.phenotypes(shape)?, None);
         let vertices = (0..self.n_vertices)
             .map(|v| self.rest_vertex(v, &state.coefficients))
             .collect();
@@ -1125,7 +1144,7 @@ impl BodyModel {
         check_finite(rotations.as_flattened(), "rotations")?;
         check_finite(&translation, "translation")?;
         let rotations: Vec<Vector3<f64>> = rotations.iter().map(|r| Vector3::from(*r)).collect();
-        let state = self.shape_state(phenotypes, false);
+        let state = self.shape_state(phenotypes, None);
         Ok(self.pose_state(&state, None, &rotations, &Vector3::from(translation)))
     }
 
@@ -1165,7 +1184,7 @@ impl BodyModel {
     /// Posed vertices, joints and keypoints.
     pub fn pose(&self, params: &BodyParams) -> Result<Posed, ParamsError> {
         let (phenotypes, rotations) = self.check_pose_input(params)?;
-        let state = self.shape_state(phenotypes, false);
+        let state = self.shape_state(phenotypes, None);
         Ok(self.pose_state(&state, None, &rotations, &Vector3::from(params.translation)))
     }
 
@@ -1187,7 +1206,7 @@ impl BodyModel {
     /// Posed keypoints only (cheap: no vertex is evaluated).
     pub fn keypoints(&self, params: &BodyParams) -> Result<Vec<[f64; 3]>, ParamsError> {
         let (phenotypes, rotations) = self.check_pose_input(params)?;
-        let state = self.shape_state(phenotypes, false);
+        let state = self.shape_state(phenotypes, None);
         let kin = self.kinematics(&state, &rotations, &Vector3::from(params.translation));
         let mut pairs = Vec::new();
         Ok((0..self.keypoint_names.len())
@@ -1203,7 +1222,7 @@ impl BodyModel {
     /// of [`BodyParams::to_vector`]).
     pub fn keypoint_jacobian(&self, params: &BodyParams) -> Result<PointsJacobian, ParamsError> {
         let (phenotypes, rotations) = self.check_pose_input(params)?;
-        let state = self.shape_state(phenotypes, true);
+        let state = self.shape_state(phenotypes, Some(&self.keypoint_bones));
         let kin = self.kinematics(&state, &rotations, &Vector3::from(params.translation));
         let n = self.keypoint_names.len();
         let cols = self.parameter_count();
@@ -1242,7 +1261,8 @@ impl BodyModel {
                 });
             }
         }
-        let state = self.shape_state(phenotypes, true);
+        let all_bones = vec![true; self.bone_names.len()];
+        let state = self.shape_state(phenotypes, Some(&all_bones));
         let kin = self.kinematics(&state, &rotations, &Vector3::from(params.translation));
         let all: Vec<u32>;
         let list = match vertices {
