@@ -276,13 +276,13 @@ fn selfie_mask_covers_the_people() {
             .iter()
             .filter(|k| k.score > 0.3)
         {
-            let p = mask.get(k.x as usize, k.y as usize);
+            let p = mask.at(k.x, k.y);
             assert!(p > 0.5, "mask {p} at {k:?}");
         }
         let b = person.bbox;
         for y in b.y0 as usize..b.y1 as usize {
             for x in b.x0 as usize..b.x1 as usize {
-                inside.0 += f64::from(mask.get(x, y));
+                inside.0 += f64::from(mask.get(x, y).unwrap_or(0.0));
                 inside.1 += 1;
             }
         }
@@ -295,7 +295,7 @@ fn selfie_mask_covers_the_people() {
                 .iter()
                 .all(|p| !p.bbox.contains(x as f32, y as f32, 20.0))
             {
-                outside.0 += f64::from(mask.get(x, y));
+                outside.0 += f64::from(mask.get(x, y).unwrap_or(0.0));
                 outside.1 += 1;
             }
         }

@@ -467,8 +467,21 @@ pub struct Mask {
 }
 
 impl Mask {
-    pub fn get(&self, x: usize, y: usize) -> f32 {
-        self.data[y * self.width + x]
+    /// The value of pixel (`x`, `y`), or `None` outside the mask.
+    pub fn get(&self, x: usize, y: usize) -> Option<f32> {
+        if x < self.width && y < self.height {
+            self.data.get(y * self.width + x).copied()
+        } else {
+            None
+        }
+    }
+
+    /// The value of the pixel holding the point (`x`, `y`) in continuous pixel coordinates, clamped to
+    /// the mask (0 for an empty mask).
+    pub fn at(&self, x: f32, y: f32) -> f32 {
+        let clamp = |v: f32, n: usize| (v.max(0.0) as usize).min(n.saturating_sub(1));
+        self.get(clamp(x, self.width), clamp(y, self.height))
+            .unwrap_or(0.0)
     }
 }
 
@@ -489,8 +502,8 @@ pub struct Landmark {
 pub struct PoseLandmarks {
     /// 33 landmarks in crop pixels ([`BLAZEPOSE_LANDMARKS`] order).
     pub landmarks: [Landmark; 33],
-    /// 33 world landmarks in metres, hip-centred (x right, y down, z towards the camera's far side, as
-    /// MediaPipe's world landmarks).
+    /// 33 world landmarks in metres, origin between the hips, axes as the image's (x right, y down) and
+    /// z growing away from the camera (MediaPipe's world landmarks).
     pub world: [[f32; 3]; 33],
     /// Probability that a person is in the crop.
     pub presence: f32,
@@ -619,5 +632,66 @@ impl SelfieSegmentation {
         let square = SquareCrop::around(&whole, 0.0, CROP_SIZE);
         let probability = self.run(&square.extract(image))?;
         Ok(square.mask_to_image(&probability, image.width, image.height))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn square_crop_maps_points_both_ways_and_masks_back_to_the_image() {
+        let bbox = BoundingBox {
+            x0: 100.0,
+            y0: 50.0,
+            x1: 140.0,
+            y1: 130.0,
+        };
+        let crop = SquareCrop::around(&bbox, 0.25, 256);
+        assert!(
+            (crop.side - 120.0).abs() < 1e-4
+                && (crop.left - 60.0).abs() < 1e-4
+                && (crop.top - 30.0).abs() < 1e-4
+        );
+        let (x, y) = crop.from_image(120.0, 90.0);
+        assert!((x - 128.0).abs() < 1e-3 && (y - 128.0).abs() < 1e-3);
+        let (bx, by) = crop.to_image(x, y);
+        assert!((bx - 120.0).abs() < 1e-3 && (by - 90.0).abs() < 1e-3);
+        let mask = crop.mask_to_image(&vec![1.0; 256 * 256], 320, 240);
+        assert!(
+            (mask.at(120.0, 90.0) - 1.0).abs() < 1e-5 && (mask.at(61.0, 31.0) - 1.0).abs() < 1e-5
+        );
+        assert_eq!(mask.at(59.0, 90.0), 0.0);
+        assert_eq!(mask.at(200.0, 90.0), 0.0);
+        assert_eq!(mask.get(320, 0), None);
+        // a mask buffer of the wrong length is read as far as it goes, without panicking
+        let short = crop.mask_to_image(&[1.0; 10], 320, 240);
+        assert_eq!(short.data.len(), 320 * 240);
+    }
+
+    #[test]
+    fn overlap_of_boxes() {
+        let a = BoundingBox {
+            x0: 0.0,
+            y0: 0.0,
+            x1: 2.0,
+            y1: 2.0,
+        };
+        let b = BoundingBox {
+            x0: 1.0,
+            y0: 0.0,
+            x1: 3.0,
+            y1: 2.0,
+        };
+        assert!((a.iou(&b) - 1.0 / 3.0).abs() < 1e-6);
+        assert_eq!(
+            a.iou(&BoundingBox {
+                x0: 5.0,
+                y0: 5.0,
+                x1: 6.0,
+                y1: 6.0
+            }),
+            0.0
+        );
     }
 }

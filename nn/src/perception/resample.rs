@@ -41,7 +41,8 @@ fn taps(out_len: usize, offset: f32, span: f32, src_len: usize) -> Vec<Vec<(usiz
 }
 
 /// Resamples `window` of `src` (`width` x `height` x `channels`, row-major, interleaved) to
-/// `out_width` x `out_height`, antialiased when shrinking; output pixels whose centre is outside `src` are zero.
+/// `out_width` x `out_height`, antialiased when shrinking; output pixels whose centre is outside `src` are
+/// zero. Rows missing from a too-short `src` count as outside.
 pub fn resample<T: Copy + Into<f32>>(
     src: &[T],
     width: usize,
@@ -51,6 +52,12 @@ pub fn resample<T: Copy + Into<f32>>(
     out_width: usize,
     out_height: usize,
 ) -> Vec<f32> {
+    // a buffer shorter than width x height x channels is read as far as it goes (never out of bounds)
+    let height = if width * channels == 0 {
+        0
+    } else {
+        height.min(src.len() / (width * channels))
+    };
     let x_taps = taps(out_width, window.left, window.width, width);
     let y_taps = taps(out_height, window.top, window.height, height);
     let (row_min, row_max) = y_taps
