@@ -225,9 +225,7 @@ fn render_with_threads(
         let parts = parallel::par_chunks(&mesh.triangles, SETUP_MIN_TRIANGLES, |first, part| {
             setup_triangles(camera, options, mesh, &points, instance, first, part)
         });
-        for part in parts {
-            screen.extend(part);
-        }
+        screen.extend(parts);
         in_camera.push(points);
     }
     let threads = match threads {
@@ -236,14 +234,15 @@ fn render_with_threads(
         None => 1,
     };
     raster_all(camera, &screen, &mut vis, threads)?;
-    Ok(resolve(
+    resolve(
         camera,
         camera_from_world,
         options,
         meshes,
         &in_camera,
-        &vis,
-    ))
+        vis,
+        threads,
+    )
 }
 
 fn check_camera(camera: &PinholeCamera, options: &RenderOptions) -> Result<(), RenderError> {
@@ -547,7 +546,7 @@ fn raster_into_band(tri: &ScreenTriangle, width: usize, band: &mut Band) {
 /// does not depend on the number of threads).
 fn raster_all(
     camera: &PinholeCamera,
-    tris: &[ScreenTriangle],
+    tris: &[Vec<ScreenTriangle>],
     vis: &mut Visibility,
     threads: usize,
 ) -> Result<(), RenderError> {
@@ -571,7 +570,7 @@ fn raster_all(
             bary,
         });
     let fill = move |mut band: Band| {
-        for tri in tris {
+        for tri in tris.iter().flatten() {
             raster_into_band(tri, width, &mut band);
         }
     };
@@ -605,59 +604,47 @@ fn cross(a: [i64; 2], b: [i64; 2], c: [i64; 2]) -> i64 {
     (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 }
 
-fn resolve(
-    camera: &PinholeCamera,
-    camera_from_world: &Isometry3<f32>,
-    options: &RenderOptions,
-    meshes: &[&TriMesh],
-    in_camera: &[Vec<Vector3<f32>>],
-    vis: &Visibility,
-) -> Rendering {
-    let n = vis.zbuf.len();
-    let mut out = Rendering {
-        width: camera.width,
-        height: camera.height,
-        depth: vec![0.0; n],
-        instance: vis.instance.clone(),
-        label: vec![NO_LABEL; n],
-        normal: vec![[0.0; 3]; n],
-        rgb: vec![[0; 3]; n],
-    };
-    let rotation = camera_from_world.rotation;
-    let normals: Vec<Vec<Vector3<f32>>> = meshes
-        .iter()
-        .map(|m| {
-            m.vertex_normals()
-                .into_iter()
-                .map(|n| rotation * Vector3::from(n))
-                .collect()
-        })
-        .collect();
-    let labels: Vec<Option<Vec<u16>>> = meshes.iter().map(|m| m.triangle_labels()).collect();
-    let light = Vector3::from(options.light_in_camera);
-    let light = if light.norm() > 0.0 {
-        light.normalize()
-    } else {
-        Vector3::new(0.0, 0.0, -1.0)
-    };
-    let ambient = options.ambient.clamp(0.0, 1.0);
-    let default_color = options.default_color.map(|c| c as f32);
-    for i in 0..n {
-        let inst = vis.instance[i];
+/// Per-mesh data needed to shade visible pixels.
+struct Shading<'a> {
+    meshes: &'a [&'a TriMesh],
+    in_camera: &'a [Vec<Vector3<f32>>],
+    /// Camera-space unit vertex normals.
+    normals: Vec<Vec<Vector3<f32>>>,
+    labels: Vec<Option<Vec<u16>>>,
+    light: Vector3<f32>,
+    ambient: f32,
+    default_color: [f32; 3],
+}
+
+/// Output rows of one band.
+struct OutBand<'a> {
+    depth: &'a mut [f32],
+    instance: &'a [u16],
+    triangle: &'a [u32],
+    bary: &'a [[f32; 2]],
+    label: &'a mut [u16],
+    normal: &'a mut [[f32; 3]],
+    rgb: &'a mut [[u8; 3]],
+}
+
+fn shade_band(s: &Shading, band: OutBand) {
+    for i in 0..band.instance.len() {
+        let inst = band.instance[i];
         if inst == 0 {
+            // Background: the z-buffer's infinity becomes 0.
+            band.depth[i] = 0.0;
             continue;
         }
         let m = (inst - 1) as usize;
-        let mesh = meshes[m];
-        let t = vis.triangle[i] as usize;
+        let mesh = s.meshes[m];
+        let t = band.triangle[i] as usize;
         let tri = mesh.triangles[t];
-        let [b1, b2] = vis.bary[i];
+        let [b1, b2] = band.bary[i];
         let b = [1.0 - b1 - b2, b1, b2];
-        out.depth[i] = vis.zbuf[i];
-        if let Some(l) = &labels[m] {
-            out.label[i] = l[t];
+        if let Some(l) = &s.labels[m] {
+            band.label[i] = l[t];
         }
-        let pc = &in_camera[m];
+        let pc = &s.in_camera[m];
         let (p0, p1, p2) = (
             pc[tri[0] as usize],
             pc[tri[1] as usize],
@@ -665,7 +652,7 @@ fn resolve(
         );
         let face = (p1 - p0).cross(&(p2 - p0));
         let point = p0 * b[0] + p1 * b[1] + p2 * b[2];
-        let nv = &normals[m];
+        let nv = &s.normals[m];
         let mut normal =
             nv[tri[0] as usize] * b[0] + nv[tri[1] as usize] * b[1] + nv[tri[2] as usize] * b[2];
         // Seen from behind: show the side that faces the camera.
@@ -678,19 +665,116 @@ fn resolve(
         } else {
             -point.normalize()
         };
-        out.normal[i] = normal.into();
+        band.normal[i] = normal.into();
         let color = match &mesh.colors {
             Some(c) => {
                 let c = [c[tri[0] as usize], c[tri[1] as usize], c[tri[2] as usize]];
                 [0, 1, 2]
                     .map(|k| c[0][k] as f32 * b[0] + c[1][k] as f32 * b[1] + c[2][k] as f32 * b[2])
             }
-            None => default_color,
+            None => s.default_color,
         };
-        let shade = ambient + (1.0 - ambient) * normal.dot(&light).max(0.0);
-        out.rgb[i] = color.map(|c| (c * shade).round().clamp(0.0, 255.0) as u8);
+        let shade = s.ambient + (1.0 - s.ambient) * normal.dot(&s.light).max(0.0);
+        band.rgb[i] = color.map(|c| (c * shade).round().clamp(0.0, 255.0) as u8);
     }
-    out
+}
+
+/// Turns the visibility buffer into the output images, in `threads` row bands.
+#[allow(clippy::too_many_arguments)]
+fn resolve(
+    camera: &PinholeCamera,
+    camera_from_world: &Isometry3<f32>,
+    options: &RenderOptions,
+    meshes: &[&TriMesh],
+    in_camera: &[Vec<Vector3<f32>>],
+    vis: Visibility,
+    threads: usize,
+) -> Result<Rendering, RenderError> {
+    let n = vis.zbuf.len();
+    let rotation = camera_from_world.rotation;
+    let light = Vector3::from(options.light_in_camera);
+    let shading = Shading {
+        meshes,
+        in_camera,
+        normals: meshes
+            .iter()
+            .map(|m| {
+                m.vertex_normals()
+                    .into_iter()
+                    .map(|n| rotation * Vector3::from(n))
+                    .collect()
+            })
+            .collect(),
+        labels: meshes.iter().map(|m| m.triangle_labels()).collect(),
+        light: if light.norm() > 0.0 {
+            light.normalize()
+        } else {
+            Vector3::new(0.0, 0.0, -1.0)
+        },
+        ambient: options.ambient.clamp(0.0, 1.0),
+        default_color: options.default_color.map(|c| c as f32),
+    };
+    let Visibility {
+        zbuf: mut depth,
+        instance,
+        triangle,
+        bary,
+    } = vis;
+    let mut label = vec![NO_LABEL; n];
+    let mut normal = vec![[0.0f32; 3]; n];
+    let mut rgb = vec![[0u8; 3]; n];
+    let width = camera.width as usize;
+    let height = camera.height as usize;
+    let chunk = height.div_ceil(threads.clamp(1, height)) * width;
+    let shading = &shading;
+    std::thread::scope(|scope| {
+        let mut bands = depth
+            .chunks_mut(chunk)
+            .zip(instance.chunks(chunk))
+            .zip(triangle.chunks(chunk))
+            .zip(bary.chunks(chunk))
+            .zip(label.chunks_mut(chunk))
+            .zip(normal.chunks_mut(chunk))
+            .zip(rgb.chunks_mut(chunk))
+            .map(
+                |((((((depth, instance), triangle), bary), label), normal), rgb)| OutBand {
+                    depth,
+                    instance,
+                    triangle,
+                    bary,
+                    label,
+                    normal,
+                    rgb,
+                },
+            );
+        let first = bands.next();
+        let mut handles = Vec::new();
+        for (i, band) in bands.enumerate() {
+            let handle = std::thread::Builder::new()
+                .name(format!("shade-band-{}", i + 1))
+                .spawn_scoped(scope, move || shade_band(shading, band))
+                .map_err(|e| RenderError::Thread(e.to_string()))?;
+            handles.push(handle);
+        }
+        if let Some(band) = first {
+            shade_band(shading, band);
+        }
+        for handle in handles {
+            if let Err(panic) = handle.join() {
+                std::panic::resume_unwind(panic);
+            }
+        }
+        Ok::<(), RenderError>(())
+    })?;
+    Ok(Rendering {
+        width: camera.width,
+        height: camera.height,
+        depth,
+        instance,
+        label,
+        normal,
+        rgb,
+    })
 }
 
 #[cfg(test)]

@@ -42,6 +42,9 @@ pub struct ClosestPoint {
 /// pseudo-normals). Build once, query many times; queries may run on several threads.
 pub struct MeshSdf {
     mesh: ParryMesh,
+    /// Bounding box: a point outside it is outside the closed mesh.
+    lo: [f32; 3],
+    hi: [f32; 3],
 }
 
 impl std::fmt::Debug for MeshSdf {
@@ -90,8 +93,14 @@ pub(crate) fn unsigned_distance(mesh: &ParryMesh, point: [f32; 3]) -> f32 {
 impl MeshSdf {
     /// Prepares `mesh` for queries. Errors on invalid or empty meshes.
     pub fn new(mesh: &TriMesh) -> Result<Self, SdfError> {
+        let parry = parry_mesh(mesh, true)?;
+        let (lo, hi) = mesh
+            .bounds()
+            .ok_or(SdfError::InvalidMesh(MeshError::Empty))?;
         Ok(Self {
-            mesh: parry_mesh(mesh, true)?,
+            mesh: parry,
+            lo,
+            hi,
         })
     }
 
@@ -130,9 +139,15 @@ impl MeshSdf {
     /// The points strictly inside the surface as `(index into points, depth)`, depth being the
     /// distance to the surface in metres (positive), in input order.
     pub fn points_inside(&self, points: &[[f32; 3]]) -> Vec<(usize, f32)> {
-        self.signed_distances(points)
+        // Only points in the bounding box can be inside: skip the distance query for the rest.
+        let candidates: Vec<usize> = (0..points.len())
+            .filter(|&i| {
+                let p = points[i];
+                (0..3).all(|k| p[k] >= self.lo[k] && p[k] <= self.hi[k])
+            })
+            .collect();
+        par_map(&candidates, |&i| (i, self.signed_distance(points[i])))
             .into_iter()
-            .enumerate()
             .filter(|&(_, d)| d < 0.0)
             .map(|(i, d)| (i, -d))
             .collect()
