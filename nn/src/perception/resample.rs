@@ -53,11 +53,10 @@ pub fn resample<T: Copy + Into<f32>>(
     out_height: usize,
 ) -> Vec<f32> {
     // a buffer shorter than width x height x channels is read as far as it goes (never out of bounds)
-    let height = if width * channels == 0 {
-        0
-    } else {
-        height.min(src.len() / (width * channels))
-    };
+    let height = src
+        .len()
+        .checked_div(width * channels)
+        .map_or(0, |rows| height.min(rows));
     let x_taps = taps(out_width, window.left, window.width, width);
     let y_taps = taps(out_height, window.top, window.height, height);
     let (row_min, row_max) = y_taps
