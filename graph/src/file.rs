@@ -587,10 +587,12 @@ fn topological_order(stages: &[ResolvedStage]) -> Result<Vec<usize>, Vec<String>
             break;
         };
         if let Some(pos) = seen.iter().position(|&s| s == p) {
-            let mut cycle: Vec<String> =
-                seen[pos..].iter().map(|&i| stages[i].id.clone()).collect();
+            // seen walks against the flow; turn it round and start at the stage written first
+            let mut cycle: Vec<usize> = seen[pos..].to_vec();
             cycle.reverse();
-            return Err(cycle);
+            let first = (0..cycle.len()).min_by_key(|&k| cycle[k]).unwrap_or(0);
+            cycle.rotate_left(first);
+            return Err(cycle.into_iter().map(|i| stages[i].id.clone()).collect());
         }
         seen.push(p);
         at = p;

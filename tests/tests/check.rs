@@ -1,0 +1,211 @@
+//! `troupe check`: each class of graph error names the file, the line and what to write instead.
+
+mod common;
+
+use common::*;
+
+/// Checks `graph` and returns the error output; asserts exit status 2.
+fn check_fails(graph: &str, extra: &[&str]) -> (String, String) {
+    let dir = temp();
+    let path = write_graph(dir.path(), "bad.toml", graph);
+    let mut args = vec!["check", path.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let r = run_troupe(&args);
+    assert_eq!(
+        r.status.code(),
+        Some(2),
+        "expected a graph error, got:\n{}{}",
+        r.stdout,
+        r.stderr
+    );
+    (r.stderr, path.display().to_string())
+}
+
+const SOURCE: &str = r#"
+[[stage]]
+id = "emit"
+exec = "troupe-test-emit"
+"#;
+
+#[test]
+fn a_good_graph_passes() {
+    let dir = temp();
+    let path = write_graph(
+        dir.path(),
+        "good.toml",
+        &format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.frames\"\n"),
+    );
+    let r = run_troupe(&["check", path.to_str().unwrap()]);
+    assert!(r.status.success(), "{}", r.stderr);
+    assert!(
+        r.stdout.contains("ok, 2 stages: emit -> check"),
+        "{}",
+        r.stdout
+    );
+}
+
+#[test]
+fn the_shipped_graphs_pass() {
+    for g in ["graph/graphs/image.toml"] {
+        let r = run_troupe(&["check", g]);
+        assert!(r.status.success(), "{g}: {}", r.stderr);
+    }
+}
+
+#[test]
+fn unknown_executable() {
+    let (err, file) = check_fails("[[stage]]\nid = \"a\"\nexec = \"no-such-stage\"\n", &[]);
+    assert!(
+        err.contains(&format!(
+            "{file}:3: stage `a`: executable `no-such-stage` not found"
+        )),
+        "{err}"
+    );
+    assert!(err.contains("write the name of a stage binary"), "{err}");
+}
+
+#[test]
+fn unknown_stage_in_an_input() {
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"nobody.frames\"\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(
+        err.contains(&format!(
+            "{file}:9: stage `check`, input `frames`: no stage `nobody`; stages are: check, emit"
+        )),
+        "{err}"
+    );
+}
+
+#[test]
+fn unknown_output() {
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.images\"\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(err.contains(&format!("{file}:9: stage `check`, input `frames`: stage `emit` has no output `images`; its outputs are: frames (Frame)")), "{err}");
+}
+
+#[test]
+fn unknown_input() {
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.frames\"\ninputs.pictures = \"emit.frames\"\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(err.contains(&format!("{file}:10: stage `check` (troupe-test-check) has no input `pictures`; its inputs are: frames (Frame)")), "{err}");
+}
+
+#[test]
+fn type_mismatch_between_output_and_input() {
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.meshes\"\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(
+        err.contains(&format!("{file}:9: stage `check`, input `frames` takes Frame messages but `emit.meshes` sends Meshes; connect an output of type Frame such as `emit.frames`")),
+        "{err}"
+    );
+}
+
+#[test]
+fn missing_required_input() {
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(err.contains(&format!("{file}:7: stage `check` needs input `frames` (Frame); add `inputs.frames = \"<stage>.<output>\"`")), "{err}");
+}
+
+#[test]
+fn cycle() {
+    let g = r#"
+[[stage]]
+id = "emit"
+exec = "troupe-test-emit"
+
+[[stage]]
+id = "a"
+exec = "troupe-test-relay"
+inputs.frames = "b.frames"
+
+[[stage]]
+id = "b"
+exec = "troupe-test-relay"
+inputs.frames = "a.frames"
+"#;
+    let (err, file) = check_fails(g, &[]);
+    assert!(
+        err.contains(&format!("{file}:7: the stages form a cycle: a -> b -> a")),
+        "{err}"
+    );
+    assert!(err.contains("remove one of these inputs"), "{err}");
+}
+
+#[test]
+fn duplicate_id() {
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(err.contains(&format!("{file}:7: duplicate stage id `emit` (first used on line 3); give every stage its own id")), "{err}");
+}
+
+#[test]
+fn bad_queue_policy_and_depth() {
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = {{ from = \"emit.frames\", policy = \"newest\" }}\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(err.contains(&format!("{file}:9: stage `check`, input `frames`: unknown queue policy `newest`; write `policy = \"all\"`")), "{err}");
+
+    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = {{ from = \"emit.frames\", depth = 0 }}\n");
+    let (err, file) = check_fails(&g, &[]);
+    assert!(err.contains(&format!("{file}:9: stage `check`, input `frames`: queue depth 0 is out of range; write a depth from 1 to 64")), "{err}");
+}
+
+#[test]
+fn unknown_config_key_from_the_file_and_from_set() {
+    let g = "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = { cuont = 3 }\n";
+    let (err, file) = check_fails(g, &[]);
+    assert!(err.contains(&format!("{file}:4: stage `emit` has no config key `cuont`; its keys are: count, delay_ms, height, width")), "{err}");
+
+    let (err, _) = check_fails(SOURCE, &["--set", "emit.speed=3"]);
+    assert!(
+        err.contains("stage `emit` has no config key `speed`"),
+        "{err}"
+    );
+    let (err, _) = check_fails(SOURCE, &["--set", "nobody.count=3"]);
+    assert!(
+        err.contains("`--set nobody.count`: no stage `nobody`; stages are: emit"),
+        "{err}"
+    );
+}
+
+#[test]
+fn set_overrides_a_config_value() {
+    let dir = temp();
+    let graph = write_graph(
+        dir.path(),
+        "g.toml",
+        &format!("{SOURCE}config = {{ count = 50 }}\n\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.frames\"\n"),
+    );
+    let out = dir.path().join("out");
+    let r = run_troupe(&[
+        "run",
+        graph.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--rerun",
+        "off",
+        "--set",
+        "emit.count=7",
+    ]);
+    assert!(r.status.success(), "{}", r.stderr);
+    assert_eq!(read_report(&out, "check").frames.len(), 7);
+}
+
+#[test]
+fn malformed_toml_and_unknown_keys() {
+    let (err, file) = check_fails("[[stage]]\nid = \"a\"\nexec = \n", &[]);
+    assert!(err.contains(&format!("{file}:3:")), "{err}");
+
+    let (err, file) = check_fails(
+        "[[stage]]\nid = \"a\"\nexec = \"troupe-test-emit\"\nimput = {}\n",
+        &[],
+    );
+    assert!(
+        err.contains(&format!("{file}:4:")) && err.contains("unknown field `imput`"),
+        "{err}"
+    );
+    assert!(
+        err.contains("`[[stage]]` tables with `id`, `exec`, `config` and `inputs`"),
+        "{err}"
+    );
+}
