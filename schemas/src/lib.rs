@@ -285,7 +285,6 @@ impl<'a> Decode<'a> for People<'a> {
 }
 
 impl<'a> People<'a> {
-
     /// Person `i`'s 2D keypoints as (x, y, score).
     pub fn keypoints_2d_of(&self, i: usize) -> &'a [[f32; 3]] {
         let k = self.info.keypoint_2d_count as usize;
@@ -559,8 +558,7 @@ impl<'a> Decode<'a> for Contacts<'a> {
         let pairs = a.slice::<PairRecord>(0, "pairs")?;
         let p = pairs.len();
         let segmentation = a.slice_exact::<f32>(1, "segmentation", p * 2 * REGION_COUNT)?;
-        let signature =
-            a.slice_exact::<f32>(2, "signature", p * REGION_COUNT * REGION_COUNT)?;
+        let signature = a.slice_exact::<f32>(2, "signature", p * REGION_COUNT * REGION_COUNT)?;
         Ok(Self {
             pairs,
             segmentation,
@@ -570,7 +568,6 @@ impl<'a> Decode<'a> for Contacts<'a> {
 }
 
 impl<'a> Contacts<'a> {
-
     /// Pair `i`'s 75x75 signature, row-major.
     pub fn signature_of(&self, i: usize) -> &'a [f32] {
         let n = REGION_COUNT * REGION_COUNT;

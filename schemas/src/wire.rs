@@ -116,13 +116,7 @@ pub const fn fourcc(name: &str) -> u32 {
 pub fn fourcc_name(id: u32) -> String {
     id.to_le_bytes()
         .iter()
-        .map(|&c| {
-            if c.is_ascii_graphic() {
-                c as char
-            } else {
-                '?'
-            }
-        })
+        .map(|&c| if c.is_ascii_graphic() { c as char } else { '?' })
         .collect()
 }
 
@@ -228,11 +222,7 @@ impl<'a> Arrays<'a> {
         if header.array_count as usize != S::ARRAY_COUNT {
             return Err(ReadError::Malformed {
                 schema: S::NAME.into(),
-                what: format!(
-                    "{} arrays, expected {}",
-                    header.array_count,
-                    S::ARRAY_COUNT
-                ),
+                what: format!("{} arrays, expected {}", header.array_count, S::ARRAY_COUNT),
             });
         }
         if (header.payload_len as usize) > payload.len() {
@@ -386,4 +376,3 @@ impl AlignedBuf {
         &mut bytemuck::cast_slice_mut(&mut self.words)[..self.len]
     }
 }
-
