@@ -431,7 +431,16 @@ fn setup_triangle(
     instance: u16,
     triangle: u32,
 ) -> Option<ScreenTriangle> {
-    let snap = |x: f32| (x as f64 * SUBPIXEL).round() as i64;
+    // Round half up without `f64::round`, a library call on baseline x86-64.
+    let snap = |x: f32| {
+        let v = x as f64 * SUBPIXEL + 0.5;
+        let t = v as i64;
+        if (t as f64) > v {
+            t - 1
+        } else {
+            t
+        }
+    };
     let q = uv.map(|c| [snap(c[0]), snap(c[1])]);
     let mut area = cross(q[0], q[1], q[2]);
     if area == 0 {
@@ -675,7 +684,8 @@ fn shade_band(s: &Shading, band: OutBand) {
             None => s.default_color,
         };
         let shade = s.ambient + (1.0 - s.ambient) * normal.dot(&s.light).max(0.0);
-        band.rgb[i] = color.map(|c| (c * shade).round().clamp(0.0, 255.0) as u8);
+        // Non-negative, so adding 0.5 and truncating rounds; `as u8` saturates at 255.
+        band.rgb[i] = color.map(|c| (c * shade + 0.5) as u8);
     }
 }
 
