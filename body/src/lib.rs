@@ -32,7 +32,7 @@ mod keypoints;
 mod linalg;
 mod model;
 pub mod rotation;
-// pub mod smpl;
+pub mod smpl;
 mod traits;
 
 pub use error::{LoadError, ParamsError};
