@@ -418,10 +418,10 @@ fn encode_glb(meshes: &[(&str, &TriMesh)]) -> Result<Vec<u8>, String> {
     root.scene = Some(scene);
 
     let mut json_bytes = root.to_vec().map_err(|e| format!("glTF JSON: {e}"))?;
-    while json_bytes.len() % 4 != 0 {
+    while !json_bytes.len().is_multiple_of(4) {
         json_bytes.push(b' ');
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let bin_chunk = if bin.is_empty() { 0 } else { 8 + bin.len() };

@@ -153,7 +153,7 @@ fn sample_named(
         total += a as f64;
         cumulative.push(total);
     }
-    if !(total > 0.0) {
+    if total.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return Err(MetricsError::NoSurface {
             which: which.to_owned(),
         });

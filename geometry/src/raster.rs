@@ -304,10 +304,7 @@ fn clip_polygon(input: &[ClipVertex], plane: &(Vector3<f32>, f32), output: &mut 
         }
         if (da >= 0.0) != (db >= 0.0) {
             let t = da / (da - db);
-            let mut bary = [0.0; 3];
-            for k in 0..3 {
-                bary[k] = a.bary[k] + t * (b.bary[k] - a.bary[k]);
-            }
+            let bary = [0, 1, 2].map(|k| a.bary[k] + t * (b.bary[k] - a.bary[k]));
             output.push(ClipVertex {
                 p: a.p + (b.p - a.p) * t,
                 bary,
@@ -1123,7 +1120,7 @@ mod tests {
         let options = RenderOptions::default();
         let one = render_with_threads(&cam, &Isometry3::identity(), &[&a, &b], &options, Some(1))
             .unwrap();
-        assert!(one.instance.iter().any(|&i| i == 1) && one.instance.iter().any(|&i| i == 2));
+        assert!(one.instance.contains(&1) && one.instance.contains(&2));
         for threads in [2, 3, 7, 61, 200] {
             let many = render_with_threads(
                 &cam,
