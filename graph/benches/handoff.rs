@@ -1,0 +1,221 @@
+//! Frame hand-off between two processes: Troupe's iceoryx2 edge against a Unix domain socket.
+//!
+//! `cargo bench -p troupe-graph --bench handoff` prints, for 64 B, 1 MB and 12 MB payloads (the last
+//! is a 2048 x 2048 RGB frame): median and p99 latency and messages per second for each transport,
+//! and the socket / iceoryx2 ratio.
+//!
+//! Both transports are measured the same way. The producer fills the message (in shared memory for
+//! iceoryx2, in a heap buffer for the socket), stamps the monotonic clock into its first 8 bytes and
+//! hands it over; the consumer, woken by the transport (an iceoryx2 event or a blocking read), reads
+//! the clock when the whole message is in its hands: that difference is the latency. Latency runs are
+//! ping-pong (one message in flight); throughput runs keep up to 4 in flight and count messages per
+//! second, filling included.
+
+use std::io::{Read, Write};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::process::{Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use troupe_graph::QueuePolicy;
+use troupe_graph::transport::{EdgeReceiver, EdgeSender, EdgeSpec, RunResources, create_node};
+use troupe_schemas::MessageHeader;
+
+const SIZES: [(usize, &str, usize); 3] = [
+    (64, "64 B", 20_000),
+    (1 << 20, "1 MB", 2_000),
+    (2048 * 2048 * 3, "12 MB", 300),
+];
+
+fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the timespec we pass.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+#[derive(Clone, Copy)]
+enum Role {
+    Iceoryx,
+    Socket,
+}
+
+fn main() {
+    if let Ok(role) = std::env::var("TROUPE_BENCH_CONSUMER") {
+        let size: usize = std::env::var("TROUPE_BENCH_SIZE").unwrap().parse().unwrap();
+        let count: usize = std::env::var("TROUPE_BENCH_COUNT").unwrap().parse().unwrap();
+        let depth: usize = std::env::var("TROUPE_BENCH_DEPTH").unwrap().parse().unwrap();
+        let addr = std::env::var("TROUPE_BENCH_ADDR").unwrap();
+        let lat = match role.as_str() {
+            "iceoryx" => consume_iceoryx(&addr, size, count, depth),
+            _ => consume_socket(&addr, size, count, depth),
+        };
+        let mut out = std::io::stdout();
+        for l in lat {
+            writeln!(out, "{l}").ok();
+        }
+        return;
+    }
+    if std::env::args().any(|a| a == "--list") {
+        println!("handoff: bench");
+        return;
+    }
+    println!("Frame hand-off between two processes (median / p99 latency, messages per second)");
+    println!(
+        "{:>6} | {:>34} | {:>34} | {:>13}",
+        "size", "iceoryx2 edge (Troupe)", "Unix domain socket", "socket/iox2"
+    );
+    for (size, label, count) in SIZES {
+        let (ice, ice_rate) = measure(Role::Iceoryx, size, count);
+        let (sock, sock_rate) = measure(Role::Socket, size, count);
+        let ratio = sock.0 / ice.0;
+        println!(
+            "{label:>6} | {:>9.1} us / {:>7.1} us, {:>7.0}/s | {:>9.1} us / {:>7.1} us, {:>7.0}/s | {:>10.1}x",
+            ice.0, ice.1, ice_rate, sock.0, sock.1, sock_rate, ratio
+        );
+    }
+}
+
+/// Returns ((median us, p99 us), messages per second).
+fn measure(role: Role, size: usize, count: usize) -> ((f64, f64), f64) {
+    let lat = run_pair(role, size, count, 1);
+    let mut us: Vec<f64> = lat.iter().map(|&ns| ns as f64 / 1000.0).collect();
+    us.sort_by(f64::total_cmp);
+    let median = us[us.len() / 2];
+    let p99 = us[(us.len() * 99 / 100).min(us.len() - 1)];
+    let start = Instant::now();
+    let n = run_pair(role, size, count, 4).len();
+    let rate = n as f64 / start.elapsed().as_secs_f64();
+    ((median, p99), rate)
+}
+
+fn run_pair(role: Role, size: usize, count: usize, depth: usize) -> Vec<u64> {
+    let id = format!("bench{}{}", std::process::id(), now_ns() % 1_000_000);
+    let exe = std::env::current_exe().unwrap();
+    let mut cmd = Command::new(exe);
+    cmd.env("TROUPE_BENCH_SIZE", size.to_string())
+        .env("TROUPE_BENCH_COUNT", count.to_string())
+        .env("TROUPE_BENCH_DEPTH", depth.to_string())
+        .stdout(Stdio::piped());
+    let lat = match role {
+        Role::Iceoryx => {
+            cmd.env("TROUPE_BENCH_CONSUMER", "iceoryx").env("TROUPE_BENCH_ADDR", &id);
+            let child = cmd.spawn().unwrap();
+            produce_iceoryx(&id, size, count, depth);
+            collect(child)
+        }
+        Role::Socket => {
+            let path = std::env::temp_dir().join(format!("troupe-{id}.sock"));
+            let listener = UnixListener::bind(&path).unwrap();
+            cmd.env("TROUPE_BENCH_CONSUMER", "socket")
+                .env("TROUPE_BENCH_ADDR", &path);
+            let child = cmd.spawn().unwrap();
+            let (stream, _) = listener.accept().unwrap();
+            produce_socket(stream, size, count, depth);
+            std::fs::remove_file(&path).ok();
+            collect(child)
+        }
+    };
+    if let Role::Iceoryx = role {
+        RunResources::new(&id).remove_all();
+    }
+    lat
+}
+
+fn collect(child: std::process::Child) -> Vec<u64> {
+    let out = child.wait_with_output().unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.parse().ok())
+        .collect()
+}
+
+fn fill(payload: &mut [std::mem::MaybeUninit<u8>], seed: u8) {
+    for (i, b) in payload.iter_mut().enumerate() {
+        b.write(seed.wrapping_add(i as u8));
+    }
+}
+
+fn spec(depth: usize) -> EdgeSpec {
+    EdgeSpec {
+        name: "bench/frames".into(),
+        policy: QueuePolicy::All,
+        depth,
+    }
+}
+
+fn produce_iceoryx(id: &str, size: usize, count: usize, depth: usize) {
+    let stop = AtomicBool::new(false);
+    let res = RunResources::new(id);
+    let node = create_node("producer", &res.config().unwrap()).unwrap();
+    let mut tx = EdgeSender::create(&node, &spec(depth), size).unwrap();
+    let header = MessageHeader::default();
+    for i in 0..count {
+        tx.send_with(&header, size, &stop, |p| {
+            fill(p, i as u8);
+            let t = now_ns().to_le_bytes();
+            for (d, s) in p.iter_mut().zip(t) {
+                d.write(s);
+            }
+        })
+        .unwrap();
+    }
+    tx.flush(&stop, Duration::from_secs(30)).unwrap();
+}
+
+fn consume_iceoryx(id: &str, _size: usize, count: usize, depth: usize) -> Vec<u64> {
+    let res = RunResources::new(id);
+    let node = create_node("consumer", &res.config().unwrap()).unwrap();
+    let rx = EdgeReceiver::create(&node, &spec(depth)).unwrap();
+    let mut lat = Vec::with_capacity(count);
+    while lat.len() < count {
+        rx.listener().timed_wait(|_| {}, Duration::from_millis(100)).ok();
+        while let Some(s) = rx.receive().unwrap() {
+            let t = now_ns();
+            let sent = u64::from_le_bytes(s.payload()[..8].try_into().unwrap());
+            lat.push(t.saturating_sub(sent));
+            drop(s);
+            rx.ack(1).unwrap();
+        }
+    }
+    lat
+}
+
+fn produce_socket(mut stream: UnixStream, size: usize, count: usize, depth: usize) {
+    let mut buf = vec![0u8; size.max(8)];
+    let mut in_flight = 0;
+    let mut ack = [0u8; 1];
+    for i in 0..count {
+        if in_flight == depth {
+            stream.read_exact(&mut ack).unwrap();
+            in_flight -= 1;
+        }
+        for (k, b) in buf.iter_mut().enumerate() {
+            *b = (i as u8).wrapping_add(k as u8);
+        }
+        buf[..8].copy_from_slice(&now_ns().to_le_bytes());
+        stream.write_all(&buf).unwrap();
+        in_flight += 1;
+    }
+    while in_flight > 0 {
+        stream.read_exact(&mut ack).unwrap();
+        in_flight -= 1;
+    }
+}
+
+fn consume_socket(path: &str, size: usize, count: usize, _depth: usize) -> Vec<u64> {
+    let mut stream = UnixStream::connect(path).unwrap();
+    let mut buf = vec![0u8; size.max(8)];
+    let mut lat = Vec::with_capacity(count);
+    for _ in 0..count {
+        stream.read_exact(&mut buf).unwrap();
+        let t = now_ns();
+        let sent = u64::from_le_bytes(buf[..8].try_into().unwrap());
+        lat.push(t.saturating_sub(sent));
+        stream.write_all(&[1]).unwrap();
+    }
+    lat
+}

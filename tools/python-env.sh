@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Makes the project's Python environment `.venv` at the repository root, with the two runtime pieces
+# Troupe needs from PyPI: the ONNX Runtime library that the stages load (onnxruntime) and the Rerun
+# viewer and CLI (rerun-sdk). Idempotent: does nothing when both are already there at these versions.
+set -euo pipefail
+root=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$root"
+want="onnxruntime==1.31.1 rerun-sdk==0.36.3"
+if [ -x .venv/bin/python ] && .venv/bin/python - <<'PY' 2>/dev/null
+import importlib.metadata as m
+assert m.version("onnxruntime") == "1.31.1" and m.version("rerun-sdk") == "0.36.3"
+PY
+then
+    exit 0
+fi
+command -v python3 >/dev/null || { echo "python3 is missing: install Python 3.9 or newer" >&2; exit 1; }
+echo "setting up .venv ($want)" >&2
+python3 -m venv .venv
+.venv/bin/python -m pip install --quiet --disable-pip-version-check $want
