@@ -470,7 +470,7 @@ def main() -> None:
             "err32": err32, "err16": err16, "check": check, "bytes": len(data), "sha256": sha256_bytes(data),
             "inputs": len(feeds),
         }
-        print(f"   wrote {path.relative_to(ROOT)} ({len(data)} bytes, {report[key]['weights']})", flush=True)
+        print(f"   wrote {os.path.relpath(path, ROOT)} ({len(data)} bytes, {report[key]['weights']})", flush=True)
 
     write_readme(out_dir, report)
 
