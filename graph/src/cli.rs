@@ -162,9 +162,24 @@ pub fn main() -> ExitCode {
                 }
             }
         }
-        other => {
-            eprintln!("troupe: unknown command `{other}`\n\n{USAGE}");
-            ExitCode::from(2)
+        other => run_extension(other),
+    }
+}
+
+/// `troupe X ARGS` runs the program `troupe-X ARGS` found beside `troupe` or on PATH (as git does),
+/// so that tools such as `troupe synth` live in their own crates.
+fn run_extension(command: &str) -> ExitCode {
+    let name = format!("troupe-{command}");
+    let Ok(exe) = crate::describe::find_executable(&name, std::path::Path::new(".")) else {
+        eprintln!("troupe: unknown command `{command}`\n\n{USAGE}");
+        return ExitCode::from(2);
+    };
+    let args: Vec<String> = std::env::args().skip(2).collect();
+    match std::process::Command::new(&exe).args(&args).status() {
+        Ok(status) => ExitCode::from(status.code().unwrap_or(1).clamp(0, 255) as u8),
+        Err(e) => {
+            eprintln!("troupe: cannot run {}: {e}", exe.display());
+            ExitCode::FAILURE
         }
     }
 }
