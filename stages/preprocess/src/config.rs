@@ -1,0 +1,105 @@
+//! The stage's configuration (the `config` table of the stage in a graph file).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// Everything the preprocess stage can be told. Paths are relative to the folder the run starts in
+/// (the repository root).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PreprocessConfig {
+    /// MoveNet MultiPose ONNX file.
+    pub movenet: PathBuf,
+    /// BlazePose GHUM 3D full ONNX file.
+    pub blazepose: PathBuf,
+    /// Selfie segmentation ONNX file.
+    pub selfie: PathBuf,
+    /// Body model used for fitting and for the part masks (the 1,229-vertex topology is enough).
+    pub fit_body: PathBuf,
+    /// Body model of the emitted meshes (`Meshes`, kind Body).
+    pub mesh_body: PathBuf,
+    /// MoveNet's input size: 256 or 512.
+    pub movenet_size: u32,
+    /// People MoveNet scores below this are not detected.
+    pub min_person_score: f32,
+    /// At most this many people (the most confident; MoveNet finds at most 6).
+    pub max_people: usize,
+    /// People whose box is less tall than this (pixels) are skipped, with a reason.
+    pub min_person_height_px: f32,
+    /// 2D keypoints with a lower score are ignored by the fit and the camera.
+    pub min_keypoint_score: f32,
+    /// BlazePose landmarks with a lower visibility are ignored by inverse kinematics.
+    pub min_landmark_visibility: f32,
+    /// Iterations of the 3D inverse kinematics (Levenberg-Marquardt on BlazePose's world landmarks).
+    pub ik_iterations: usize,
+    /// Iterations of the 2D keypoint fit (Levenberg-Marquardt, perspective camera).
+    pub fit_iterations: usize,
+    /// Weight of the pull of the 2D fit's pose and shape towards the inverse kinematics' result.
+    pub fit_prior_weight: f64,
+    /// A mask pixel belongs to a person when BlazePose's probability is above this.
+    pub mask_threshold: f32,
+    /// ... and the selfie segmentation's probability is above this.
+    pub selfie_threshold: f32,
+    /// Side of each keypoint heatmap, pixels.
+    pub heatmap_size: u32,
+    /// Standard deviation of each heatmap's Gaussian, heatmap pixels.
+    pub heatmap_sigma: f32,
+    /// Side of each person's RGB crop.
+    pub crop_size: u32,
+    /// Threads of each ONNX Runtime session.
+    pub threads: usize,
+}
+
+impl Default for PreprocessConfig {
+    fn default() -> Self {
+        Self {
+            movenet: "models/perception/movenet_multipose.onnx".into(),
+            blazepose: "models/perception/blazepose_full.onnx".into(),
+            selfie: "models/perception/selfie_segmentation.onnx".into(),
+            fit_body: "models/body/anny_notoes_collapse10pc.safetensors".into(),
+            mesh_body: "models/body/anny_notoes.safetensors".into(),
+            movenet_size: 256,
+            min_person_score: 0.15,
+            max_people: 6,
+            min_person_height_px: 32.0,
+            min_keypoint_score: 0.3,
+            min_landmark_visibility: 0.5,
+            ik_iterations: 15,
+            fit_iterations: 15,
+            fit_prior_weight: 1.0,
+            mask_threshold: 0.5,
+            selfie_threshold: 0.3,
+            heatmap_size: 64,
+            heatmap_sigma: 2.0,
+            crop_size: 256,
+            threads: 2,
+        }
+    }
+}
+
+impl PreprocessConfig {
+    /// Checks values that serde cannot.
+    pub fn check(&self) -> Result<(), crate::PreprocessError> {
+        let bad = |m: String| Err(crate::PreprocessError::Config(m));
+        if self.movenet_size != 256 && self.movenet_size != 512 {
+            return bad(format!(
+                "movenet_size = {} must be 256 or 512",
+                self.movenet_size
+            ));
+        }
+        if self.max_people == 0 || self.max_people > 6 {
+            return bad(format!(
+                "max_people = {} must be between 1 and 6 (MoveNet MultiPose finds at most 6)",
+                self.max_people
+            ));
+        }
+        if self.heatmap_size == 0 || self.crop_size == 0 || self.threads == 0 {
+            return bad("heatmap_size, crop_size and threads must be at least 1".into());
+        }
+        if !(self.heatmap_sigma > 0.0) {
+            return bad(format!("heatmap_sigma = {} must be positive", self.heatmap_sigma));
+        }
+        Ok(())
+    }
+}
