@@ -646,6 +646,17 @@ mod tests {
     }
 
     #[test]
+    fn bytes_are_written_atomically() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scene.json");
+        write_bytes_atomically(&path, b"{}").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"{}");
+        write_bytes_atomically(&path, b"{\"a\": 1}").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"{\"a\": 1}");
+        assert!(no_temporary_files(dir.path()));
+    }
+
+    #[test]
     fn temporary_name_is_recognisable() {
         let tmp = temporary_path(Path::new("out/scene.glb"));
         assert_eq!(
