@@ -146,7 +146,7 @@ pub fn write_obj(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteErro
 
 /// Writes a binary little-endian PLY file: vertex `x y z` floats, `red green blue alpha` uchars
 /// when the mesh has colours, a `label` ushort when it has labels, and faces as
-/// `list uchar int vertex_indices`.
+/// `list uchar int vertex_indices` (plus a `label` ushort when it has face labels).
 pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteError> {
     let path = path.as_ref();
     check(path, "mesh", mesh)?;
@@ -173,7 +173,11 @@ pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteErro
             header += "property ushort label\n";
         }
         header += &format!("element face {}\n", mesh.triangles.len());
-        header += "property list uchar int vertex_indices\nend_header\n";
+        header += "property list uchar int vertex_indices\n";
+        if mesh.face_labels.is_some() {
+            header += "property ushort label\n";
+        }
+        header += "end_header\n";
         w.write_all(header.as_bytes()).map_err(&e)?;
         let mut record = Vec::with_capacity(18);
         for i in 0..mesh.positions.len() {
@@ -189,12 +193,15 @@ pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteErro
             }
             w.write_all(&record).map_err(&e)?;
         }
-        for t in &mesh.triangles {
+        for (i, t) in mesh.triangles.iter().enumerate() {
             record.clear();
             record.push(3u8);
             for &v in t {
                 // In range: checked against the vertex count above.
                 record.extend_from_slice(&(v as i32).to_le_bytes());
+            }
+            if let Some(labels) = &mesh.face_labels {
+                record.extend_from_slice(&labels[i].to_le_bytes());
             }
             w.write_all(&record).map_err(&e)?;
         }
@@ -453,7 +460,10 @@ mod tests {
             .map(|i| [(i % 256) as u8, (i * 7 % 256) as u8, 200, 255])
             .collect();
         let labels = (0..m.positions.len()).map(|i| (i % 75) as u16).collect();
-        m.with_colors(colors).with_labels(labels)
+        let face_labels = (0..m.triangles.len()).map(|i| (i % 75) as u16).collect();
+        m.with_colors(colors)
+            .with_labels(labels)
+            .with_face_labels(face_labels)
     }
 
     fn no_temporary_files(dir: &Path) -> bool {
@@ -521,6 +531,7 @@ mod tests {
             matches!(v7["red"], Property::UChar(r) if r == mesh.colors.as_ref().unwrap()[7][0])
         );
         assert!(matches!(v7["label"], Property::UShort(l) if l == 7));
+        assert!(matches!(faces[9]["label"], Property::UShort(9)));
         for (f, t) in faces.iter().zip(&mesh.triangles) {
             match &f["vertex_indices"] {
                 Property::ListInt(ix) => {

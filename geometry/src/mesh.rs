@@ -41,13 +41,25 @@ pub enum MeshError {
         /// Number of vertices in the mesh.
         vertex_count: usize,
     },
+    /// The per-triangle labels do not have one entry per triangle.
+    #[error(
+        "face_labels has {len} entries but the mesh has {triangle_count} triangles; give one per \
+         triangle"
+    )]
+    FaceLabelLength {
+        /// Length of `face_labels`.
+        len: usize,
+        /// Number of triangles.
+        triangle_count: usize,
+    },
     /// The mesh has no triangles where some are needed.
     #[error("the mesh has no triangles")]
     Empty,
 }
 
 /// A triangle mesh: positions, counter-clockwise (outward-facing) triangles and optional
-/// per-vertex RGBA8 colours and `u16` labels (e.g. the 75 contact-region ids).
+/// per-vertex RGBA8 colours, per-vertex `u16` labels and per-triangle `u16` labels (e.g. the 75
+/// contact-region ids).
 ///
 /// All fields are public; call [`TriMesh::validate`] after building one by hand.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -60,6 +72,9 @@ pub struct TriMesh {
     pub colors: Option<Vec<[u8; 4]>>,
     /// Optional per-vertex label.
     pub labels: Option<Vec<u16>>,
+    /// Optional per-triangle label; when absent, [`TriMesh::triangle_labels`] derives one from
+    /// the per-vertex labels.
+    pub face_labels: Option<Vec<u16>>,
 }
 
 impl TriMesh {
@@ -70,12 +85,19 @@ impl TriMesh {
             triangles,
             colors: None,
             labels: None,
+            face_labels: None,
         }
     }
 
     /// Sets per-vertex colours.
     pub fn with_colors(mut self, colors: Vec<[u8; 4]>) -> Self {
         self.colors = Some(colors);
+        self
+    }
+
+    /// Sets per-triangle labels.
+    pub fn with_face_labels(mut self, face_labels: Vec<u16>) -> Self {
+        self.face_labels = Some(face_labels);
         self
     }
 
@@ -123,6 +145,14 @@ impl TriMesh {
                     attribute: "labels",
                     len: l.len(),
                     vertex_count,
+                });
+            }
+        }
+        if let Some(l) = &self.face_labels {
+            if l.len() != self.triangles.len() {
+                return Err(MeshError::FaceLabelLength {
+                    len: l.len(),
+                    triangle_count: self.triangles.len(),
                 });
             }
         }
@@ -184,9 +214,13 @@ impl TriMesh {
             .collect()
     }
 
-    /// One label per triangle from the per-vertex labels: the label shared by at least two of
-    /// its corners, else the first corner's. `None` when the mesh has no labels.
+    /// One label per triangle: [`TriMesh::face_labels`] when set, else derived from the
+    /// per-vertex labels (the label shared by at least two corners, else the first corner's).
+    /// `None` when the mesh has neither.
     pub fn triangle_labels(&self) -> Option<Vec<u16>> {
+        if let Some(f) = &self.face_labels {
+            return Some(f.clone());
+        }
         let labels = self.labels.as_ref()?;
         Some(
             self.triangles
@@ -504,6 +538,17 @@ mod tests {
         let m = TriMesh::new(vec![[0.0; 3]; 4], vec![[0, 1, 2], [1, 2, 3]])
             .with_labels(vec![7, 8, 8, 9]);
         assert_eq!(m.triangle_labels(), Some(vec![8, 8]));
+        let m = m.with_face_labels(vec![3, 4]);
+        assert_eq!(m.triangle_labels(), Some(vec![3, 4]));
+        let mut bad = m.clone();
+        bad.face_labels = Some(vec![1]);
+        assert_eq!(
+            bad.validate(),
+            Err(MeshError::FaceLabelLength {
+                len: 1,
+                triangle_count: 2
+            })
+        );
         // A degenerate mesh still gets unit normals.
         assert!(m.vertex_normals().iter().all(|n| *n == [0.0, 0.0, 1.0]));
     }

@@ -109,8 +109,8 @@ pub struct Rendering {
     pub depth: Vec<f32>,
     /// Which mesh is visible: mesh `i` of the input gives `i + 1`; 0 is background.
     pub instance: Vec<u16>,
-    /// Label of the visible triangle (see [`TriMesh::triangle_labels`]); [`NO_LABEL`] for
-    /// background and meshes without labels.
+    /// Label of the visible triangle ([`TriMesh::triangle_labels`]: the mesh's face labels, or
+    /// ones derived from its vertex labels); [`NO_LABEL`] for background and unlabelled meshes.
     pub label: Vec<u16>,
     /// Unit camera-space normal (interpolated vertex normals, turned towards the camera on back
     /// faces); zero for background.
@@ -877,7 +877,8 @@ mod tests {
     fn nearer_mesh_occludes_farther_regardless_of_order() {
         let cam = camera(100, 100);
         let far = square(0.2, 2.0).with_labels(vec![5; 4]);
-        let near = square(0.05, 1.0).with_labels(vec![9; 4]);
+        // Vertex labels on one, face labels on the other: both reach the label image.
+        let near = square(0.05, 1.0).with_face_labels(vec![9; 2]);
         for (meshes, near_id, far_id) in [(vec![&far, &near], 2, 1), (vec![&near, &far], 1, 2)] {
             let r = render(
                 &cam,
