@@ -28,6 +28,7 @@
 
 mod error;
 mod file;
+pub mod glb;
 mod keypoints;
 mod linalg;
 mod model;

@@ -1,66 +1,111 @@
 //! Dot products written for instruction-level parallelism: independent accumulators, so the
-//! compiler can keep several multiply-adds in flight (and vectorise) without reassociating.
+//! compiler can keep several multiply-adds in flight and vectorise without reassociating. On
+//! x86-64 CPUs with AVX2 and FMA (checked at run time) a copy compiled for them is used.
 
 /// Coefficient rows: column 0 is the value, columns 1..=6 its derivatives, column 7 padding.
 pub(crate) type Coef8 = [f64; 8];
 
-#[inline]
-pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 8];
-    let (ca, ra) = a.split_at(a.len() / 8 * 8);
-    let (cb, rb) = b.split_at(ca.len().min(b.len()));
-    for (x, y) in ca.chunks_exact(8).zip(cb.chunks_exact(8)) {
-        for j in 0..8 {
-            acc[j] += x[j] * y[j];
+macro_rules! kernels {
+    ($(#[$attr:meta])* $vis:vis mod $name:ident, $madd:expr) => {
+        $vis mod $name {
+            use super::Coef8;
+            $(#[$attr])*
+            #[allow(clippy::redundant_closure_call)]
+            pub(crate) unsafe fn dot(a: &[f64], b: &[f64]) -> f64 {
+                let mut acc = [0.0; 8];
+                let n = a.len().min(b.len()) / 8 * 8;
+                for (x, y) in a[..n].chunks_exact(8).zip(b[..n].chunks_exact(8)) {
+                    for j in 0..8 {
+                        acc[j] = $madd(x[j], y[j], acc[j]);
+                    }
+                }
+                let mut tail = 0.0;
+                for (x, y) in a[n..].iter().zip(&b[n..]) {
+                    tail = $madd(*x, *y, tail);
+                }
+                acc.iter().sum::<f64>() + tail
+            }
+
+            $(#[$attr])*
+            #[allow(clippy::redundant_closure_call)]
+            pub(crate) unsafe fn dot_f32(a: &[f32], b: &[f64]) -> f64 {
+                let mut acc = [0.0; 8];
+                let n = a.len().min(b.len()) / 8 * 8;
+                for (x, y) in a[..n].chunks_exact(8).zip(b[..n].chunks_exact(8)) {
+                    for j in 0..8 {
+                        acc[j] = $madd(f64::from(x[j]), y[j], acc[j]);
+                    }
+                }
+                let mut tail = 0.0;
+                for (x, y) in a[n..].iter().zip(&b[n..]) {
+                    tail = $madd(f64::from(*x), *y, tail);
+                }
+                acc.iter().sum::<f64>() + tail
+            }
+
+            $(#[$attr])*
+            #[allow(clippy::redundant_closure_call)]
+            pub(crate) unsafe fn dot8(row: &[f64], c: &[Coef8]) -> Coef8 {
+                let mut acc = [0.0; 8];
+                for (&b, ci) in row.iter().zip(c) {
+                    for j in 0..8 {
+                        acc[j] = $madd(b, ci[j], acc[j]);
+                    }
+                }
+                acc
+            }
+
+            $(#[$attr])*
+            #[allow(clippy::redundant_closure_call)]
+            pub(crate) unsafe fn dot8_f32(row: &[f32], c: &[Coef8]) -> Coef8 {
+                let mut acc = [0.0; 8];
+                for (&b, ci) in row.iter().zip(c) {
+                    let b = f64::from(b);
+                    for j in 0..8 {
+                        acc[j] = $madd(b, ci[j], acc[j]);
+                    }
+                }
+                acc
+            }
         }
-    }
-    let mut tail = 0.0;
-    for (x, y) in ra.iter().zip(rb) {
-        tail += x * y;
-    }
-    acc.iter().sum::<f64>() + tail
+    };
 }
 
-#[inline]
-pub(crate) fn dot_f32(a: &[f32], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 8];
-    let (ca, ra) = a.split_at(a.len() / 8 * 8);
-    let (cb, rb) = b.split_at(ca.len().min(b.len()));
-    for (x, y) in ca.chunks_exact(8).zip(cb.chunks_exact(8)) {
-        for j in 0..8 {
-            acc[j] += f64::from(x[j]) * y[j];
-        }
-    }
-    let mut tail = 0.0;
-    for (x, y) in ra.iter().zip(rb) {
-        tail += f64::from(*x) * y;
-    }
-    acc.iter().sum::<f64>() + tail
-}
-
-/// `row . c[:, j]` for the 8 columns of `c` at once.
-#[inline]
-pub(crate) fn dot8(row: &[f64], c: &[Coef8]) -> Coef8 {
-    let mut acc = [0.0; 8];
-    for (&b, ci) in row.iter().zip(c) {
-        for j in 0..8 {
-            acc[j] += b * ci[j];
-        }
-    }
-    acc
-}
+kernels!(mod portable, |a: f64, b: f64, c: f64| a * b + c);
+#[cfg(target_arch = "x86_64")]
+kernels!(#[target_feature(enable = "avx2,fma")] mod avx2, |a: f64, b: f64, c: f64| a.mul_add(b, c));
 
 #[inline]
-pub(crate) fn dot8_f32(row: &[f32], c: &[Coef8]) -> Coef8 {
-    let mut acc = [0.0; 8];
-    for (&b, ci) in row.iter().zip(c) {
-        let b = f64::from(b);
-        for j in 0..8 {
-            acc[j] += b * ci[j];
-        }
+fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
     }
-    acc
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
+
+macro_rules! dispatch {
+    ($name:ident($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        #[inline]
+        pub(crate) fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if has_avx2_fma() {
+                // SAFETY: the CPU supports the features this copy was compiled for.
+                return unsafe { avx2::$name($($arg),*) };
+            }
+            // SAFETY: the portable copy needs no CPU feature.
+            unsafe { portable::$name($($arg),*) }
+        }
+    };
+}
+
+dispatch!(dot(a: &[f64], b: &[f64]) -> f64);
+dispatch!(dot_f32(a: &[f32], b: &[f64]) -> f64);
+dispatch!(dot8(row: &[f64], c: &[Coef8]) -> Coef8);
+dispatch!(dot8_f32(row: &[f32], c: &[Coef8]) -> Coef8);
 
 #[cfg(test)]
 mod tests {
@@ -84,5 +129,8 @@ mod tests {
         assert!((d[6] + plain).abs() < 1e-12 && d[7] == 0.0);
         let d = dot8_f32(&a32, &c);
         assert!((d[0] - plain32).abs() < 1e-12);
+        // Both copies agree.
+        let p = unsafe { portable::dot8(&a, &c) };
+        assert!((p[0] - d[0]).abs() < 1e-6);
     }
 }

@@ -11,7 +11,6 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use troupe_body::BodyModel;
-use troupe_geometry::TriMesh;
 
 const USAGE: &str = "usage: troupe-body-view --out BODY.glb [--model FILE.safetensors] \
 [--shape gender,age,muscle,weight,height,proportions] [--pose BONE=x,y,z]... \
@@ -158,8 +157,8 @@ fn run() -> Result<ExitCode> {
         .iter()
         .map(|v| [v[0] as f32, v[2] as f32, -v[1] as f32])
         .collect();
-    let mesh = TriMesh::new(positions, model.faces().to_vec()).with_colors(colours.clone());
-    troupe_geometry::io::write_glb(&out, &mesh)?;
+    troupe_body::glb::write(&out, &positions, model.faces(), &colours)
+        .with_context(|| format!("cannot write {}", out.display()))?;
     println!(
         "wrote {} ({} vertices, {} faces, {} regions coloured)",
         out.display(),
