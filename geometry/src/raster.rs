@@ -222,8 +222,9 @@ fn render_with_threads(
             .map(|p| (camera_from_world * Point3::from(*p)).coords)
             .collect();
         let instance = (mesh_index + 1) as u16;
+        let projected = project_vertices(camera, options, &points);
         let parts = parallel::par_chunks(&mesh.triangles, SETUP_MIN_TRIANGLES, |first, part| {
-            setup_triangles(camera, options, mesh, &points, instance, first, part)
+            setup_triangles(camera, options, &points, &projected, instance, first, part)
         });
         screen.extend(parts);
         in_camera.push(points);
@@ -330,82 +331,110 @@ struct ScreenTriangle {
 }
 
 /// Clips, projects and snaps triangles `range` of one mesh.
+/// A camera-space vertex classified against the clipping planes, with its snapped screen
+/// position when it is inside all of them.
+#[derive(Clone, Copy)]
+struct ProjectedVertex {
+    /// Bit k set: outside clipping plane k.
+    outcode: u8,
+    /// Fixed-point screen position (meaningful only when `outcode == 0`).
+    q: [i64; 2],
+}
+
+fn project_vertices(
+    camera: &PinholeCamera,
+    options: &RenderOptions,
+    points: &[Vector3<f32>],
+) -> Vec<ProjectedVertex> {
+    let planes = clip_planes(camera, options.near);
+    points
+        .iter()
+        .map(|p| {
+            let mut outcode = 0u8;
+            for (k, plane) in planes.iter().enumerate() {
+                if plane.0.dot(p) + plane.1 < 0.0 {
+                    outcode |= 1 << k;
+                }
+            }
+            let q = if outcode == 0 {
+                let uv = project(camera, p);
+                [snap(uv[0]), snap(uv[1])]
+            } else {
+                [0, 0]
+            };
+            ProjectedVertex { outcode, q }
+        })
+        .collect()
+}
+
+/// Rounds a pixel coordinate to the fixed-point grid, half up, without `f64::round` (a
+/// library call on baseline x86-64).
+#[inline]
+fn snap(x: f32) -> i64 {
+    let v = x as f64 * SUBPIXEL + 0.5;
+    let t = v as i64;
+    if (t as f64) > v {
+        t - 1
+    } else {
+        t
+    }
+}
+
+/// Clips, projects and snaps triangles `first ..` of one mesh.
 #[allow(clippy::too_many_arguments)]
 fn setup_triangles(
     camera: &PinholeCamera,
     options: &RenderOptions,
-    mesh: &TriMesh,
     points: &[Vector3<f32>],
+    projected: &[ProjectedVertex],
     instance: u16,
     first: usize,
     triangles: &[[u32; 3]],
 ) -> Vec<ScreenTriangle> {
+    const IDENTITY: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     let planes = clip_planes(camera, options.near);
-    let (w, h) = (camera.width as f32, camera.height as f32);
     let mut out = Vec::with_capacity(triangles.len());
     let mut poly_a: Vec<ClipVertex> = Vec::with_capacity(9);
     let mut poly_b: Vec<ClipVertex> = Vec::with_capacity(9);
-    debug_assert!(first + triangles.len() <= mesh.triangles.len());
     for (k, tri) in triangles.iter().enumerate() {
         let t = (first + k) as u32;
-        let p = [
-            points[tri[0] as usize],
-            points[tri[1] as usize],
-            points[tri[2] as usize],
-        ];
-        // Fast path: entirely in front of the near plane and inside the guard band.
-        let mut inside_all = true;
-        let mut outside_any_plane = false;
-        for plane in &planes {
-            let d = [0, 1, 2].map(|k| plane.0.dot(&p[k]) + plane.1);
-            if d.iter().any(|&x| x < 0.0) {
-                inside_all = false;
-            }
-            if d.iter().all(|&x| x < 0.0) {
-                outside_any_plane = true;
-            }
-        }
-        if outside_any_plane {
+        let v = tri.map(|i| projected[i as usize]);
+        if v[0].outcode & v[1].outcode & v[2].outcode != 0 {
+            // All three corners outside one plane: nothing to draw.
             continue;
         }
-        let corners = |k: usize| {
-            let mut bary = [0.0; 3];
-            bary[k] = 1.0;
-            ClipVertex { p: p[k], bary }
-        };
-        if inside_all {
-            let v = [corners(0), corners(1), corners(2)];
-            // Cheap rejection of triangles entirely off-screen.
-            let uv = v.map(|c| project(camera, &c.p));
-            let (min_u, max_u) = min_max([uv[0][0], uv[1][0], uv[2][0]]);
-            let (min_v, max_v) = min_max([uv[0][1], uv[1][1], uv[2][1]]);
-            if max_u < -0.5 || max_v < -0.5 || min_u > w + 0.5 || min_v > h + 0.5 {
-                continue;
+        let p = tri.map(|i| points[i as usize]);
+        if v[0].outcode | v[1].outcode | v[2].outcode == 0 {
+            // Fast path: in front of the near plane and inside the guard band.
+            let q = v.map(|c| c.q);
+            let z = p.map(|c| c.z);
+            out.extend(setup_triangle(camera, options, q, z, IDENTITY, instance, t));
+            continue;
+        }
+        poly_a.clear();
+        poly_a.extend((0..3).map(|k| ClipVertex {
+            p: p[k],
+            bary: IDENTITY[k],
+        }));
+        for plane in &planes {
+            clip_polygon(&poly_a, plane, &mut poly_b);
+            std::mem::swap(&mut poly_a, &mut poly_b);
+            if poly_a.len() < 3 {
+                break;
             }
-            out.extend(setup_triangle(camera, options, &v, &uv, instance, t));
-        } else {
-            poly_a.clear();
-            poly_a.extend([corners(0), corners(1), corners(2)]);
-            for plane in &planes {
-                clip_polygon(&poly_a, plane, &mut poly_b);
-                std::mem::swap(&mut poly_a, &mut poly_b);
-                if poly_a.len() < 3 {
-                    break;
-                }
-            }
-            for k in 1..poly_a.len().saturating_sub(1) {
-                let v = [poly_a[0], poly_a[k], poly_a[k + 1]];
-                let uv = v.map(|c| project(camera, &c.p));
-                out.extend(setup_triangle(camera, options, &v, &uv, instance, t));
-            }
+        }
+        for k in 1..poly_a.len().saturating_sub(1) {
+            let c = [poly_a[0], poly_a[k], poly_a[k + 1]];
+            let q = c.map(|c| {
+                let uv = project(camera, &c.p);
+                [snap(uv[0]), snap(uv[1])]
+            });
+            let z = c.map(|c| c.p.z);
+            let bary = c.map(|c| c.bary);
+            out.extend(setup_triangle(camera, options, q, z, bary, instance, t));
         }
     }
     out
-}
-
-#[inline]
-fn min_max(x: [f32; 3]) -> (f32, f32) {
-    (x[0].min(x[1]).min(x[2]), x[0].max(x[1]).max(x[2]))
 }
 
 #[inline]
@@ -420,25 +449,16 @@ const ONE: i64 = 1 << SUBPIXEL_BITS;
 
 /// Snaps a (clipped) triangle to the fixed-point grid, orients it and finds its pixel range;
 /// `None` when it is degenerate, culled or covers no pixel centre.
+#[allow(clippy::too_many_arguments)]
 fn setup_triangle(
     camera: &PinholeCamera,
     options: &RenderOptions,
-    v: &[ClipVertex; 3],
-    uv: &[[f32; 2]; 3],
+    q: [[i64; 2]; 3],
+    z: [f32; 3],
+    bary: [[f32; 3]; 3],
     instance: u16,
     triangle: u32,
 ) -> Option<ScreenTriangle> {
-    // Round half up without `f64::round`, a library call on baseline x86-64.
-    let snap = |x: f32| {
-        let v = x as f64 * SUBPIXEL + 0.5;
-        let t = v as i64;
-        if (t as f64) > v {
-            t - 1
-        } else {
-            t
-        }
-    };
-    let q = uv.map(|c| [snap(c[0]), snap(c[1])]);
     let mut area = cross(q[0], q[1], q[2]);
     if area == 0 {
         return None;
@@ -466,8 +486,8 @@ fn setup_triangle(
     }
     Some(ScreenTriangle {
         q,
-        z: order.map(|k| v[k].p.z),
-        bary: order.map(|k| v[k].bary),
+        z: order.map(|k| z[k]),
+        bary: order.map(|k| bary[k]),
         area,
         bbox: [min_x, min_y, max_x, max_y],
         instance,
