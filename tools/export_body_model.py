@@ -710,6 +710,109 @@ def sha256(path):
     return h.hexdigest()
 
 
+# ----------------------------------------------------------------------------------------------
+# Garment binding: the MakeHuman base mesh (19,158 vertices) expressed on the `notoes` surface
+# ----------------------------------------------------------------------------------------------
+def closest_on_triangles(points, tris):
+    """Closest point of each point on its triangle (rows paired); returns barycentrics (n, 3)."""
+    import numpy as np
+
+    a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
+    ab, ac, ap = b - a, c - a, points - a
+    d00 = (ab * ab).sum(1)
+    d01 = (ab * ac).sum(1)
+    d11 = (ac * ac).sum(1)
+    d20 = (ap * ab).sum(1)
+    d21 = (ap * ac).sum(1)
+    den = d00 * d11 - d01 * d01
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    bary = np.stack([1 - v - w, v, w], 1)
+    # Outside the triangle: clamp by projecting on the three edges and keeping the nearest.
+    outside = (bary < 0).any(1)
+    if outside.any():
+        best = np.full(len(points), np.inf)
+        result = bary.copy()
+        for i, j in ((0, 1), (1, 2), (2, 0)):
+            p, q = tris[:, i], tris[:, j]
+            t = np.clip(((points - p) * (q - p)).sum(1) / np.maximum(((q - p) ** 2).sum(1), 1e-30), 0, 1)
+            x = p + t[:, None] * (q - p)
+            d = ((points - x) ** 2).sum(1)
+            better = outside & (d < best)
+            best = np.where(better, d, best)
+            e = np.zeros((len(points), 3))
+            e[:, i] = 1 - t
+            e[:, j] = t
+            result[better] = e[better]
+        bary = result
+    return bary
+
+
+def export_garment_binding(path):
+    """Write, for every vertex of Anny's `makehuman` topology (the hm08 base mesh that `.mhclo`
+    garments bind to), its closest point on the `notoes` rest surface (face, barycentrics) and its
+    signed offset along the interpolated vertex normal there, at the default shape; and, for every
+    `notoes` vertex, its nearest base-mesh vertex (to carry `.mhclo` `delete_verts` over).
+    Used by `troupe-synth` (see docs/synth.md)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    base = build("makehuman")
+    notoes = build("notoes")
+    b = base()["rest_vertices"][0].detach().numpy()
+    n = notoes()["rest_vertices"][0].detach().numpy()
+    faces = notoes.faces.numpy().astype(np.int64)
+    fn = np.cross(n[faces[:, 1]] - n[faces[:, 0]], n[faces[:, 2]] - n[faces[:, 0]])
+    vn = np.zeros_like(n)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+    # Candidate faces: those around the 8 nearest notoes vertices.
+    vertex_faces = [[] for _ in range(len(n))]
+    for f, tri in enumerate(faces):
+        for v in tri:
+            vertex_faces[v].append(f)
+    _, near = cKDTree(n).query(b, k=8)
+    best_d = np.full(len(b), np.inf)
+    best_f = np.zeros(len(b), dtype=np.int64)
+    best_bary = np.zeros((len(b), 3))
+    cands = [sorted({f for v in row for f in vertex_faces[v]}) for row in near]
+    width = max(len(c) for c in cands)
+    for slot in range(width):
+        f = np.array([c[slot] if slot < len(c) else c[0] for c in cands])
+        bary = closest_on_triangles(b, n[faces[f]])
+        x = (bary[:, :, None] * n[faces[f]]).sum(1)
+        d = ((b - x) ** 2).sum(1)
+        better = d < best_d - 1e-18
+        best_d[better], best_f[better], best_bary[better] = d[better], f[better], bary[better]
+    x = (best_bary[:, :, None] * n[faces[best_f]]).sum(1)
+    normal = (best_bary[:, :, None] * vn[faces[best_f]]).sum(1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    offset = ((b - x) * normal).sum(1)
+    residual = np.linalg.norm(b - (x + offset[:, None] * normal), axis=1)
+    reverse_d, reverse = cKDTree(b).query(n)
+    print(f"garment binding: {len(b)} base vertices; |offset| median {np.median(np.abs(offset)) * 1e3:.2f} mm, "
+          f"max {np.abs(offset).max() * 1e3:.1f} mm; tangential residual max {residual.max() * 1e3:.3f} mm; "
+          f"notoes->base nearest max {reverse_d.max() * 1e3:.3f} mm")
+    tensors = {
+        "base_face": best_f.astype(np.uint32),
+        "base_barycentric": best_bary.astype(np.float32),
+        "base_normal_offset": offset.astype(np.float32),
+        "base_rest_vertices": b.astype(np.float32),
+        "notoes_nearest_base": reverse.astype(np.uint32),
+    }
+    metadata = {
+        "format": "troupe-garment-binding",
+        "format_version": "1",
+        "source": f"anny=={ANNY_VERSION} Anny(rig={RIG!r}, topology='makehuman') and topology='notoes', "
+        "default phenotypes, rest pose",
+        "licences": json.dumps(LICENCES),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_safetensors(path, tensors, metadata)
+    print(f"{sha256(path)}  {path.relative_to(REPO)}  ({path.stat().st_size / 1e6:.2f} MB)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="models/body", help="output folder (default models/body)")
@@ -717,8 +820,14 @@ def main() -> None:
     parser.add_argument("--cases", type=int, default=3, help="random poses per fixture file")
     parser.add_argument("--seed", type=int, default=20240107)
     parser.add_argument("--render", default="docs", help="folder for the region pictures ('' to skip)")
+    parser.add_argument("--garment-binding", default="", help="write only the MakeHuman base-mesh -> notoes "
+                        "garment binding to this file (e.g. assets/makehuman/base_on_notoes.safetensors) and stop")
     args = parser.parse_args()
     ensure_venv()
+    if args.garment_binding:
+        __import__("torch").set_grad_enabled(False)
+        export_garment_binding(REPO / args.garment_binding)
+        return
 
     import numpy as np
     import torch

@@ -1,0 +1,42 @@
+//! Synthetic interacting, dressed people with exact ground truth (`troupe synth`).
+//!
+//! - [`garment`]: MakeHuman `.mhclo` clothing and hair bound to Anny's `notoes` body.
+//! - [`scene`]: the deterministic scene generator (five categories), its rendering and its
+//!   ground truth; [`scene::write_scene`] writes the folder layout of `docs/synth.md`.
+
+pub mod garment;
+pub mod output;
+pub mod rng;
+pub mod scene;
+
+use std::path::PathBuf;
+
+/// Why synthetic data could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// A file could not be read or written.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// An asset file is malformed.
+    #[error("{path}: {what}")]
+    Asset {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        what: String,
+    },
+    /// The body model failed.
+    #[error("body model: {0}")]
+    Body(String),
+    /// Rendering failed.
+    #[error("rendering: {0}")]
+    Render(String),
+    /// A bad argument.
+    #[error("{0}")]
+    Usage(String),
+}

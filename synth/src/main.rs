@@ -1,1 +1,74 @@
-fn main() {}
+//! `troupe-synth` (`troupe synth`): writes synthetic scenes with ground truth.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use troupe_synth::output::write_scene;
+use troupe_synth::scene::{Category, Generator, SynthOptions};
+
+const USAGE: &str = "usage: troupe-synth --category single|occluded|interacting|close|three|all --count N --seed S --out DIR
+       [--size PIXELS (512)] [--model models/body/anny_notoes.safetensors] [--assets assets/makehuman]
+Writes DIR/<category>_<index>/ per scene (layout: docs/synth.md) and prints scenes per second.";
+
+fn main() -> Result<()> {
+    let mut args = std::env::args().skip(1);
+    let (mut cat, mut count, mut seed, mut out, mut size) = (None, 10u64, 0u64, None, 512u32);
+    let mut model = PathBuf::from("models/body/anny_notoes.safetensors");
+    let mut assets = PathBuf::from("assets/makehuman");
+    while let Some(a) = args.next() {
+        let mut val = || {
+            args.next()
+                .with_context(|| format!("{a} needs a value\n{USAGE}"))
+        };
+        match a.as_str() {
+            "--category" => cat = Some(val()?),
+            "--count" => count = val()?.parse().context("--count: not a number")?,
+            "--seed" => seed = val()?.parse().context("--seed: not a number")?,
+            "--out" => out = Some(PathBuf::from(val()?)),
+            "--size" => size = val()?.parse().context("--size: not a number")?,
+            "--model" => model = PathBuf::from(val()?),
+            "--assets" => assets = PathBuf::from(val()?),
+            "-h" | "--help" => {
+                println!("{USAGE}");
+                return Ok(());
+            }
+            _ => bail!("unknown argument {a:?}\n{USAGE}"),
+        }
+    }
+    let cat = cat.with_context(|| format!("--category is required\n{USAGE}"))?;
+    let out = out.with_context(|| format!("--out is required\n{USAGE}"))?;
+    let cats: Vec<Category> = if cat == "all" {
+        Category::ALL.to_vec()
+    } else {
+        vec![Category::parse(&cat).with_context(|| format!("unknown category {cat:?}\n{USAGE}"))?]
+    };
+    if size < 16 {
+        bail!("--size must be at least 16");
+    }
+    let t0 = Instant::now();
+    let generator = Generator::load(&model, &assets)?;
+    let load = t0.elapsed().as_secs_f64();
+    let options = SynthOptions {
+        width: size,
+        height: size,
+    };
+    let t1 = Instant::now();
+    let mut n = 0;
+    for &c in &cats {
+        for i in 0..count {
+            let scene = generator.generate(c, seed, i, &options)?;
+            write_scene(
+                &generator,
+                &scene,
+                &out.join(format!("{}_{i:05}", c.name())),
+                seed,
+                i,
+            )?;
+            n += 1;
+        }
+    }
+    let dt = t1.elapsed().as_secs_f64();
+    println!("wrote {n} scenes to {} in {dt:.2} s ({:.2} scenes/s at {size}x{size}; model and assets loaded in {load:.2} s)", out.display(), n as f64 / dt.max(1e-9));
+    Ok(())
+}

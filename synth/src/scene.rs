@@ -1,0 +1,1092 @@
+//! The scene generator: people (shape, pose, outfit), placement without interpenetration,
+//! camera, rendering and ground truth (contacts), and the folder writer.
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use troupe_body::{BodyModel, BodyParams, RestBody};
+use troupe_geometry::raster::{render, PinholeCamera, RenderOptions, NO_LABEL};
+use troupe_geometry::sdf::MeshSdf;
+use troupe_geometry::TriMesh;
+
+use crate::garment::{Dresser, Garment, GarmentKind, Wardrobe};
+use crate::rng::Rng;
+use crate::SynthError;
+
+/// Contact threshold: a region pair is in contact when its closest distance is under this
+/// (metres), after Fieraru et al.
+pub const CONTACT_DISTANCE: f32 = 0.013;
+/// Largest interpenetration depth accepted after pushing people apart (metres).
+pub const MAX_PENETRATION: f32 = 0.003;
+
+/// The five scene categories.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Category {
+    /// One person.
+    Single,
+    /// One person behind an occluding box, pillar or table.
+    Occluded,
+    /// Two people near each other, naturally interacting, few contacts.
+    Interacting,
+    /// Two people in close interaction (hug, handshake, ...).
+    Close,
+    /// Three people.
+    Three,
+}
+
+impl Category {
+    /// All categories, in order.
+    pub const ALL: [Category; 5] = [
+        Category::Single,
+        Category::Occluded,
+        Category::Interacting,
+        Category::Close,
+        Category::Three,
+    ];
+    /// The name used on the command line and in folder names.
+    pub fn name(self) -> &'static str {
+        match self {
+            Category::Single => "single",
+            Category::Occluded => "occluded",
+            Category::Interacting => "interacting",
+            Category::Close => "close",
+            Category::Three => "three",
+        }
+    }
+    /// Parses a name.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|c| c.name() == s)
+    }
+    fn people(self) -> usize {
+        match self {
+            Category::Single | Category::Occluded => 1,
+            Category::Interacting | Category::Close => 2,
+            Category::Three => 3,
+        }
+    }
+}
+
+/// Settings of the generator.
+#[derive(Debug, Clone, Copy)]
+pub struct SynthOptions {
+    /// Image width and height in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+}
+
+impl Default for SynthOptions {
+    fn default() -> Self {
+        Self {
+            width: 512,
+            height: 512,
+        }
+    }
+}
+
+/// The loaded body model and wardrobe.
+pub struct Generator {
+    /// The `notoes` body model.
+    pub model: BodyModel,
+    /// Garments bound to it.
+    pub wardrobe: Wardrobe,
+    faces: Vec<[u32; 3]>,
+    bone_index: std::collections::HashMap<String, usize>,
+}
+
+/// One generated person.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Person {
+    /// Body parameters (see `docs/body.md`).
+    #[serde(serialize_with = "serialize_params")]
+    pub params: BodyParams,
+    /// Worn garments (names) in drawing order.
+    pub garments: Vec<String>,
+    /// Skin colour and garment colours (sRGB).
+    pub colours: Vec<[u8; 3]>,
+    /// Posed body vertices (metres, world).
+    #[serde(skip)]
+    pub body: Vec<[f32; 3]>,
+    /// The clothed mesh: garments plus the body minus the vertices they hide; labels are regions.
+    #[serde(skip)]
+    pub clothed: TriMesh,
+}
+
+fn serialize_params<S: serde::Serializer>(p: &BodyParams, s: S) -> Result<S::Ok, S::Error> {
+    use serde::ser::SerializeStruct;
+    let mut st = s.serialize_struct("BodyParams", 4)?;
+    st.serialize_field("shape", &p.shape)?;
+    st.serialize_field("global_rotation", &p.global_rotation)?;
+    st.serialize_field("body_pose", &p.body_pose)?;
+    st.serialize_field("translation", &p.translation)?;
+    st.end()
+}
+
+/// An occluding object.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Occluder {
+    /// "box", "pillar" or "table".
+    pub kind: &'static str,
+    /// Its mesh (world).
+    #[serde(skip)]
+    pub mesh: TriMesh,
+}
+
+/// Contacts between two people.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ContactPair {
+    /// The two people (indices, a < b).
+    pub people: [usize; 2],
+    /// Region pairs `[region of a, region of b]` in contact (the non-zero entries of the 75 x 75
+    /// signature), sorted.
+    pub regions: Vec<[u16; 2]>,
+}
+
+/// A generated scene.
+pub struct Scene {
+    /// Its category.
+    pub category: Category,
+    /// The interaction template used, if any.
+    pub template: &'static str,
+    /// The people.
+    pub people: Vec<Person>,
+    /// The occluder, if any.
+    pub occluder: Option<Occluder>,
+    /// Intrinsics.
+    pub camera: PinholeCamera,
+    /// Extrinsics (OpenCV camera frame).
+    pub camera_from_world: Isometry3<f32>,
+    /// Contacts per pair of people.
+    pub contacts: Vec<ContactPair>,
+    /// Per person, the regions in contact with anyone (75 flags).
+    pub contact_regions: Vec<Vec<bool>>,
+    /// Per person, body vertices within the contact distance of another body.
+    pub contact_vertices: Vec<Vec<u32>>,
+    /// Deepest remaining interpenetration between bodies (metres).
+    pub max_penetration: f32,
+    /// Rendered images.
+    pub rgb: Vec<[u8; 3]>,
+    /// Instance image: 0 background or occluder, person k gives k + 1.
+    pub instance: Vec<u8>,
+    /// Camera-space depth in metres (0 background).
+    pub depth: Vec<f32>,
+    /// Camera-space normals.
+    pub normal: Vec<[f32; 3]>,
+    /// Region + 1 of the visible person surface (0 elsewhere).
+    pub parts: Vec<u8>,
+}
+
+/// A pose: rotations of named bones (axis-angle, world-aligned at the reference pose).
+type PoseSpec = Vec<(&'static str, [f64; 3])>;
+
+/// Arm rotations that lower the arms from the reference pose to the sides, by `a` radians.
+fn arms_down(a: f64) -> PoseSpec {
+    vec![
+        ("upperarm01.L", [0.0, a, 0.0]),
+        ("upperarm01.R", [0.0, -a, 0.0]),
+    ]
+}
+
+fn set(pose: &mut PoseSpec, bone: &'static str, r: [f64; 3]) {
+    if let Some(e) = pose.iter_mut().find(|e| e.0 == bone) {
+        e.1 = r;
+    } else {
+        pose.push((bone, r));
+    }
+}
+
+/// A random everyday pose (standing, walking, gesturing).
+fn casual_pose(rng: &mut Rng) -> PoseSpec {
+    let mut p = arms_down(rng.range(1.0, 1.35));
+    let l = p[0].1[1];
+    set(
+        &mut p,
+        "upperarm01.L",
+        [rng.normal(0.2), l, rng.normal(0.25)],
+    );
+    let r = p[1].1[1];
+    set(
+        &mut p,
+        "upperarm01.R",
+        [rng.normal(0.2), r, rng.normal(0.25)],
+    );
+    set(&mut p, "lowerarm01.L", [0.0, 0.0, rng.range(-0.9, 0.0)]);
+    set(&mut p, "lowerarm01.R", [0.0, 0.0, rng.range(0.0, 0.9)]);
+    let stride = rng.normal(0.2);
+    set(&mut p, "upperleg01.L", [stride, 0.0, 0.0]);
+    set(&mut p, "upperleg01.R", [-stride, 0.0, 0.0]);
+    set(&mut p, "lowerleg01.L", [-rng.range(0.0, 0.3), 0.0, 0.0]);
+    set(&mut p, "lowerleg01.R", [-rng.range(0.0, 0.3), 0.0, 0.0]);
+    set(
+        &mut p,
+        "spine03",
+        [rng.normal(0.05), rng.normal(0.05), rng.normal(0.1)],
+    );
+    set(
+        &mut p,
+        "head",
+        [rng.normal(0.1), rng.normal(0.05), rng.normal(0.2)],
+    );
+    p
+}
+
+/// An interaction template: poses of A and B and B's placement relative to A (A at the
+/// origin facing -Y): B's heading (radians about Z, 0 = same as A) and the direction along
+/// which B approaches A until they touch.
+struct Template {
+    name: &'static str,
+    a: PoseSpec,
+    b: PoseSpec,
+    /// B's yaw relative to A.
+    yaw: f64,
+    /// Unit horizontal direction from A to B (B starts far along it and moves in).
+    direction: [f64; 2],
+    /// Lateral offset of B perpendicular to `direction` (metres).
+    lateral: f64,
+}
+
+fn close_template(rng: &mut Rng) -> Template {
+    let j = |rng: &mut Rng, s: f64| rng.normal(s);
+    match rng.below(7) {
+        0 => {
+            // Hug: facing, both arms around the other.
+            let mut a = casual_pose(rng);
+            set(&mut a, "upperarm01.L", [0.0, 0.3 + j(rng, 0.1), -0.9]);
+            set(&mut a, "upperarm01.R", [0.0, -0.3 + j(rng, 0.1), 0.9]);
+            set(&mut a, "lowerarm01.L", [0.0, 0.0, -1.2]);
+            set(&mut a, "lowerarm01.R", [0.0, 0.0, 1.2]);
+            let mut b = a.clone();
+            set(&mut b, "upperarm01.L", [0.0, 0.6 + j(rng, 0.1), -0.9]);
+            set(&mut b, "upperarm01.R", [0.0, -0.6 + j(rng, 0.1), 0.9]);
+            Template {
+                name: "hug",
+                a,
+                b,
+                yaw: std::f64::consts::PI,
+                direction: [0.0, -1.0],
+                lateral: j(rng, 0.03),
+            }
+        }
+        1 => {
+            // Handshake: right hands forward.
+            let mut a = casual_pose(rng);
+            set(&mut a, "upperarm01.R", [0.0, -0.9, 1.0]);
+            set(&mut a, "lowerarm01.R", [0.0, 0.0, 0.3]);
+            let mut b = casual_pose(rng);
+            set(&mut b, "upperarm01.R", [0.0, -0.9, 1.0]);
+            set(&mut b, "lowerarm01.R", [0.0, 0.0, 0.3]);
+            Template {
+                name: "handshake",
+                a,
+                b,
+                yaw: std::f64::consts::PI,
+                direction: [0.0, -1.0],
+                lateral: 0.0,
+            }
+        }
+        2 => {
+            // Arm over the shoulder: side by side, A's right arm over B's shoulders.
+            let mut a = casual_pose(rng);
+            set(&mut a, "upperarm01.R", [0.0, -0.15, 0.3]);
+            set(&mut a, "lowerarm01.R", [0.0, 0.0, 0.6]);
+            let b = casual_pose(rng);
+            Template {
+                name: "arm_over_shoulder",
+                a,
+                b,
+                yaw: j(rng, 0.1),
+                direction: [-1.0, 0.0],
+                lateral: 0.05,
+            }
+        }
+        3 => {
+            // Holding hands: side by side, A's right hand and B's left hand.
+            let mut a = casual_pose(rng);
+            set(&mut a, "upperarm01.R", [0.0, -1.1, 0.0]);
+            let mut b = casual_pose(rng);
+            set(&mut b, "upperarm01.L", [0.0, 1.1, 0.0]);
+            Template {
+                name: "holding_hands",
+                a,
+                b,
+                yaw: j(rng, 0.15),
+                direction: [-1.0, 0.0],
+                lateral: 0.0,
+            }
+        }
+        4 => {
+            // Back to back.
+            let a = casual_pose(rng);
+            let b = casual_pose(rng);
+            Template {
+                name: "back_to_back",
+                a,
+                b,
+                yaw: std::f64::consts::PI + j(rng, 0.1),
+                direction: [0.0, 1.0],
+                lateral: j(rng, 0.05),
+            }
+        }
+        5 => {
+            // High five: right hands up.
+            let mut a = casual_pose(rng);
+            set(&mut a, "upperarm01.R", [0.0, 0.6, 0.6]);
+            set(&mut a, "lowerarm01.R", [0.0, 0.7, 0.0]);
+            let mut b = casual_pose(rng);
+            set(&mut b, "upperarm01.R", [0.0, 0.6, 0.6]);
+            set(&mut b, "lowerarm01.R", [0.0, 0.7, 0.0]);
+            Template {
+                name: "high_five",
+                a,
+                b,
+                yaw: std::f64::consts::PI,
+                direction: [0.0, -1.0],
+                lateral: 0.1,
+            }
+        }
+        _ => {
+            // Leaning on the other: A's hand on B's shoulder, A leaning in.
+            let mut a = casual_pose(rng);
+            set(&mut a, "upperarm01.R", [0.0, -0.4, 0.2]);
+            set(&mut a, "lowerarm01.R", [0.0, 0.0, 0.4]);
+            set(&mut a, "spine03", [0.0, -0.12, 0.0]);
+            let b = casual_pose(rng);
+            Template {
+                name: "leaning",
+                a,
+                b,
+                yaw: j(rng, 0.2),
+                direction: [-1.0, 0.0],
+                lateral: 0.0,
+            }
+        }
+    }
+}
+
+fn rot_z(yaw: f64, v: [f64; 2]) -> [f64; 2] {
+    let (s, c) = yaw.sin_cos();
+    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+}
+
+fn random_colour(rng: &mut Rng) -> [u8; 3] {
+    // Muted random colours (HSV with moderate saturation).
+    let h = rng.unit() * 6.0;
+    let s = rng.range(0.2, 0.8);
+    let v = rng.range(0.25, 0.95);
+    let c = v * s;
+    let x = c * (1.0 - ((h % 2.0) - 1.0).abs());
+    let (r, g, b) = match h as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = v - c;
+    [r, g, b].map(|t| ((t + m) * 255.0).round() as u8)
+}
+
+fn skin_colour(rng: &mut Rng) -> [u8; 3] {
+    let t = rng.unit();
+    let light = [236.0, 200.0, 175.0];
+    let dark = [95.0, 62.0, 45.0];
+    [0, 1, 2].map(|k| (light[k] * (1.0 - t) + dark[k] * t) as u8)
+}
+
+fn hair_colour(rng: &mut Rng) -> [u8; 3] {
+    let palette = [
+        [30, 22, 18],
+        [70, 45, 25],
+        [120, 80, 40],
+        [200, 170, 110],
+        [90, 90, 90],
+        [140, 50, 25],
+    ];
+    palette[rng.below(palette.len())]
+}
+
+/// A body being placed: rest state, pose and its posed vertices at the origin.
+struct Placed {
+    params: BodyParams,
+    rest: RestBody,
+    /// Posed vertices before the horizontal offset.
+    local: Vec<[f32; 3]>,
+    offset: [f32; 3],
+}
+
+impl Placed {
+    fn vertices(&self) -> Vec<[f32; 3]> {
+        let o = self.offset;
+        self.local
+            .iter()
+            .map(|v| [v[0] + o[0], v[1] + o[1], v[2] + o[2]])
+            .collect()
+    }
+}
+
+impl Generator {
+    /// Loads the body model (`models/body/anny_notoes.safetensors`) and the wardrobe
+    /// (`assets/makehuman`).
+    pub fn load(model: &Path, assets: &Path) -> Result<Self, SynthError> {
+        let model = BodyModel::load(model).map_err(|e| SynthError::Body(e.to_string()))?;
+        if model.topology() != "notoes" {
+            return Err(SynthError::Usage(format!(
+                "{}: garments are bound to the 'notoes' topology, this file has '{}'",
+                model.path().display(),
+                model.topology()
+            )));
+        }
+        let faces = model.faces().to_vec();
+        let wardrobe = Wardrobe::load(assets, model.vertex_count(), faces.len())?;
+        let bone_index = model
+            .body_bones()
+            .iter()
+            .enumerate()
+            .map(|(i, &b)| (model.bone_names()[b].clone(), i))
+            .collect();
+        Ok(Self {
+            model,
+            wardrobe,
+            faces,
+            bone_index,
+        })
+    }
+
+    fn params(&self, rng: &mut Rng, pose: &PoseSpec, yaw: f64) -> BodyParams {
+        let mut p = self.model.neutral_params();
+        // Adult phenotypes: gender, age (adult range), muscle, weight, height, proportions.
+        p.shape = vec![
+            rng.unit(),
+            rng.range(0.5, 0.85),
+            rng.range(0.2, 0.8),
+            rng.range(0.2, 0.8),
+            rng.range(0.25, 0.85),
+            rng.range(0.3, 0.7),
+        ];
+        for (bone, r) in pose {
+            if let Some(&i) = self.bone_index.get(*bone) {
+                p.body_pose[i] = [
+                    r[0] + rng.normal(0.04),
+                    r[1] + rng.normal(0.04),
+                    r[2] + rng.normal(0.04),
+                ];
+            }
+        }
+        p.global_rotation = [0.0, 0.0, yaw];
+        p
+    }
+
+    fn pose(&self, mut params: BodyParams) -> Result<Placed, SynthError> {
+        let rest = self
+            .model
+            .rest(&params.shape)
+            .map_err(|e| SynthError::Body(e.to_string()))?;
+        params.translation = [0.0; 3];
+        let posed = self
+            .model
+            .pose_rest(&rest, &params)
+            .map_err(|e| SynthError::Body(e.to_string()))?;
+        let min_z = posed
+            .vertices
+            .iter()
+            .map(|v| v[2])
+            .fold(f64::INFINITY, f64::min);
+        // Feet on the floor (z = 0).
+        params.translation = [0.0, 0.0, -min_z];
+        let local = posed
+            .vertices
+            .iter()
+            .map(|v| [v[0] as f32, v[1] as f32, (v[2] - min_z) as f32])
+            .collect();
+        Ok(Placed {
+            params,
+            rest,
+            local,
+            offset: [0.0; 3],
+        })
+    }
+
+    /// Deepest penetration of `a`'s vertices into `b` and of `b`'s into `a`.
+    fn penetration(
+        &self,
+        a: &[[f32; 3]],
+        sa: &MeshSdf,
+        b: &[[f32; 3]],
+        sb: &MeshSdf,
+        shift: [f32; 3],
+    ) -> f32 {
+        // b is at its local position + shift; sb was built at its local position.
+        let a_in_b: Vec<[f32; 3]> = a
+            .iter()
+            .map(|v| [v[0] - shift[0], v[1] - shift[1], v[2] - shift[2]])
+            .collect();
+        let b_in_a: Vec<[f32; 3]> = b
+            .iter()
+            .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
+            .collect();
+        let d1 = sb
+            .points_inside(&a_in_b)
+            .into_iter()
+            .map(|x| x.1)
+            .fold(0.0, f32::max);
+        let d2 = sa
+            .points_inside(&b_in_a)
+            .into_iter()
+            .map(|x| x.1)
+            .fold(0.0, f32::max);
+        d1.max(d2)
+    }
+
+    fn sdf(&self, v: &[[f32; 3]]) -> Result<MeshSdf, SynthError> {
+        MeshSdf::new(&TriMesh::new(v.to_vec(), self.faces.clone()))
+            .map_err(|e| SynthError::Body(format!("body mesh is not closed: {e}")))
+    }
+
+    /// Moves `movers[k]` along `dirs[k]` (horizontal unit vectors) until no pair interpenetrates
+    /// by more than [`MAX_PENETRATION`]; with `approach`, each mover first starts close (`start`
+    /// along its direction) and the smallest non-penetrating distance is searched, so that the
+    /// people touch.
+    fn place_people(
+        &self,
+        placed: &mut [Placed],
+        dirs: &[[f32; 2]],
+        approach: bool,
+    ) -> Result<f32, SynthError> {
+        let sdfs: Vec<MeshSdf> = placed
+            .iter()
+            .map(|p| self.sdf(&p.local))
+            .collect::<Result<_, _>>()?;
+        let pen_of = |placed: &[Placed], k: usize, off: [f32; 3]| -> f32 {
+            let mut worst = 0f32;
+            for j in 0..placed.len() {
+                if j == k {
+                    continue;
+                }
+                let oj = placed[j].offset;
+                let shift = [off[0] - oj[0], off[1] - oj[1], off[2] - oj[2]];
+                worst = worst.max(self.penetration(
+                    &placed[j].local,
+                    &sdfs[j],
+                    &placed[k].local,
+                    &sdfs[k],
+                    shift,
+                ));
+            }
+            worst
+        };
+        for k in 1..placed.len() {
+            let d = dirs[k];
+            let base = placed[k].offset;
+            let at = |t: f32| [base[0] + d[0] * t, base[1] + d[1] * t, base[2]];
+            // Earlier people are fixed; find the smallest t >= 0 free of penetration.
+            let others = &placed[..k];
+            let check = |t: f32| {
+                let mut tmp: Vec<&Placed> = others.iter().collect();
+                let _ = &mut tmp;
+                let off = at(t);
+                let mut worst = 0f32;
+                for (j, o) in others.iter().enumerate() {
+                    let shift = [
+                        off[0] - o.offset[0],
+                        off[1] - o.offset[1],
+                        off[2] - o.offset[2],
+                    ];
+                    worst = worst.max(self.penetration(
+                        &o.local,
+                        &sdfs[j],
+                        &placed[k].local,
+                        &sdfs[k],
+                        shift,
+                    ));
+                }
+                worst
+            };
+            if check(0.0) <= MAX_PENETRATION {
+                continue;
+            }
+            let mut hi = 0.05f32;
+            while check(hi) > MAX_PENETRATION {
+                hi *= 2.0;
+                if hi > 4.0 {
+                    break;
+                }
+            }
+            if approach {
+                let mut lo = 0.0f32;
+                for _ in 0..10 {
+                    let mid = 0.5 * (lo + hi);
+                    if check(mid) > MAX_PENETRATION {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+            }
+            placed[k].offset = at(hi);
+        }
+        let mut worst = 0f32;
+        for k in 0..placed.len() {
+            worst = worst.max(pen_of(placed, k, placed[k].offset));
+        }
+        Ok(worst)
+    }
+
+    /// Generates scene `index` of `category` under `seed`.
+    pub fn generate(
+        &self,
+        category: Category,
+        seed: u64,
+        index: u64,
+        options: &SynthOptions,
+    ) -> Result<Scene, SynthError> {
+        let mut rng = Rng::derive(seed, category as u64 + 1, index);
+        let n = category.people();
+        let mut template_name = "";
+        let mut placed = Vec::with_capacity(n);
+        let mut dirs = vec![[0f32; 2]; n];
+        match category {
+            Category::Single | Category::Occluded => {
+                let pose = casual_pose(&mut rng);
+                let yaw = rng.range(-0.6, 0.6);
+                let p = self.params(&mut rng, &pose, yaw);
+                placed.push(self.pose(p)?);
+            }
+            Category::Interacting | Category::Three => {
+                let yaw0 = rng.range(-0.5, 0.5);
+                for k in 0..n {
+                    let mut pose = casual_pose(&mut rng);
+                    if rng.chance(0.4) {
+                        // A gesture towards the other: one forearm raised.
+                        set(&mut pose, "lowerarm01.R", [0.0, 0.0, rng.range(0.8, 1.6)]);
+                    }
+                    let (pos, yaw) = if k == 0 {
+                        ([0.0, 0.0], yaw0)
+                    } else {
+                        let spacing = rng.range(0.55, 1.1) * k as f64;
+                        let side = if rng.chance(0.5) {
+                            [spacing, rng.normal(0.3)]
+                        } else {
+                            [rng.normal(0.3) + 0.2 * k as f64, -spacing]
+                        };
+                        let pos = rot_z(yaw0, side);
+                        // Turned towards the first person, more or less.
+                        let towards = (-pos[1]).atan2(-pos[0]) + std::f64::consts::FRAC_PI_2;
+                        (pos, towards + rng.normal(0.5))
+                    };
+                    let p = self.params(&mut rng, &pose, yaw);
+                    let mut pl = self.pose(p)?;
+                    pl.offset = [pos[0] as f32, pos[1] as f32, 0.0];
+                    let len = (pos[0] * pos[0] + pos[1] * pos[1]).sqrt().max(1e-6);
+                    dirs[k] = [(pos[0] / len) as f32, (pos[1] / len) as f32];
+                    placed.push(pl);
+                }
+            }
+            Category::Close => {
+                let t = close_template(&mut rng);
+                template_name = t.name;
+                let yaw0 = rng.range(-0.4, 0.4);
+                let a = self.params(&mut rng, &t.a, yaw0);
+                let b = self.params(&mut rng, &t.b, yaw0 + t.yaw);
+                placed.push(self.pose(a)?);
+                let mut pb = self.pose(b)?;
+                let d = rot_z(yaw0, t.direction);
+                let perp = [-d[1], d[0]];
+                // Start with B overlapping A (only the lateral offset), then push it out along d.
+                pb.offset = [
+                    (perp[0] * t.lateral) as f32,
+                    (perp[1] * t.lateral) as f32,
+                    0.0,
+                ];
+                dirs[1] = [d[0] as f32, d[1] as f32];
+                placed.push(pb);
+            }
+        }
+        let max_penetration = self.place_people(&mut placed, &dirs, category == Category::Close)?;
+        // Centre the group at the origin (horizontally).
+        let all: Vec<[f32; 3]> = placed.iter().flat_map(|p| p.vertices()).collect();
+        let (lo, hi) = bounds(&all);
+        let centre = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+        for p in &mut placed {
+            p.offset[0] -= centre[0];
+            p.offset[1] -= centre[1];
+        }
+
+        // Dress.
+        let mut people = Vec::with_capacity(n);
+        for p in &placed {
+            people.push(self.dress(&mut rng, p)?);
+        }
+        let occluder =
+            (category == Category::Occluded).then(|| make_occluder(&mut rng, &people[0].body));
+
+        // Contacts on the bodies.
+        let bodies: Vec<&[[f32; 3]]> = people.iter().map(|p| p.body.as_slice()).collect();
+        let (contacts, contact_regions, contact_vertices) = self.contacts(&bodies)?;
+
+        // Camera.
+        let (camera, camera_from_world) = make_camera(&mut rng, &people, options);
+        let mut meshes: Vec<&TriMesh> = people.iter().map(|p| &p.clothed).collect();
+        if let Some(o) = &occluder {
+            meshes.push(&o.mesh);
+        }
+        let light = [
+            rng.range(-0.6, 0.6) as f32,
+            rng.range(-1.0, -0.2) as f32,
+            -1.0,
+        ];
+        let r = render(
+            &camera,
+            &camera_from_world,
+            &meshes,
+            &RenderOptions {
+                light_in_camera: light,
+                ambient: rng.range(0.25, 0.45) as f32,
+                ..RenderOptions::default()
+            },
+        )
+        .map_err(|e| SynthError::Render(e.to_string()))?;
+        let background = make_background(&mut rng, camera.width, camera.height);
+        let mut rgb = r.rgb;
+        let mut instance = vec![0u8; r.instance.len()];
+        let mut parts = vec![0u8; r.instance.len()];
+        for i in 0..rgb.len() {
+            let id = r.instance[i] as usize;
+            if id == 0 {
+                rgb[i] = background[i];
+            } else if id <= n {
+                instance[i] = id as u8;
+                if r.label[i] != NO_LABEL {
+                    parts[i] = (r.label[i] + 1) as u8;
+                }
+            }
+        }
+        Ok(Scene {
+            category,
+            template: template_name,
+            people,
+            occluder,
+            camera,
+            camera_from_world,
+            contacts,
+            contact_regions,
+            contact_vertices,
+            max_penetration,
+            rgb,
+            instance,
+            depth: r.depth,
+            normal: r.normal,
+            parts,
+        })
+    }
+
+    fn dress(&self, rng: &mut Rng, p: &Placed) -> Result<Person, SynthError> {
+        let w = &self.wardrobe;
+        let mut params = p.params.clone();
+        params.translation = [
+            params.translation[0] + p.offset[0] as f64,
+            params.translation[1] + p.offset[1] as f64,
+            params.translation[2] + p.offset[2] as f64,
+        ];
+        let body = p.vertices();
+        let rest: Vec<[f32; 3]> = p
+            .rest
+            .vertices()
+            .iter()
+            .map(|v| v.map(|x| x as f32))
+            .collect();
+        let female = params.shape[0] < 0.5;
+        let suits: Vec<&Garment> = w
+            .suits
+            .iter()
+            .filter(|g| g.name.starts_with("female") == female)
+            .collect();
+        let suits = if suits.is_empty() {
+            w.suits.iter().collect()
+        } else {
+            suits
+        };
+        let mut worn: Vec<&Garment> = vec![
+            suits[rng.below(suits.len())],
+            &w.shoes[rng.below(w.shoes.len())],
+        ];
+        if !w.hair.is_empty() && rng.chance(0.8) {
+            worn.push(&w.hair[rng.below(w.hair.len())]);
+        }
+        let skin = skin_colour(rng);
+        let mut colours = vec![skin];
+        for g in &worn {
+            colours.push(match g.kind {
+                GarmentKind::Hair => hair_colour(rng),
+                GarmentKind::Shoes => random_colour(rng).map(|c| c / 2),
+                GarmentKind::Suit => random_colour(rng),
+            });
+        }
+        let dresser = Dresser {
+            base: &w.base,
+            faces: &self.faces,
+        };
+        let regions = self.model.vertex_regions();
+        // Body minus hidden vertices.
+        let hidden = w.hidden_vertices(&worn);
+        let mut positions = body.clone();
+        let mut labels: Vec<u16> = regions.iter().map(|&r| r as u16).collect();
+        let mut cols = vec![[skin[0], skin[1], skin[2], 255]; body.len()];
+        let mut triangles: Vec<[u32; 3]> = self
+            .faces
+            .iter()
+            .filter(|t| !t.iter().any(|&v| hidden[v as usize]))
+            .copied()
+            .collect();
+        for (g, c) in worn.iter().zip(&colours[1..]) {
+            let v = dresser.place(g, &rest, &p.local, Path::new(&g.name))?;
+            let first = positions.len() as u32;
+            let o = p.offset;
+            positions.extend(v.iter().map(|x| [x[0] + o[0], x[1] + o[1], x[2] + o[2]]));
+            // Regions from the carrier body vertex of each garment vertex's first base vertex.
+            labels.extend(
+                g.base_of_vertices()
+                    .map(|b| regions[w.base.carrier(b, &self.faces) as usize] as u16),
+            );
+            // A little shading variation per garment vertex keeps folds visible.
+            cols.extend((0..v.len()).map(|_| [c[0], c[1], c[2], 255]));
+            triangles.extend(g.triangles.iter().map(|t| t.map(|i| i + first)));
+        }
+        let clothed = TriMesh::new(positions, triangles)
+            .with_colors(cols)
+            .with_labels(labels);
+        Ok(Person {
+            params,
+            garments: worn.iter().map(|g| g.name.clone()).collect(),
+            colours,
+            body,
+            clothed,
+        })
+    }
+
+    /// Contact signatures per pair, regions and vertices in contact per person.
+    #[allow(clippy::type_complexity)]
+    fn contacts(
+        &self,
+        bodies: &[&[[f32; 3]]],
+    ) -> Result<(Vec<ContactPair>, Vec<Vec<bool>>, Vec<Vec<u32>>), SynthError> {
+        let n = bodies.len();
+        let vreg = self.model.vertex_regions();
+        let freg = self.model.face_regions();
+        let regions = self.model.regions().len();
+        let mut seg = vec![vec![false; regions]; n];
+        let mut verts = vec![std::collections::BTreeSet::new(); n];
+        let mut pairs = Vec::new();
+        let sdfs: Vec<MeshSdf> = bodies
+            .iter()
+            .map(|b| self.sdf(b))
+            .collect::<Result<_, _>>()?;
+        let boxes: Vec<([f32; 3], [f32; 3])> = bodies.iter().map(|b| bounds(b)).collect();
+        for a in 0..n {
+            for b in a + 1..n {
+                let mut set = std::collections::BTreeSet::new();
+                for (x, y, flip) in [(a, b, false), (b, a, true)] {
+                    let (lo, hi) = boxes[y];
+                    let near: Vec<usize> = (0..bodies[x].len())
+                        .filter(|&v| {
+                            let p = bodies[x][v];
+                            (0..3).all(|k| {
+                                p[k] > lo[k] - CONTACT_DISTANCE && p[k] < hi[k] + CONTACT_DISTANCE
+                            })
+                        })
+                        .collect();
+                    let pts: Vec<[f32; 3]> = near.iter().map(|&v| bodies[x][v]).collect();
+                    for (&v, c) in near.iter().zip(sdfs[y].closest_points(&pts)) {
+                        if c.signed_distance < CONTACT_DISTANCE {
+                            let rx = vreg[v] as u16;
+                            let ry = freg[c.triangle as usize] as u16;
+                            set.insert(if flip { [ry, rx] } else { [rx, ry] });
+                            seg[x][rx as usize] = true;
+                            seg[y][ry as usize] = true;
+                            verts[x].insert(v as u32);
+                        }
+                    }
+                }
+                if !set.is_empty() {
+                    pairs.push(ContactPair {
+                        people: [a, b],
+                        regions: set.into_iter().collect(),
+                    });
+                }
+            }
+        }
+        Ok((
+            pairs,
+            seg,
+            verts.into_iter().map(|s| s.into_iter().collect()).collect(),
+        ))
+    }
+}
+
+impl Garment {
+    /// The first base vertex of each garment vertex's binding.
+    pub fn base_of_vertices(&self) -> impl Iterator<Item = u32> + '_ {
+        self.first_bases()
+    }
+}
+
+/// Axis-aligned bounds of points.
+pub fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for p in points {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    (lo, hi)
+}
+
+fn make_occluder(rng: &mut Rng, body: &[[f32; 3]]) -> Occluder {
+    let (lo, hi) = bounds(body);
+    let cx = 0.5 * (lo[0] + hi[0]);
+    // In front of the person (towards -Y, where the camera is placed), a little to one side.
+    let front = lo[1] - rng.range(0.3, 0.8) as f32;
+    let side = cx + rng.range(-0.35, 0.35) as f32;
+    let kind = ["box", "pillar", "table"][rng.below(3)];
+    let colour = random_colour(rng);
+    let mesh = match kind {
+        "box" => {
+            let s = rng.range(0.5, 0.9) as f32;
+            TriMesh::cuboid(
+                [side - s / 2.0, front - s / 2.0, 0.0],
+                [
+                    side + s / 2.0,
+                    front + s / 2.0,
+                    s * rng.range(0.8, 1.4) as f32,
+                ],
+            )
+        }
+        "pillar" => {
+            let w = rng.range(0.2, 0.4) as f32;
+            let side = cx + rng.range(-0.25, 0.25) as f32;
+            TriMesh::cuboid(
+                [side - w / 2.0, front - w / 2.0, 0.0],
+                [side + w / 2.0, front + w / 2.0, 2.6],
+            )
+        }
+        _ => {
+            let (w, d, h) = (
+                rng.range(1.0, 1.6) as f32,
+                rng.range(0.6, 0.9) as f32,
+                rng.range(0.7, 0.8) as f32,
+            );
+            let mut parts = vec![TriMesh::cuboid(
+                [side - w / 2.0, front - d / 2.0, h - 0.04],
+                [side + w / 2.0, front + d / 2.0, h],
+            )];
+            for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)] {
+                let x = side + sx * (w / 2.0 - 0.05);
+                let y = front + sy * (d / 2.0 - 0.05);
+                parts.push(TriMesh::cuboid(
+                    [x - 0.03, y - 0.03, 0.0],
+                    [x + 0.03, y + 0.03, h - 0.04],
+                ));
+            }
+            merge(&parts)
+        }
+    };
+    let n = mesh.positions.len();
+    Occluder {
+        kind,
+        mesh: mesh.with_colors(vec![[colour[0], colour[1], colour[2], 255]; n]),
+    }
+}
+
+fn merge(parts: &[TriMesh]) -> TriMesh {
+    let mut p = Vec::new();
+    let mut t = Vec::new();
+    for m in parts {
+        let o = p.len() as u32;
+        p.extend_from_slice(&m.positions);
+        t.extend(m.triangles.iter().map(|x| x.map(|i| i + o)));
+    }
+    TriMesh::new(p, t)
+}
+
+fn make_camera(
+    rng: &mut Rng,
+    people: &[Person],
+    options: &SynthOptions,
+) -> (PinholeCamera, Isometry3<f32>) {
+    let all: Vec<[f32; 3]> = people
+        .iter()
+        .flat_map(|p| p.clothed.positions.iter().copied())
+        .collect();
+    let (lo, hi) = bounds(&all);
+    let c = Vector3::new(
+        0.5 * (lo[0] + hi[0]),
+        0.5 * (lo[1] + hi[1]),
+        0.5 * (lo[2] + hi[2]),
+    );
+    let radius = 0.5 * Vector3::new(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]).norm();
+    let fov = rng.range(40f64, 70.0).to_radians() as f32;
+    let (w, h) = (options.width, options.height);
+    let f = 0.5 * w.min(h) as f32 / (0.5 * fov).tan();
+    // Mostly full view; sometimes closer (people partly out of view).
+    let fill = if rng.chance(0.2) {
+        rng.range(0.65, 0.9)
+    } else {
+        rng.range(0.95, 1.3)
+    } as f32;
+    let dist = radius / (0.5 * fov).sin() * fill;
+    // Camera in front of the group (-Y side), within +-60 degrees, a little above or below.
+    let az = rng.range(-1.05, 1.05) as f32 - std::f32::consts::FRAC_PI_2;
+    let el = rng.range(-0.1, 0.35) as f32;
+    let eye = c + dist * Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+    let target = c + Vector3::new(
+        rng.normal(0.05) as f32,
+        rng.normal(0.05) as f32,
+        rng.normal(0.08) as f32,
+    );
+    let z = (target - eye).normalize();
+    let x = z.cross(&Vector3::z()).normalize();
+    let y = z.cross(&x);
+    let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let t = -(rot * Point3::from(eye)).coords;
+    let camera = PinholeCamera {
+        fx: f,
+        fy: f,
+        cx: 0.5 * w as f32 - 0.5,
+        cy: 0.5 * h as f32 - 0.5,
+        width: w,
+        height: h,
+    };
+    (camera, Isometry3::from_parts(Translation3::from(t), rot))
+}
+
+fn make_background(rng: &mut Rng, w: u32, h: u32) -> Vec<[u8; 3]> {
+    let top = random_colour(rng);
+    let bottom = random_colour(rng);
+    let stripes = rng.chance(0.5);
+    let period = rng.range(12.0, 60.0) as f32;
+    let angle = rng.range(0.0, std::f64::consts::PI) as f32;
+    let (s, c) = angle.sin_cos();
+    let mut noise = rng.next_u64();
+    let mut out = Vec::with_capacity((w * h) as usize);
+    for v in 0..h {
+        let t = v as f32 / h.max(1) as f32;
+        for u in 0..w {
+            noise ^= noise << 13;
+            noise ^= noise >> 7;
+            noise ^= noise << 17;
+            let n = ((noise & 15) as f32 - 7.5) * 1.2;
+            let mut k = 1.0;
+            if stripes && ((u as f32 * c + v as f32 * s) / period).rem_euclid(2.0) < 1.0 {
+                k = 0.85;
+            }
+            out.push([0, 1, 2].map(|i| {
+                ((top[i] as f32 * (1.0 - t) + bottom[i] as f32 * t) * k + n).clamp(0.0, 255.0) as u8
+            }));
+        }
+    }
+    out
+}
