@@ -1156,6 +1156,34 @@ mod tests {
     }
 
     #[test]
+    fn back_faces_are_drawn_facing_the_camera_or_culled() {
+        let cam = camera(100, 100);
+        let mut back = square(0.1, 1.0);
+        for t in &mut back.triangles {
+            t.swap(1, 2);
+        }
+        let r = render(
+            &cam,
+            &Isometry3::identity(),
+            &[&back],
+            &RenderOptions::default(),
+        )
+        .unwrap();
+        let c = r.index(50, 50);
+        assert_eq!(r.instance[c], 1);
+        // The outward normal points away (+z); the image shows the side facing the camera.
+        assert!((r.normal[c][2] + 1.0).abs() < 1e-5, "{:?}", r.normal[c]);
+        let culled = RenderOptions {
+            cull_back_faces: true,
+            ..Default::default()
+        };
+        let r = render(&cam, &Isometry3::identity(), &[&back], &culled).unwrap();
+        assert!(r.instance.iter().all(|&i| i == 0));
+        let r = render(&cam, &Isometry3::identity(), &[&square(0.1, 1.0)], &culled).unwrap();
+        assert_eq!(covered(&r, 1).len(), 400);
+    }
+
+    #[test]
     fn bad_input_is_an_error() {
         let mut bad = square(0.1, 1.0);
         bad.triangles[1][2] = 9;
