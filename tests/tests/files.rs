@@ -10,10 +10,7 @@ use common::*;
 
 #[test]
 fn export_writes_meshes_that_gltf_and_ply_readers_load_back() {
-    let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
+    let run = run_graph_ok(
         r#"
 [[stage]]
 id = "emit"
@@ -25,17 +22,9 @@ id = "export"
 exec = "troupe-export"
 inputs = { frames = "emit.frames", meshes = "emit.meshes", people = "emit.people" }
 "#,
+        &[],
     );
-    let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
-    assert!(r.status.success(), "{}", r.stderr);
+    let out = &run.out;
     for frame in 0..2u64 {
         let d = out.join(format!("scenes/frame_{frame:06}"));
         let want = troupe_tests::meshes_for(frame);

@@ -31,18 +31,8 @@ inputs.frames = "relay.frames"
 
 #[test]
 fn three_stage_graph_ends_by_itself_with_every_frame() {
-    let dir = temp();
-    let graph = write_graph(dir.path(), "g.toml", &three_stage_graph(20, 0, ""));
-    let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
-    assert!(r.status.success(), "run failed:\n{}", r.stderr);
+    let run = run_graph_ok(&three_stage_graph(20, 0, ""), &[]);
+    let (r, out) = (&run.result, &run.out);
     let report = read_report(&out, "check");
     assert_eq!(report.frames, (0..20).collect::<Vec<u64>>());
     assert_eq!(report.intact.get("FRAM"), Some(&20));
@@ -64,10 +54,7 @@ fn three_stage_graph_ends_by_itself_with_every_frame() {
 
 #[test]
 fn every_schema_round_trips_between_processes() {
-    let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
+    let run = run_graph_ok(
         r#"
 [[stage]]
 id = "emit"
@@ -79,17 +66,9 @@ id = "check"
 exec = "troupe-test-check"
 inputs = { frames = "emit.frames", people = "emit.people", meshes = "emit.meshes", contacts = "emit.contacts", scene = "emit.scene" }
 "#,
+        &[],
     );
-    let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
-    assert!(r.status.success(), "run failed:\n{}", r.stderr);
+    let out = &run.out;
     let report = read_report(&out, "check");
     assert!(report.errors.is_empty(), "{:?}", report.errors);
     for schema in ["FRAM", "PEOP", "MESH", "CONT", "SCEN"] {
@@ -105,10 +84,7 @@ inputs = { frames = "emit.frames", people = "emit.people", meshes = "emit.meshes
 #[test]
 fn large_frames_grow_the_shared_memory() {
     // 2048 x 2048 RGB = 12 MiB per message, far above the initial 64 KiB payload
-    let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
+    let run = run_graph_ok(
         r#"
 [[stage]]
 id = "emit"
@@ -120,27 +96,16 @@ id = "check"
 exec = "troupe-test-check"
 inputs.frames = "emit.frames"
 "#,
+        &[],
     );
-    let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
-    assert!(r.status.success(), "run failed:\n{}", r.stderr);
+    let out = &run.out;
     let report = read_report(&out, "check");
     assert_eq!(report.intact.get("FRAM"), Some(&3), "{:?}", report);
 }
 
 #[test]
 fn latest_policy_keeps_up_with_a_fast_producer_and_still_ends() {
-    let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
+    let run = run_graph_ok(
         r#"
 [[stage]]
 id = "emit"
@@ -153,17 +118,9 @@ exec = "troupe-test-check"
 config = { delay_ms = 20 }
 inputs.frames = { from = "emit.frames", policy = "latest", depth = 1 }
 "#,
+        &[],
     );
-    let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
-    assert!(r.status.success(), "run failed:\n{}", r.stderr);
+    let out = &run.out;
     let report = read_report(&out, "check");
     assert!(report.errors.is_empty(), "{:?}", report.errors);
     let n = report.frames.len();
@@ -180,21 +137,8 @@ inputs.frames = { from = "emit.frames", policy = "latest", depth = 1 }
 
 #[test]
 fn a_failing_stage_names_itself_its_status_and_its_last_lines() {
-    let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
-        &three_stage_graph(50, 0, "config = { fail_at = 3 }"),
-    );
-    let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
+    let run = run_graph(&three_stage_graph(50, 0, "config = { fail_at = 3 }"), &[]);
+    let (r, out) = (&run.result, &run.out);
     assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
     assert!(
         r.stderr.contains("stage `relay` failed: exit status 1"),

@@ -116,17 +116,21 @@ pub fn decode_image(path: &Path, config: &SourceConfig) -> Result<Decoded, Sourc
         path: path.into(),
         why,
     };
-    let reader = ImageReader::open(path)
-        .map_err(|e| SourceError::Read {
-            path: path.into(),
-            why: e.to_string(),
-        })?
-        .with_guessed_format()
-        .map_err(|e| corrupt(e.to_string()))?;
-    if reader.format().is_none() {
-        return Err(corrupt("unknown image format".into()));
-    }
-    let (width, height) = reader
+    // opened twice: once to read the size from the header, once to decode
+    let open = || -> Result<ImageReader<std::io::BufReader<std::fs::File>>, SourceError> {
+        let reader = ImageReader::open(path)
+            .map_err(|e| SourceError::Read {
+                path: path.into(),
+                why: e.to_string(),
+            })?
+            .with_guessed_format()
+            .map_err(|e| corrupt(e.to_string()))?;
+        if reader.format().is_none() {
+            return Err(corrupt("unknown image format".into()));
+        }
+        Ok(reader)
+    };
+    let (width, height) = open()?
         .into_dimensions()
         .map_err(|e| corrupt(e.to_string()))?;
     let mp = width as f64 * height as f64 / 1e6;
@@ -139,13 +143,7 @@ pub fn decode_image(path: &Path, config: &SourceConfig) -> Result<Decoded, Sourc
             max: config.max_megapixels,
         });
     }
-    let mut reader = ImageReader::open(path)
-        .map_err(|e| SourceError::Read {
-            path: path.into(),
-            why: e.to_string(),
-        })?
-        .with_guessed_format()
-        .map_err(|e| corrupt(e.to_string()))?;
+    let mut reader = open()?;
     // the decoder's own guard, in line with ours (RGBA16 is the largest layout it may use)
     let mut limits = image::Limits::default();
     limits.max_alloc = Some((config.max_megapixels * 1e6 * 8.0) as u64 + (64 << 20));
@@ -194,5 +192,48 @@ impl SourceConfig {
             )));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(max_side: u32, max_megapixels: f64) -> SourceConfig {
+        SourceConfig {
+            paths: vec![PathBuf::from("x")],
+            max_side,
+            max_megapixels,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_large_image_is_downscaled_and_a_huge_one_refused_before_decoding() {
+        let dir = std::env::temp_dir().join(format!("troupe-source-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("wide.png");
+        image::RgbImage::from_fn(5000, 100, |x, _| image::Rgb([x as u8, 0, 0]))
+            .save(&path)
+            .unwrap();
+        let d = decode_image(&path, &config(2048, 250.0)).unwrap();
+        assert_eq!((d.info.width, d.info.height), (2048, 41));
+        assert_eq!(d.downscaled_from, Some((5000, 100)));
+        assert_eq!(d.pixels.len(), 2048 * 41 * 3);
+        // 0.5 megapixels against a limit of 0.1: refused from the header alone
+        let e = decode_image(&path, &config(2048, 0.1)).unwrap_err();
+        assert!(e.to_string().contains("5000x100"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_file_that_is_no_image_is_named() {
+        let dir = std::env::temp_dir().join(format!("troupe-source-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("notes.jpg");
+        std::fs::write(&path, b"hello").unwrap();
+        let e = decode_image(&path, &config(2048, 250.0)).unwrap_err();
+        assert!(e.to_string().starts_with(&format!("{}:", path.display())), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -191,3 +191,40 @@ pub fn read_report(out: &Path, stage: &str) -> troupe_tests::CheckReport {
         std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("no report {}: {e}", p.display()));
     serde_json::from_str(&text).expect("report")
 }
+
+/// A finished run of a graph written into a fresh temporary folder.
+pub struct GraphRun {
+    pub dir: tempfile::TempDir,
+    pub out: PathBuf,
+    pub result: Finished,
+}
+
+/// Writes `graph` to a temporary folder and runs it there (`--rerun off` unless `extra` says more).
+pub fn run_graph(graph: &str, extra: &[&str]) -> GraphRun {
+    let dir = temp();
+    let path = write_graph(dir.path(), "g.toml", graph);
+    let out = dir.path().join("out");
+    let mut args = vec![
+        "run",
+        path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    if !extra.iter().any(|a| a.starts_with("--rerun")) {
+        args.extend(["--rerun", "off"]);
+    }
+    args.extend_from_slice(extra);
+    let result = run_troupe(&args);
+    GraphRun { dir, out, result }
+}
+
+/// Like [`run_graph`], and asserts that the run succeeded.
+pub fn run_graph_ok(graph: &str, extra: &[&str]) -> GraphRun {
+    let run = run_graph(graph, extra);
+    assert!(
+        run.result.status.success(),
+        "run failed:\n{}",
+        run.result.stderr
+    );
+    run
+}
