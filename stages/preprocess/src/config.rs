@@ -98,7 +98,10 @@ impl PreprocessConfig {
             return bad("heatmap_size, crop_size and threads must be at least 1".into());
         }
         if !(self.heatmap_sigma > 0.0) {
-            return bad(format!("heatmap_sigma = {} must be positive", self.heatmap_sigma));
+            return bad(format!(
+                "heatmap_sigma = {} must be positive",
+                self.heatmap_sigma
+            ));
         }
         Ok(())
     }

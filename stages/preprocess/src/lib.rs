@@ -1,0 +1,533 @@
+//! The `preprocess` stage's algorithm (paper: "Pre-processing"), per frame:
+//!
+//! 1. [`detect`]: MoveNet MultiPose finds people (box, 17 COCO keypoints with scores); tiny people are
+//!    skipped with a reason, at most `max_people` are kept (the most confident).
+//! 2. BlazePose on a padded square crop of each person: 33 landmarks, metric world landmarks and the
+//!    person's mask; [`masks`] resolves overlaps and bounds the masks by the selfie segmentation.
+//! 3. [`fit`]: inverse kinematics on the world landmarks (pose, shape from bone lengths with a height
+//!    prior), weak-perspective camera by linear least squares, scene translation from the scale and the
+//!    focal length, then Levenberg-Marquardt on the 2D keypoints regularised towards the IK result.
+//! 4. [`render`]: the 75-region part masks from the posed bodies (z-buffered, people occlude each
+//!    other); [`heatmaps`]: keypoint heatmaps and the RGB person crop.
+//!
+//! [`Preprocessor::process`] runs it all on one image and returns a [`FrameResult`], which becomes the
+//! stage's `People` ([`FrameResult::people`]) and `Meshes` ([`FrameResult::meshes`]) messages.
+
+pub mod config;
+pub mod fit;
+pub mod heatmaps;
+pub mod log;
+pub mod masks;
+pub mod render;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use troupe_body::BodyModel;
+use troupe_nn::perception::{
+    BlazePose, BoundingBox, Landmark, MoveNet, MoveNetOptions, MoveNetSize, Person, RgbImage,
+    SelfieSegmentation, SquareCrop, CROP_SIZE, MOVENET_MAX_PEOPLE,
+};
+use troupe_nn::SessionOptions;
+use troupe_schemas::{MeshKind, MeshesBuf, People, PeopleInfo, PersonRecord, PinholeCamera};
+
+pub use config::PreprocessConfig;
+use fit::{BodyFit, FitOptions, Fitter, PersonObservation};
+
+/// The command that makes the body model files (from the repository root).
+pub const BODY_MODEL_COMMAND: &str = "python3 tools/export_body_model.py";
+
+/// Why the stage cannot start or process a frame.
+#[derive(Debug, thiserror::Error)]
+pub enum PreprocessError {
+    #[error("preprocess config: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Model(#[from] troupe_nn::LoadError),
+    #[error("body model file {} not found. Fix: make it with `{BODY_MODEL_COMMAND}` (from the repository root)", path.display())]
+    BodyModelMissing { path: PathBuf },
+    #[error(transparent)]
+    BodyModel(#[from] troupe_body::LoadError),
+    #[error(transparent)]
+    Inference(#[from] troupe_nn::RunError),
+    #[error("frame: {0}")]
+    Image(#[from] troupe_nn::perception::ImageError),
+    #[error("body fitting: {0}")]
+    Params(#[from] troupe_body::ParamsError),
+    #[error("part masks: {0}")]
+    Render(#[from] troupe_geometry::raster::RenderError),
+}
+
+/// Milliseconds spent in each part of [`Preprocessor::process`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Timings {
+    pub movenet_ms: f64,
+    /// All people together (see `blazepose_per_person_ms`).
+    pub blazepose_ms: f64,
+    pub blazepose_per_person_ms: f64,
+    /// Selfie segmentation and mask resolution.
+    pub masks_ms: f64,
+    /// Inverse kinematics, camera and 2D fit of all people.
+    pub fitting_ms: f64,
+    /// Posing the bodies (fit and output topology) and rendering the part masks.
+    pub rendering_ms: f64,
+    /// Heatmaps and crops.
+    pub heatmaps_ms: f64,
+    pub total_ms: f64,
+}
+
+/// One person of a frame, with everything the stage computed.
+#[derive(Debug, Clone)]
+pub struct PersonResult {
+    pub person_id: u32,
+    pub score: f32,
+    pub bbox: BoundingBox,
+    /// MoveNet's keypoints (pixels, score).
+    pub keypoints_2d: [[f32; 3]; 17],
+    /// BlazePose's crop and its 33 landmarks in image pixels.
+    pub blazepose_crop: SquareCrop,
+    pub landmarks: [Landmark; 33],
+    /// BlazePose's world landmarks (metres, hip-centred) with visibility.
+    pub landmarks_3d: [[f32; 4]; 33],
+    pub fit: BodyFit,
+    /// Frame-sized mask, 0 or 255.
+    pub mask: Vec<u8>,
+    /// Frame-sized part mask, region + 1.
+    pub part_mask: Vec<u8>,
+    /// `17 x heatmap_size x heatmap_size`.
+    pub heatmaps: Vec<f32>,
+    /// `crop_size x crop_size x 3`.
+    pub crop: Vec<u8>,
+    /// The output body mesh's vertices (camera frame, metres).
+    pub mesh_vertices: Vec<[f32; 3]>,
+    /// The fit topology's posed vertices (camera frame), for the ground check and logging.
+    pub fit_vertices: Vec<[f32; 3]>,
+}
+
+/// Everything found in one frame.
+#[derive(Debug, Clone)]
+pub struct FrameResult {
+    pub camera: PinholeCamera,
+    pub width: usize,
+    pub height: usize,
+    pub persons: Vec<PersonResult>,
+    /// Warnings about this frame (no people, too many, skipped people with the reason).
+    pub warnings: Vec<String>,
+    pub heatmap_size: usize,
+    pub crop_size: usize,
+    pub timings: Timings,
+}
+
+/// Display colour of person `i` (RGBA).
+pub fn person_color(i: usize) -> [u8; 4] {
+    const PALETTE: [[u8; 4]; 6] = [
+        [230, 97, 60, 255],
+        [60, 140, 230, 255],
+        [90, 190, 90, 255],
+        [220, 180, 50, 255],
+        [170, 90, 200, 255],
+        [60, 200, 200, 255],
+    ];
+    PALETTE[i % PALETTE.len()]
+}
+
+/// Owned buffers of a [`People`] message.
+#[derive(Debug, Clone, Default)]
+pub struct PeopleBuf {
+    pub info: Option<PeopleInfo>,
+    pub persons: Vec<PersonRecord>,
+    pub keypoints_2d: Vec<f32>,
+    pub keypoints_3d: Vec<f32>,
+    pub bone_rotations: Vec<f32>,
+    pub masks: Vec<u8>,
+    pub part_masks: Vec<u8>,
+    pub heatmaps: Vec<f32>,
+    pub crops: Vec<u8>,
+}
+
+impl PeopleBuf {
+    pub fn view(&self, info: PeopleInfo) -> People<'_> {
+        People {
+            info,
+            persons: &self.persons,
+            keypoints_2d: &self.keypoints_2d,
+            keypoints_3d: &self.keypoints_3d,
+            bone_rotations: &self.bone_rotations,
+            masks: &self.masks,
+            part_masks: &self.part_masks,
+            heatmaps: &self.heatmaps,
+            crops: &self.crops,
+        }
+    }
+}
+
+impl FrameResult {
+    /// The `People` message's info and buffers.
+    pub fn people(&self, bone_count: usize) -> (PeopleInfo, PeopleBuf) {
+        let n = self.persons.len();
+        let info = PeopleInfo {
+            person_count: n as u32,
+            keypoint_2d_count: 17,
+            keypoint_3d_count: 33,
+            bone_count: bone_count as u32,
+            mask_width: self.width as u32,
+            mask_height: self.height as u32,
+            heatmap_size: self.heatmap_size as u32,
+            crop_size: self.crop_size as u32,
+            camera: self.camera,
+        };
+        let mut b = PeopleBuf::default();
+        for p in &self.persons {
+            let f = &p.fit;
+            let shape: [f32; 6] = std::array::from_fn(|i| f.params.shape[i] as f32);
+            b.persons.push(PersonRecord {
+                person_id: p.person_id,
+                score: p.score,
+                bbox: [p.bbox.x0, p.bbox.y0, p.bbox.x1, p.bbox.y1],
+                weak_camera: f.weak_camera,
+                translation: f.root.map(|v| v as f32),
+                global_rotation: f.params.global_rotation.map(|v| v as f32),
+                shape,
+                height_m: f.height_m as f32,
+                reserved: [0; 2],
+            });
+            b.keypoints_2d.extend(p.keypoints_2d.iter().flatten());
+            b.keypoints_3d.extend(p.landmarks_3d.iter().flatten());
+            for r in &f.params.body_pose {
+                b.bone_rotations.extend(r.iter().map(|&v| v as f32));
+            }
+            b.masks.extend_from_slice(&p.mask);
+            b.part_masks.extend_from_slice(&p.part_mask);
+            b.heatmaps.extend_from_slice(&p.heatmaps);
+            b.crops.extend_from_slice(&p.crop);
+        }
+        b.info = Some(info);
+        (info, b)
+    }
+
+    /// The `Meshes` message: one Body mesh per person (the output topology), labelled by region.
+    pub fn meshes(&self, mesh_body: &BodyModel) -> MeshesBuf {
+        let mut m = MeshesBuf::default();
+        let labels: Vec<u16> = mesh_body
+            .vertex_regions()
+            .iter()
+            .map(|&r| r as u16)
+            .collect();
+        for (i, p) in self.persons.iter().enumerate() {
+            m.push(
+                p.person_id,
+                MeshKind::Body,
+                person_color(i),
+                &p.mesh_vertices,
+                mesh_body.faces(),
+                Some(&labels),
+                None,
+            );
+        }
+        m
+    }
+
+    /// Ground-plane check: with `up` the people's mean up direction (camera frame), each person's
+    /// lowest body point's height along `up`; returns the largest difference between two people (metres),
+    /// or `None` for fewer than two people.
+    pub fn ground_spread(&self) -> Option<f64> {
+        if self.persons.len() < 2 {
+            return None;
+        }
+        let mut up = nalgebra::Vector3::zeros();
+        for p in &self.persons {
+            up += fit::up_direction(p.fit.params.global_rotation);
+        }
+        let up = up.try_normalize(1e-9)?;
+        let lows: Vec<f64> = self
+            .persons
+            .iter()
+            .map(|p| {
+                p.fit_vertices
+                    .iter()
+                    .map(|v| {
+                        up.dot(&nalgebra::Vector3::new(
+                            v[0] as f64,
+                            v[1] as f64,
+                            v[2] as f64,
+                        ))
+                    })
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let lo = lows.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = lows.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Some(hi - lo)
+    }
+}
+
+fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1e3
+}
+
+fn load_body(path: &Path) -> Result<BodyModel, PreprocessError> {
+    if !path.is_file() {
+        return Err(PreprocessError::BodyModelMissing {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(BodyModel::load(path)?)
+}
+
+/// The loaded models and the fit's constants; one per stage, reused for every frame.
+pub struct Preprocessor {
+    pub config: PreprocessConfig,
+    movenet: MoveNet,
+    blazepose: BlazePose,
+    selfie: SelfieSegmentation,
+    pub fit_body: BodyModel,
+    pub mesh_body: BodyModel,
+    fitter: Fitter,
+}
+
+impl Preprocessor {
+    /// Loads every model named by `config` (paths relative to `root`, usually the repository root).
+    pub fn load(config: PreprocessConfig, root: &Path) -> Result<Self, PreprocessError> {
+        config.check()?;
+        let session = SessionOptions::with_threads(config.threads);
+        let size = if config.movenet_size == 512 {
+            MoveNetSize::S512
+        } else {
+            MoveNetSize::S256
+        };
+        let movenet = MoveNet::with_options(
+            root.join(&config.movenet),
+            MoveNetOptions {
+                size,
+                min_person_score: config.min_person_score,
+                ..MoveNetOptions::default()
+            },
+            &session,
+        )?;
+        let blazepose = BlazePose::load(root.join(&config.blazepose), &session)?;
+        let selfie = SelfieSegmentation::load(root.join(&config.selfie), &session)?;
+        let fit_body = load_body(&root.join(&config.fit_body))?;
+        let mesh_body = if config.mesh_body == config.fit_body {
+            fit_body.clone()
+        } else {
+            load_body(&root.join(&config.mesh_body))?
+        };
+        let fitter = Fitter::new(&fit_body)?;
+        Ok(Self {
+            config,
+            movenet,
+            blazepose,
+            selfie,
+            fit_body,
+            mesh_body,
+            fitter,
+        })
+    }
+
+    fn fit_options(&self) -> FitOptions {
+        FitOptions {
+            ik_iterations: self.config.ik_iterations,
+            fit_iterations: self.config.fit_iterations,
+            min_keypoint_score: self.config.min_keypoint_score,
+            min_landmark_visibility: self.config.min_landmark_visibility,
+            prior_weight: self.config.fit_prior_weight,
+        }
+    }
+
+    /// Runs the whole pre-processing on one RGB image seen by `camera`.
+    pub fn process(
+        &mut self,
+        pixels: &[u8],
+        width: usize,
+        height: usize,
+        camera: PinholeCamera,
+    ) -> Result<FrameResult, PreprocessError> {
+        let start = Instant::now();
+        let image = RgbImage::new(pixels, width, height)?;
+        let mut timings = Timings::default();
+        let mut warnings = Vec::new();
+
+        // 1. people
+        let t = Instant::now();
+        let detected = self.movenet.detect(image)?;
+        timings.movenet_ms = ms(t);
+        let people = select_people(detected, &self.config, &mut warnings);
+
+        // 2. BlazePose per person, masks
+        let t = Instant::now();
+        let mut poses = Vec::with_capacity(people.len());
+        for p in &people {
+            poses.push(self.blazepose.estimate_in_image(image, &p.bbox)?);
+        }
+        timings.blazepose_ms = ms(t);
+        timings.blazepose_per_person_ms = timings.blazepose_ms / people.len().max(1) as f64;
+        let t = Instant::now();
+        let masks = if people.is_empty() {
+            Vec::new()
+        } else {
+            let selfie = self.selfie.segment(image)?;
+            let probabilities: Vec<_> = poses
+                .iter()
+                .map(|(crop, pose)| crop.mask_to_image(&pose.mask, width, height))
+                .collect();
+            masks::resolve_masks(
+                &probabilities,
+                &selfie,
+                self.config.mask_threshold,
+                self.config.selfie_threshold,
+            )
+        };
+        timings.masks_ms = ms(t);
+
+        // 3. bodies
+        let t = Instant::now();
+        let options = self.fit_options();
+        let mut fits = Vec::with_capacity(people.len());
+        for (p, (_, pose)) in people.iter().zip(&poses) {
+            let obs = PersonObservation {
+                keypoints_2d: usable_keypoints(p, width, height),
+                landmarks_3d: std::array::from_fn(|i| {
+                    let w = pose.world[i];
+                    [w[0], w[1], w[2], pose.landmarks[i].visibility]
+                }),
+                box_height: p.bbox.height(),
+            };
+            fits.push((
+                obs.landmarks_3d,
+                self.fitter.fit(&self.fit_body, &camera, &obs, &options)?,
+            ));
+        }
+        timings.fitting_ms = ms(t);
+
+        // 4. meshes and part masks
+        let t = Instant::now();
+        let mut fit_meshes = Vec::with_capacity(fits.len());
+        let mut output_vertices = Vec::with_capacity(fits.len());
+        for (_, f) in &fits {
+            let posed = self.fit_body.pose(&f.params)?;
+            fit_meshes.push(render::labelled_mesh(&self.fit_body, &posed.vertices));
+            let out = if std::ptr::eq(&self.mesh_body, &self.fit_body)
+                || self.config.mesh_body == self.config.fit_body
+            {
+                posed.vertices
+            } else {
+                self.mesh_body.pose(&f.params)?.vertices
+            };
+            output_vertices.push(
+                out.iter()
+                    .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
+                    .collect::<Vec<_>>(),
+            );
+        }
+        let part_masks = render::part_masks(&camera, &fit_meshes)?;
+        timings.rendering_ms = ms(t);
+
+        // 5. heatmaps and crops
+        let t = Instant::now();
+        let hs = self.config.heatmap_size as usize;
+        let cs = self.config.crop_size as usize;
+        let mut persons = Vec::with_capacity(people.len());
+        let parts = people
+            .into_iter()
+            .zip(poses)
+            .zip(fits)
+            .zip(masks)
+            .zip(part_masks)
+            .zip(output_vertices)
+            .zip(fit_meshes);
+        for (i, ((((((p, (bcrop, pose)), (l3, fit)), mask), part), verts), fm)) in parts.enumerate()
+        {
+            let crop = SquareCrop::around(&p.bbox, 0.25, cs);
+            let kp: [[f32; 3]; 17] =
+                std::array::from_fn(|k| [p.keypoints[k].x, p.keypoints[k].y, p.keypoints[k].score]);
+            persons.push(PersonResult {
+                person_id: i as u32,
+                score: p.score,
+                bbox: p.bbox,
+                heatmaps: heatmaps::keypoint_heatmaps(
+                    &kp,
+                    &crop,
+                    hs,
+                    self.config.heatmap_sigma,
+                    self.config.min_keypoint_score,
+                ),
+                crop: heatmaps::rgb_crop(image, &crop),
+                keypoints_2d: kp,
+                landmarks: pose.to_image(&bcrop),
+                blazepose_crop: bcrop,
+                landmarks_3d: l3,
+                fit,
+                mask,
+                part_mask: part,
+                mesh_vertices: verts,
+                fit_vertices: fm.positions,
+            });
+        }
+        timings.heatmaps_ms = ms(t);
+        timings.total_ms = ms(start);
+        if persons.is_empty() {
+            warnings.push("no person found in the frame: People and Meshes are empty".into());
+        }
+        debug_assert_eq!(CROP_SIZE, 256);
+        Ok(FrameResult {
+            camera,
+            width,
+            height,
+            persons,
+            warnings,
+            heatmap_size: hs,
+            crop_size: cs,
+            timings,
+        })
+    }
+}
+
+/// Keeps the people the stage fits: not tiny, at most `max_people`, best first.
+pub fn select_people(
+    detected: Vec<Person>,
+    config: &PreprocessConfig,
+    warnings: &mut Vec<String>,
+) -> Vec<Person> {
+    if detected.len() >= MOVENET_MAX_PEOPLE {
+        warnings.push(format!(
+            "MoveNet found {MOVENET_MAX_PEOPLE} people, the most it can: the image may hold more; \
+             only the {MOVENET_MAX_PEOPLE} most confident are considered"
+        ));
+    }
+    let mut kept = Vec::new();
+    for p in detected {
+        if p.bbox.height() < config.min_person_height_px {
+            warnings.push(format!(
+                "skipped a person (score {:.2}) at x {:.0}..{:.0}, y {:.0}..{:.0}: {:.0} px tall, under \
+                 min_person_height_px = {}",
+                p.score,
+                p.bbox.x0,
+                p.bbox.x1,
+                p.bbox.y0,
+                p.bbox.y1,
+                p.bbox.height(),
+                config.min_person_height_px
+            ));
+            continue;
+        }
+        if kept.len() == config.max_people {
+            warnings.push(format!(
+                "more than max_people = {} people: kept the {} most confident, dropped one of score {:.2}",
+                config.max_people, config.max_people, p.score
+            ));
+            continue;
+        }
+        kept.push(p);
+    }
+    kept
+}
+
+/// MoveNet's keypoints for fitting: keypoints outside the image (a person cut by the border) get score
+/// 0, so that only keypoints seen in the image count.
+fn usable_keypoints(p: &Person, width: usize, height: usize) -> [[f32; 3]; 17] {
+    std::array::from_fn(|k| {
+        let kp = p.keypoints[k];
+        let inside = kp.x >= 0.0 && kp.y >= 0.0 && kp.x < width as f32 && kp.y < height as f32;
+        [kp.x, kp.y, if inside { kp.score } else { 0.0 }]
+    })
+}

@@ -1,1 +1,52 @@
-fn main() {}
+//! `troupe-preprocess`: per frame, people (boxes, keypoints, masks, part masks, heatmaps, crops) and
+//! their initial bodies; sends `People` and `Meshes` (kind Body) and logs everything to Rerun.
+
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_preprocess::{log, PreprocessConfig, Preprocessor};
+use troupe_schemas::{Frame, Meshes, People};
+
+const SPEC: StageSpec = StageSpec {
+    stage: "preprocess",
+    about: "people, 2D/3D keypoints, masks, part masks, heatmaps, crops and initial bodies (IK + 2D fit) per frame",
+    inputs: &[Port::required("frames", "FRAM")],
+    outputs: &[Port::output("people", "PEOP"), Port::output("meshes", "MESH")],
+};
+
+fn main() -> ExitCode {
+    let defaults = serde_json::to_value(PreprocessConfig::default()).unwrap_or_default();
+    stage::main(&SPEC, defaults, |stage| {
+        let config: PreprocessConfig = stage.ctx.config()?;
+        let root = std::env::current_dir().context("current folder")?;
+        let mut pre = Preprocessor::load(config, &root)?;
+        let bone_count = pre.fit_body.body_bones().len();
+        stage.for_each_frame(|ctx, joined| {
+            let frame: Frame = joined.get("frames")?;
+            let (w, h) = (frame.info.width as usize, frame.info.height as usize);
+            let result = pre.process(frame.pixels, w, h, frame.info.camera)?;
+            for warning in &result.warnings {
+                eprintln!("warning: frame {}: {warning}", joined.key.frame_index);
+            }
+            let t = &result.timings;
+            eprintln!(
+                "info: frame {}: {} people in {:.0} ms (MoveNet {:.0}, BlazePose {:.0}, masks {:.0}, fitting {:.0}, rendering {:.0}, heatmaps {:.0})",
+                joined.key.frame_index, result.persons.len(), t.total_ms, t.movenet_ms,
+                t.blazepose_ms, t.masks_ms, t.fitting_ms, t.rendering_ms, t.heatmaps_ms
+            );
+            let (info, buf) = result.people(bone_count);
+            let people: People = buf.view(info);
+            let ts = joined.timestamp_ns();
+            ctx.send("people", joined.key, ts, &people)?;
+            let meshes = result.meshes(&pre.mesh_body);
+            let view: Meshes = meshes.view();
+            ctx.send("meshes", joined.key, ts, &view)?;
+            if ctx.recorder.enabled() {
+                let logged = log::Logged::new(&result, frame.pixels, &meshes);
+                ctx.recorder.log_frame(joined.key, move |rec| logged.log(rec));
+            }
+            Ok(())
+        })
+    })
+}

@@ -1,0 +1,500 @@
+//! Body initialisation of one person: inverse kinematics on BlazePose's metric world landmarks, a
+//! weak-perspective camera by linear least squares (paper eq. 1) that places the body in the camera
+//! frame, then a Levenberg-Marquardt fit of the projected keypoints to MoveNet's 2D keypoints, weighted
+//! by their scores and pulled towards the inverse kinematics' pose and shape.
+//!
+//! Everything happens in the camera frame (OpenCV axes: x right, y down, z forward): the body's global
+//! rotation carries the rotation from the body's axes (Z up, -Y front) to the camera's.
+
+use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
+use troupe_body::{BodyModel, BodyParams, ParamsError, BLAZEPOSE_FROM_ANNY, SHAPE_COUNT};
+use troupe_schemas::PinholeCamera;
+
+/// Index of the phenotype `height` among Anny's 6.
+const HEIGHT_PHENOTYPE: usize = 4;
+/// Prior weights of the inverse kinematics (residuals in metres).
+const IK_POSE_PRIOR: f64 = 0.01;
+const IK_SHAPE_PRIOR: f64 = 0.05;
+/// The height prior: the `height` phenotype is pulled towards 0.5 harder than the others.
+const IK_HEIGHT_PRIOR: f64 = 0.15;
+/// Weight of BlazePose's hips, whose convention differs from COCO's by a few centimetres.
+const BLAZEPOSE_HIP_WEIGHT: f64 = 0.3;
+
+/// How the fit runs.
+#[derive(Debug, Clone, Copy)]
+pub struct FitOptions {
+    pub ik_iterations: usize,
+    pub fit_iterations: usize,
+    pub min_keypoint_score: f32,
+    pub min_landmark_visibility: f32,
+    /// Weight of the 2D fit's pull towards the inverse kinematics' pose and shape.
+    pub prior_weight: f64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            ik_iterations: 15,
+            fit_iterations: 15,
+            min_keypoint_score: 0.3,
+            min_landmark_visibility: 0.5,
+            prior_weight: 1.0,
+        }
+    }
+}
+
+/// The evidence about one person.
+#[derive(Debug, Clone)]
+pub struct PersonObservation {
+    /// MoveNet's 17 COCO keypoints: pixels and score.
+    pub keypoints_2d: [[f32; 3]; 17],
+    /// BlazePose's 33 world landmarks (metres, hip-centred, camera-aligned axes) and visibility.
+    pub landmarks_3d: [[f32; 4]; 33],
+    /// Box height in pixels (the scale of the 2D residuals).
+    pub box_height: f32,
+}
+
+/// The fitted body of one person.
+#[derive(Debug, Clone)]
+pub struct BodyFit {
+    /// Final parameters, in the camera frame.
+    pub params: BodyParams,
+    /// Inverse kinematics' result (before the camera; hip-centred).
+    pub ik_params: BodyParams,
+    /// Weak-perspective camera (s, tx, ty): pixel = s (X - T)_xy + (tx, ty) for a keypoint X of the
+    /// final body and its root joint T.
+    pub weak_camera: [f32; 3],
+    /// Root joint position T3D in the camera frame, metres.
+    pub root: [f64; 3],
+    /// Standing height of the fitted shape, metres.
+    pub height_m: f64,
+    /// Projected 17 COCO keypoints of the final body, pixels.
+    pub projected: [[f64; 2]; 17],
+    /// Median pixel distance between `projected` and the used 2D keypoints (NaN without any).
+    pub median_error_px: f64,
+    /// Number of 2D keypoints used.
+    pub used_keypoints: usize,
+}
+
+/// Constants of the body model the fit needs, measured once.
+#[derive(Debug, Clone)]
+pub struct Fitter {
+    /// Rotation taking the neutral body's frame (left, back, up) to the model's world axes.
+    neutral_frame: Matrix3<f64>,
+    /// d root joint / d translation.
+    root_from_translation: Matrix3<f64>,
+    root_bone: usize,
+}
+
+fn v3(p: [f64; 3]) -> Vector3<f64> {
+    Vector3::new(p[0], p[1], p[2])
+}
+
+/// (left, back, up) of a body from its hips and shoulders (columns), orthonormal, right-handed.
+fn body_frame(
+    l_hip: Vector3<f64>,
+    r_hip: Vector3<f64>,
+    l_sho: Vector3<f64>,
+    r_sho: Vector3<f64>,
+) -> Option<Matrix3<f64>> {
+    let left = ((l_hip - r_hip) + (l_sho - r_sho)).try_normalize(1e-9)?;
+    let up = (0.5 * (l_sho + r_sho) - 0.5 * (l_hip + r_hip)).normalize();
+    let up = (up - left * left.dot(&up)).try_normalize(1e-9)?;
+    let back = up.cross(&left);
+    Some(Matrix3::from_columns(&[left, back, up]))
+}
+
+fn rotation_vector(m: &Matrix3<f64>) -> [f64; 3] {
+    let r = Rotation3::from_matrix(m).scaled_axis();
+    [r.x, r.y, r.z]
+}
+
+/// Solves `min |r(x)|^2` by Levenberg-Marquardt; `eval` returns the residuals and their Jacobian
+/// (row-major, `r.len() x x.len()`); `project` maps a step's result back into the feasible set.
+fn levenberg_marquardt(
+    mut x: Vec<f64>,
+    iterations: usize,
+    mut eval: impl FnMut(&[f64]) -> Result<(Vec<f64>, Vec<f64>), ParamsError>,
+    project: impl Fn(&mut [f64]),
+) -> Result<Vec<f64>, ParamsError> {
+    let n = x.len();
+    let (mut r, mut j) = eval(&x)?;
+    let mut cost: f64 = r.iter().map(|v| v * v).sum();
+    let mut lambda = 1e-3;
+    for _ in 0..iterations {
+        let jm = DMatrix::from_row_slice(r.len(), n, &j);
+        let jt = jm.transpose();
+        let a = &jt * &jm;
+        let g = &jt * DVector::from_column_slice(&r);
+        let mut accepted = false;
+        for _ in 0..6 {
+            let mut m = a.clone();
+            for i in 0..n {
+                m[(i, i)] += lambda * (a[(i, i)] + 1e-6);
+            }
+            let Some(chol) = m.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let step = chol.solve(&(-&g));
+            let mut trial: Vec<f64> = x.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
+            project(&mut trial);
+            let (tr, tj) = eval(&trial)?;
+            let tcost: f64 = tr.iter().map(|v| v * v).sum();
+            if tcost < cost {
+                x = trial;
+                r = tr;
+                j = tj;
+                let gain = cost - tcost;
+                cost = tcost;
+                lambda = (lambda / 3.0).max(1e-7);
+                accepted = true;
+                if gain < 1e-10 * cost.max(1e-12) {
+                    return Ok(x);
+                }
+                break;
+            }
+            lambda *= 4.0;
+        }
+        if !accepted {
+            break;
+        }
+    }
+    Ok(x)
+}
+
+fn clamp_shape(x: &mut [f64], shape_column: usize) {
+    for v in &mut x[shape_column..shape_column + SHAPE_COUNT] {
+        *v = v.clamp(0.0, 1.0);
+    }
+}
+
+impl Fitter {
+    /// Measures the neutral body's frame and how the translation moves the root joint.
+    pub fn new(model: &BodyModel) -> Result<Self, ParamsError> {
+        let neutral = model.neutral_params();
+        let kp = model.keypoints(&neutral)?;
+        let neutral_frame = body_frame(v3(kp[11]), v3(kp[12]), v3(kp[5]), v3(kp[6]))
+            .unwrap_or_else(Matrix3::identity);
+        let jac = model.keypoint_jacobian(&neutral)?;
+        // every keypoint moves with the translation as the root joint does (weights sum to 1)
+        let tc = model.translation_column();
+        let cols = jac.jacobian.cols;
+        let block = jac.jacobian.point(0);
+        let root_from_translation = Matrix3::from_fn(|r, c| block[r * cols + tc + c]);
+        Ok(Self {
+            neutral_frame,
+            root_from_translation,
+            root_bone: 0,
+        })
+    }
+
+    /// Root joint of `params` (bone 0's head) in the frame the parameters live in.
+    pub fn root(&self, params: &BodyParams) -> [f64; 3] {
+        let t = self.root_from_translation * v3(params.translation);
+        let _ = self.root_bone;
+        [t.x, t.y, t.z]
+    }
+
+    /// Moves the body rigidly by `delta` (changes only the translation).
+    fn shift(&self, params: &mut BodyParams, delta: Vector3<f64>) {
+        let dt = self
+            .root_from_translation
+            .try_inverse()
+            .unwrap_or_else(Matrix3::identity)
+            * delta;
+        for d in 0..3 {
+            params.translation[d] += dt[d];
+        }
+    }
+
+    /// Inverse kinematics: the pose and shape whose keypoints best match BlazePose's world landmarks.
+    pub fn inverse_kinematics(
+        &self,
+        model: &BodyModel,
+        obs: &PersonObservation,
+        options: &FitOptions,
+    ) -> Result<BodyParams, ParamsError> {
+        let lm = &obs.landmarks_3d;
+        let p = |i: usize| Vector3::new(lm[i][0] as f64, lm[i][1] as f64, lm[i][2] as f64);
+        let mut params = model.neutral_params();
+        if let Some(frame) = body_frame(p(23), p(24), p(11), p(12)) {
+            params.global_rotation = rotation_vector(&(frame * self.neutral_frame.transpose()));
+        } else {
+            // no usable torso: upright, facing the camera
+            params.global_rotation = [std::f64::consts::FRAC_PI_2, 0.0, 0.0];
+        }
+        // hips of the landmarks at their origin
+        let kp = model.keypoints(&params)?;
+        let mid = 0.5 * (v3(kp[11]) + v3(kp[12]));
+        self.shift(&mut params, 0.5 * (p(23) + p(24)) - mid);
+        let pairs: Vec<(usize, Vector3<f64>, f64)> = BLAZEPOSE_FROM_ANNY
+            .iter()
+            .enumerate()
+            .filter_map(|(l, a)| a.map(|a| (l, a)))
+            .filter(|&(l, _)| lm[l][3] >= options.min_landmark_visibility)
+            .map(|(l, a)| {
+                let w = if l == 23 || l == 24 {
+                    BLAZEPOSE_HIP_WEIGHT
+                } else {
+                    1.0
+                };
+                (a, p(l), w)
+            })
+            .collect();
+        let nb = model.body_bones().len();
+        let sc = model.shape_column();
+        let cols = model.parameter_count();
+        let eval = |x: &[f64]| -> Result<(Vec<f64>, Vec<f64>), ParamsError> {
+            let bp = BodyParams::from_vector(x, nb, SHAPE_COUNT)?;
+            let kj = model.keypoint_jacobian(&bp)?;
+            let mut r = Vec::new();
+            let mut j = Vec::new();
+            for &(a, target, w) in &pairs {
+                let sw = w.sqrt();
+                let block = kj.jacobian.point(a);
+                for d in 0..3 {
+                    r.push(sw * (kj.points[a][d] - target[d]));
+                    j.extend(block[d * cols..(d + 1) * cols].iter().map(|v| v * sw));
+                }
+            }
+            push_priors(&mut r, &mut j, x, cols, sc, None);
+            Ok((r, j))
+        };
+        let x = levenberg_marquardt(params.to_vector(), options.ik_iterations, eval, |x| {
+            clamp_shape(x, sc)
+        })?;
+        BodyParams::from_vector(&x, nb, SHAPE_COUNT)
+    }
+
+    /// The full fit of one person in the frame's camera.
+    pub fn fit(
+        &self,
+        model: &BodyModel,
+        camera: &PinholeCamera,
+        obs: &PersonObservation,
+        options: &FitOptions,
+    ) -> Result<BodyFit, ParamsError> {
+        let ik = self.inverse_kinematics(model, obs, options)?;
+        let used: Vec<usize> = (0..17)
+            .filter(|&k| obs.keypoints_2d[k][2] >= options.min_keypoint_score)
+            .collect();
+        let mut params = ik.clone();
+        // camera: weak perspective from the inverse kinematics' keypoints
+        let kp = model.keypoints(&params)?;
+        if let Some((s, centre, tx, ty)) = weak_perspective(&kp, &obs.keypoints_2d, &used) {
+            let f = 0.5 * (camera.fx + camera.fy) as f64;
+            let z = f / s;
+            let target = Vector3::new(
+                (tx - camera.cx as f64) * z / camera.fx as f64,
+                (ty - camera.cy as f64) * z / camera.fy as f64,
+                z,
+            );
+            self.shift(&mut params, target - centre);
+        } else {
+            // nothing to place the body with: in front of the camera at a nominal 3 m
+            let kp_mid = 0.5 * (v3(kp[11]) + v3(kp[12]));
+            self.shift(&mut params, Vector3::new(0.0, 0.0, 3.0) - kp_mid);
+        }
+        // 2D fit, regularised towards the inverse kinematics
+        let nb = model.body_bones().len();
+        let sc = model.shape_column();
+        let cols = model.parameter_count();
+        let scale = (0.01 * obs.box_height as f64).max(0.5);
+        let prior_x = ik.to_vector();
+        let w_prior = options.prior_weight;
+        let (fx, fy, cx, cy) = (
+            camera.fx as f64,
+            camera.fy as f64,
+            camera.cx as f64,
+            camera.cy as f64,
+        );
+        let eval = |x: &[f64]| -> Result<(Vec<f64>, Vec<f64>), ParamsError> {
+            let bp = BodyParams::from_vector(x, nb, SHAPE_COUNT)?;
+            let kj = model.keypoint_jacobian(&bp)?;
+            let mut r = Vec::new();
+            let mut j = Vec::new();
+            for &k in &used {
+                let [u, v, score] = obs.keypoints_2d[k];
+                let w = (score as f64).sqrt() / scale;
+                let p = kj.points[k];
+                let z = p[2].max(0.05);
+                let block = kj.jacobian.point(k);
+                let (jx, jy, jz) = (
+                    &block[..cols],
+                    &block[cols..2 * cols],
+                    &block[2 * cols..3 * cols],
+                );
+                r.push(w * (fx * p[0] / z + cx - u as f64));
+                j.extend((0..cols).map(|c| w * fx * (jx[c] / z - p[0] * jz[c] / (z * z))));
+                r.push(w * (fy * p[1] / z + cy - v as f64));
+                j.extend((0..cols).map(|c| w * fy * (jy[c] / z - p[1] * jz[c] / (z * z))));
+            }
+            push_priors(&mut r, &mut j, x, cols, sc, Some((&prior_x, w_prior)));
+            Ok((r, j))
+        };
+        let x = if used.is_empty() {
+            params.to_vector()
+        } else {
+            levenberg_marquardt(params.to_vector(), options.fit_iterations, eval, |x| {
+                clamp_shape(x, sc)
+            })?
+        };
+        let params = BodyParams::from_vector(&x, nb, SHAPE_COUNT)?;
+        let kp = model.keypoints(&params)?;
+        let root = self.root(&params);
+        let projected: [[f64; 2]; 17] = std::array::from_fn(|k| {
+            let p = kp[k];
+            let z = p[2].max(0.05);
+            [fx * p[0] / z + cx, fy * p[1] / z + cy]
+        });
+        let mut errors: Vec<f64> = used
+            .iter()
+            .map(|&k| {
+                let [u, v, _] = obs.keypoints_2d[k];
+                ((projected[k][0] - u as f64).powi(2) + (projected[k][1] - v as f64).powi(2)).sqrt()
+            })
+            .collect();
+        errors.sort_by(f64::total_cmp);
+        let median_error_px = if errors.is_empty() {
+            f64::NAN
+        } else {
+            errors[errors.len() / 2]
+        };
+        let relative: Vec<[f64; 3]> = kp
+            .iter()
+            .map(|p| [p[0] - root[0], p[1] - root[1], p[2] - root[2]])
+            .collect();
+        let weak_camera = weak_perspective_about_origin(&relative, &obs.keypoints_2d, &used)
+            .map(|(s, tx, ty)| [s as f32, tx as f32, ty as f32])
+            .unwrap_or([
+                fx as f32 / root[2] as f32,
+                projected[11][0] as f32,
+                projected[11][1] as f32,
+            ]);
+        Ok(BodyFit {
+            height_m: standing_height(model, &params.shape)?,
+            ik_params: ik,
+            params,
+            weak_camera,
+            root,
+            projected,
+            median_error_px,
+            used_keypoints: used.len(),
+        })
+    }
+}
+
+/// Prior rows: pose (and global rotation for the 2D fit) and shape towards `prior` (or towards zero
+/// pose / mean shape for the inverse kinematics), with the height prior on the height phenotype.
+fn push_priors(
+    r: &mut Vec<f64>,
+    j: &mut Vec<f64>,
+    x: &[f64],
+    cols: usize,
+    shape_column: usize,
+    prior: Option<(&[f64], f64)>,
+) {
+    let mut row = |col: usize, w: f64, target: f64| {
+        r.push(w * (x[col] - target));
+        let start = j.len();
+        j.resize(start + cols, 0.0);
+        j[start + col] = w;
+    };
+    match prior {
+        None => {
+            for c in 3..shape_column {
+                row(c, IK_POSE_PRIOR, 0.0);
+            }
+            for q in 0..SHAPE_COUNT {
+                let w = if q == HEIGHT_PHENOTYPE {
+                    IK_HEIGHT_PRIOR
+                } else {
+                    IK_SHAPE_PRIOR
+                };
+                row(shape_column + q, w, 0.5);
+            }
+        }
+        Some((p, w)) => {
+            // global rotation weakly, body pose and shape firmly (units: 1 % of the box height)
+            for c in 0..3 {
+                row(c, 0.3 * w, p[c]);
+            }
+            for c in 3..shape_column {
+                row(c, w, p[c]);
+            }
+            for q in 0..SHAPE_COUNT {
+                row(shape_column + q, 3.0 * w, p[shape_column + q]);
+            }
+        }
+    }
+}
+
+/// Weighted linear least squares for (s, tx, ty) with pixel = s (X - c)_xy + (tx, ty), c the weighted
+/// centroid of the used keypoints (paper eq. 1). Returns s, c, tx, ty.
+fn weak_perspective(
+    points: &[[f64; 3]],
+    keypoints_2d: &[[f32; 3]; 17],
+    used: &[usize],
+) -> Option<(f64, Vector3<f64>, f64, f64)> {
+    let wsum: f64 = used.iter().map(|&k| keypoints_2d[k][2] as f64).sum();
+    if used.len() < 2 || wsum <= 0.0 {
+        return None;
+    }
+    let mut c = Vector3::zeros();
+    for &k in used {
+        c += v3(points[k]) * keypoints_2d[k][2] as f64;
+    }
+    c /= wsum;
+    let centred: Vec<[f64; 3]> = points
+        .iter()
+        .map(|p| [p[0] - c.x, p[1] - c.y, p[2] - c.z])
+        .collect();
+    let (s, tx, ty) = weak_perspective_about_origin(&centred, keypoints_2d, used)?;
+    Some((s, c, tx, ty))
+}
+
+/// Weighted linear least squares for (s, tx, ty) with pixel = s X_xy + (tx, ty).
+fn weak_perspective_about_origin(
+    points: &[[f64; 3]],
+    keypoints_2d: &[[f32; 3]; 17],
+    used: &[usize],
+) -> Option<(f64, f64, f64)> {
+    if used.len() < 2 {
+        return None;
+    }
+    // unknowns (s, tx, ty); normal equations
+    let mut a = Matrix3::zeros();
+    let mut b = Vector3::zeros();
+    for &k in used {
+        let w = keypoints_2d[k][2] as f64;
+        let [u, v, _] = keypoints_2d[k];
+        let p = points[k];
+        for (row, obs) in [
+            (Vector3::new(p[0], 1.0, 0.0), u as f64),
+            (Vector3::new(p[1], 0.0, 1.0), v as f64),
+        ] {
+            a += row * row.transpose() * w;
+            b += row * obs * w;
+        }
+    }
+    let x = a.try_inverse()? * b;
+    (x[0] > 1e-6 && x[0].is_finite()).then_some((x[0], x[1], x[2]))
+}
+
+/// Standing height of a shape: the extent of its rest body along the body's up axis (Z).
+pub fn standing_height(model: &BodyModel, shape: &[f64]) -> Result<f64, ParamsError> {
+    let rest = model.rest(shape)?;
+    let (lo, hi) = rest
+        .vertices()
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v[2]), hi.max(v[2]))
+        });
+    Ok(hi - lo)
+}
+
+/// The body's up direction (+Z of the body) in the camera frame for a global rotation.
+pub fn up_direction(global_rotation: [f64; 3]) -> Vector3<f64> {
+    Rotation3::new(v3(global_rotation)) * Vector3::z()
+}

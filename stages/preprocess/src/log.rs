@@ -1,0 +1,264 @@
+//! What the stage logs to Rerun per frame: the image with boxes, 2D keypoints and skeleton lines per
+//! person, masks and part masks as segmentation images, keypoint heatmaps, BlazePose's 3D landmarks,
+//! and the posed bodies in `world/` (the camera frame, seen through the source's `world/camera`).
+
+use troupe_graph::recording::rerun;
+use troupe_schemas::MeshesBuf;
+
+use crate::{person_color, FrameResult};
+
+/// COCO-17 skeleton (pairs of keypoint indices).
+pub const COCO_SKELETON: [(usize, usize); 16] = [
+    (0, 1),
+    (0, 2),
+    (1, 3),
+    (2, 4),
+    (5, 6),
+    (5, 7),
+    (7, 9),
+    (6, 8),
+    (8, 10),
+    (5, 11),
+    (6, 12),
+    (11, 12),
+    (11, 13),
+    (13, 15),
+    (12, 14),
+    (14, 16),
+];
+
+/// BlazePose landmark pairs drawn in 3D (shoulders, arms, torso, legs, feet).
+const BLAZEPOSE_SKELETON: [(usize, usize); 18] = [
+    (11, 12),
+    (11, 13),
+    (13, 15),
+    (12, 14),
+    (14, 16),
+    (11, 23),
+    (12, 24),
+    (23, 24),
+    (23, 25),
+    (25, 27),
+    (24, 26),
+    (26, 28),
+    (27, 29),
+    (29, 31),
+    (27, 31),
+    (28, 30),
+    (30, 32),
+    (28, 32),
+];
+
+struct LoggedPerson {
+    id: u32,
+    color: [u8; 4],
+    bbox: [f32; 4],
+    keypoints: [[f32; 3]; 17],
+    projected: [[f32; 2]; 17],
+    landmarks_3d: Vec<[f32; 3]>,
+    heatmap: Vec<u8>,
+    positions: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+}
+
+/// An owned copy of what one frame logs (the logging runs on the recorder's thread).
+pub struct Logged {
+    width: u32,
+    height: u32,
+    min_score: f32,
+    heatmap_size: u32,
+    mask_ids: Vec<u8>,
+    part_ids: Vec<u8>,
+    persons: Vec<LoggedPerson>,
+    text: String,
+}
+
+impl Logged {
+    pub fn new(result: &FrameResult, _pixels: &[u8], meshes: &MeshesBuf) -> Self {
+        let n = result.width * result.height;
+        let mut mask_ids = vec![0u8; n];
+        let mut part_ids = vec![0u8; n];
+        for (i, p) in result.persons.iter().enumerate() {
+            for (j, (&m, &part)) in p.mask.iter().zip(&p.part_mask).enumerate() {
+                if m > 0 {
+                    mask_ids[j] = (i + 1) as u8;
+                }
+                if part > 0 {
+                    part_ids[j] = part;
+                }
+            }
+        }
+        let hs = result.heatmap_size;
+        let persons = result
+            .persons
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let mut heatmap = vec![0u8; hs * hs];
+                for k in 0..17 {
+                    for (h, &v) in heatmap
+                        .iter_mut()
+                        .zip(&p.heatmaps[k * hs * hs..(k + 1) * hs * hs])
+                    {
+                        *h = (*h).max((v * 255.0) as u8);
+                    }
+                }
+                let m = &meshes.meshes[i];
+                let tris = &meshes.triangles
+                    [m.triangle_start as usize..(m.triangle_start + m.triangle_count) as usize];
+                // BlazePose's landmarks are hip-centred: draw them at the fitted body's root
+                let root = p.fit.root;
+                LoggedPerson {
+                    id: p.person_id,
+                    color: person_color(i),
+                    bbox: [p.bbox.x0, p.bbox.y0, p.bbox.x1, p.bbox.y1],
+                    keypoints: p.keypoints_2d,
+                    projected: p.fit.projected.map(|q| [q[0] as f32, q[1] as f32]),
+                    landmarks_3d: p
+                        .landmarks_3d
+                        .iter()
+                        .map(|l| {
+                            [
+                                l[0] + root[0] as f32,
+                                l[1] + root[1] as f32,
+                                l[2] + root[2] as f32,
+                            ]
+                        })
+                        .collect(),
+                    heatmap,
+                    positions: p.mesh_vertices.clone(),
+                    triangles: tris.to_vec(),
+                }
+            })
+            .collect();
+        let t = &result.timings;
+        let mut text = format!(
+            "{} people; {:.0} ms (MoveNet {:.0}, BlazePose {:.0}, masks {:.0}, fitting {:.0}, rendering {:.0})",
+            result.persons.len(),
+            t.total_ms,
+            t.movenet_ms,
+            t.blazepose_ms,
+            t.masks_ms,
+            t.fitting_ms,
+            t.rendering_ms
+        );
+        for w in &result.warnings {
+            text.push_str("\nwarning: ");
+            text.push_str(w);
+        }
+        Self {
+            width: result.width as u32,
+            height: result.height as u32,
+            min_score: 0.3,
+            heatmap_size: hs as u32,
+            mask_ids,
+            part_ids,
+            persons,
+            text,
+        }
+    }
+
+    /// Logs to `rec` (errors of single entries are ignored: logging never stops the stage).
+    pub fn log(self, rec: &rerun::RecordingStream) {
+        let image = "world/camera/image";
+        let size = [self.width, self.height];
+        let seg = |ids: Vec<u8>| {
+            rerun::SegmentationImage::new(
+                ids,
+                rerun::datatypes::ImageFormat::segmentation(
+                    size,
+                    rerun::datatypes::ChannelDatatype::U8,
+                ),
+            )
+            .with_opacity(0.5)
+        };
+        rec.log(format!("{image}/masks"), &seg(self.mask_ids)).ok();
+        rec.log(format!("{image}/part_masks"), &seg(self.part_ids))
+            .ok();
+        for p in self.persons {
+            let c = rerun::Color::from_unmultiplied_rgba(
+                p.color[0], p.color[1], p.color[2], p.color[3],
+            );
+            let base = format!("{image}/people/{}", p.id);
+            rec.log(
+                format!("{base}/box"),
+                &rerun::Boxes2D::from_mins_and_sizes(
+                    [[p.bbox[0], p.bbox[1]]],
+                    [[p.bbox[2] - p.bbox[0], p.bbox[3] - p.bbox[1]]],
+                )
+                .with_colors([c])
+                .with_labels([format!("person {}", p.id)]),
+            )
+            .ok();
+            let seen: Vec<[f32; 2]> = p
+                .keypoints
+                .iter()
+                .filter(|k| k[2] >= self.min_score)
+                .map(|k| [k[0], k[1]])
+                .collect();
+            rec.log(
+                format!("{base}/keypoints"),
+                &rerun::Points2D::new(seen)
+                    .with_colors([c])
+                    .with_radii([3.0]),
+            )
+            .ok();
+            let strips: Vec<Vec<[f32; 2]>> = COCO_SKELETON
+                .iter()
+                .filter(|(a, b)| {
+                    p.keypoints[*a][2] >= self.min_score && p.keypoints[*b][2] >= self.min_score
+                })
+                .map(|&(a, b)| {
+                    vec![
+                        [p.keypoints[a][0], p.keypoints[a][1]],
+                        [p.keypoints[b][0], p.keypoints[b][1]],
+                    ]
+                })
+                .collect();
+            rec.log(
+                format!("{base}/skeleton"),
+                &rerun::LineStrips2D::new(strips).with_colors([c]),
+            )
+            .ok();
+            rec.log(
+                format!("{base}/fitted_keypoints"),
+                &rerun::Points2D::new(p.projected.to_vec())
+                    .with_colors([rerun::Color::from_rgb(255, 255, 255)])
+                    .with_radii([2.0]),
+            )
+            .ok();
+            rec.log(
+                format!("preprocess/heatmaps/{}", p.id),
+                &rerun::Image::from_l8(p.heatmap, [self.heatmap_size, self.heatmap_size]),
+            )
+            .ok();
+            let lines: Vec<Vec<[f32; 3]>> = BLAZEPOSE_SKELETON
+                .iter()
+                .map(|&(a, b)| vec![p.landmarks_3d[a], p.landmarks_3d[b]])
+                .collect();
+            rec.log(
+                format!("world/people/{}/landmarks_3d", p.id),
+                &rerun::Points3D::new(p.landmarks_3d)
+                    .with_colors([c])
+                    .with_radii([0.02]),
+            )
+            .ok();
+            rec.log(
+                format!("world/people/{}/landmarks_3d/skeleton", p.id),
+                &rerun::LineStrips3D::new(lines).with_colors([c]),
+            )
+            .ok();
+            rec.log(
+                format!("world/people/{}/initial_body", p.id),
+                &rerun::Mesh3D::new(p.positions)
+                    .with_triangle_indices(p.triangles)
+                    .with_albedo_factor(rerun::Rgba32::from_unmultiplied_rgba(
+                        p.color[0], p.color[1], p.color[2], 160,
+                    )),
+            )
+            .ok();
+        }
+        rec.log("preprocess/log", &rerun::TextLog::new(self.text))
+            .ok();
+    }
+}
