@@ -578,53 +578,67 @@ impl Generator {
         };
         for k in 1..placed.len() {
             let d = dirs[k];
-            let base = placed[k].offset;
-            let at = |t: f32| [base[0] + d[0] * t, base[1] + d[1] * t, base[2]];
-            // Earlier people are fixed; find the smallest t >= 0 free of penetration.
-            let others = &placed[..k];
-            let check = |t: f32| {
-                let mut tmp: Vec<&Placed> = others.iter().collect();
-                let _ = &mut tmp;
-                let off = at(t);
-                let mut worst = 0f32;
-                for (j, o) in others.iter().enumerate() {
-                    let shift = [
-                        off[0] - o.offset[0],
-                        off[1] - o.offset[1],
-                        off[2] - o.offset[2],
-                    ];
-                    worst = worst.max(self.penetration(
-                        &o.local,
-                        &sdfs[j],
-                        &placed[k].local,
-                        &sdfs[k],
-                        shift,
-                    ));
-                }
-                worst
-            };
-            if check(0.0) <= MAX_PENETRATION {
-                continue;
-            }
-            let mut hi = 0.05f32;
-            while check(hi) > MAX_PENETRATION {
-                hi *= 2.0;
-                if hi > 4.0 {
-                    break;
-                }
-            }
-            if approach {
-                let mut lo = 0.0f32;
-                for _ in 0..10 {
-                    let mid = 0.5 * (lo + hi);
-                    if check(mid) > MAX_PENETRATION {
-                        lo = mid;
+            let new_offset = {
+                let others = &placed[..k];
+                let me = &placed[k];
+                // Penetration of person k at offset `off` against the earlier (fixed) people.
+                let check = |off: [f32; 3]| {
+                    let mut worst = 0f32;
+                    for (j, o) in others.iter().enumerate() {
+                        let shift = [
+                            off[0] - o.offset[0],
+                            off[1] - o.offset[1],
+                            off[2] - o.offset[2],
+                        ];
+                        worst = worst
+                            .max(self.penetration(&o.local, &sdfs[j], &me.local, &sdfs[k], shift));
+                    }
+                    worst
+                };
+                let along =
+                    |base: [f32; 3], t: f32| [base[0] + d[0] * t, base[1] + d[1] * t, base[2]];
+                let mut base = me.offset;
+                let mut result = None;
+                if check(base) <= MAX_PENETRATION {
+                    if approach {
+                        // Not touching yet: move in (against the direction) until they overlap,
+                        // then search back out below.
+                        let mut t = 0.0f32;
+                        while t > -1.5 && check(along(base, t)) <= MAX_PENETRATION {
+                            t -= 0.05;
+                        }
+                        if check(along(base, t)) <= MAX_PENETRATION {
+                            result = Some(me.offset);
+                        } else {
+                            base = along(base, t);
+                        }
                     } else {
-                        hi = mid;
+                        result = Some(me.offset);
                     }
                 }
-            }
-            placed[k].offset = at(hi);
+                match result {
+                    Some(o) => o,
+                    None => {
+                        let mut hi = 0.05f32;
+                        while check(along(base, hi)) > MAX_PENETRATION && hi < 4.0 {
+                            hi *= 2.0;
+                        }
+                        if approach {
+                            let mut lo = 0.0f32;
+                            for _ in 0..10 {
+                                let mid = 0.5 * (lo + hi);
+                                if check(along(base, mid)) > MAX_PENETRATION {
+                                    lo = mid;
+                                } else {
+                                    hi = mid;
+                                }
+                            }
+                        }
+                        along(base, hi)
+                    }
+                }
+            };
+            placed[k].offset = new_offset;
         }
         let mut worst = 0f32;
         for k in 0..placed.len() {
