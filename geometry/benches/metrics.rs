@@ -10,6 +10,10 @@ use troupe_geometry::sdf::MeshSdf;
 use troupe_geometry::TriMesh;
 
 fn main() {
+    println!(
+        "threads available: {}",
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
     let a = TriMesh::icosphere(0.3, 35);
     let b = a.translated([0.5, 0.02, 0.01]);
     println!(

@@ -23,6 +23,10 @@ fn time<F: FnMut()>(runs: usize, mut f: F) -> (Duration, Duration) {
 }
 
 fn main() {
+    println!(
+        "threads available: {}",
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    );
     let sphere = TriMesh::icosphere(0.5, 35).translated([0.0, 0.0, 2.0]);
     let colors = vec![[180, 120, 90, 255]; sphere.positions.len()];
     let labels = (0..sphere.positions.len())
