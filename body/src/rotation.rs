@@ -49,6 +49,23 @@ pub fn left_jacobian(theta: &Vector3<f64>) -> Matrix3<f64> {
 /// The rotation nearest to `m` (Frobenius), `U diag(1, 1, det(U V^T)) V^T` for `m = U S V^T`,
 /// returned with `s = R^T m` (symmetric), which the derivative needs.
 pub fn special_procrustes(m: &Matrix3<f64>) -> (Matrix3<f64>, Matrix3<f64>) {
+    // For det(m) > 0 the nearest rotation is the orthogonal polar factor: scaled Newton
+    // iterations (Higham) converge quadratically; otherwise, or without convergence, use the SVD.
+    if m.determinant() > 0.0 {
+        let mut x = *m;
+        for _ in 0..40 {
+            let Some(inv) = x.try_inverse() else { break };
+            let gamma = (inv.norm() / x.norm()).sqrt();
+            let next = (x * gamma + inv.transpose() / gamma) * 0.5;
+            let change = (next - x).norm();
+            x = next;
+            // Quadratic convergence: the error after a step is of the order of its size squared.
+            if change < 1e-10 {
+                let s = x.transpose() * m;
+                return (x, 0.5 * (s + s.transpose()));
+            }
+        }
+    }
     let svd = m.svd(true, true);
     // Both factors are requested above, so they are present.
     let (u, v_t) = match (svd.u, svd.v_t) {
@@ -96,6 +113,28 @@ mod tests {
             let expected = vee(&(dr * r.transpose()));
             assert!((expected - j.column(i)).norm() < 1e-8, "column {i}");
         }
+    }
+
+    #[test]
+    fn polar_iteration_matches_the_svd() {
+        let cases = [
+            Matrix3::new(0.9, 0.2, -0.1, -0.15, 1.1, 0.3, 0.05, -0.25, 0.8),
+            Matrix3::new(0.01, 0.0, 0.0, 0.0, 0.02, 0.001, 0.0, -0.001, 0.03),
+            exp(&Vector3::new(2.0, -1.0, 0.5)) * 3.0,
+        ];
+        for m in cases {
+            let (r, s) = special_procrustes(&m);
+            let svd = m.svd(true, true);
+            let (u, v_t) = (svd.u.expect("u"), svd.v_t.expect("v_t"));
+            let mut d = Matrix3::identity();
+            d[(2, 2)] = (u * v_t).determinant().signum();
+            assert!((r - u * d * v_t).norm() < 1e-12, "{m}");
+            assert!((r * s - m).norm() < 1e-12);
+        }
+        // A reflection: the SVD path, det(R) = +1 all the same.
+        let (r, _) =
+            special_procrustes(&Matrix3::new(-1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0));
+        assert!((r.determinant() - 1.0).abs() < 1e-12);
     }
 
     #[test]
