@@ -64,7 +64,7 @@ impl Default for PreprocessConfig {
             max_people: 6,
             min_person_height_px: 32.0,
             min_keypoint_score: 0.3,
-            min_landmark_visibility: 0.5,
+            min_landmark_visibility: 0.8,
             ik_iterations: 15,
             fit_iterations: 15,
             fit_prior_weight: 1.0,

@@ -16,7 +16,18 @@ const HEIGHT_PHENOTYPE: usize = 4;
 const IK_POSE_PRIOR: f64 = 0.01;
 const IK_SHAPE_PRIOR: f64 = 0.05;
 /// The height prior: the `height` phenotype is pulled towards 0.5 harder than the others.
-const IK_HEIGHT_PRIOR: f64 = 0.15;
+const IK_HEIGHT_PRIOR: f64 = 0.3;
+/// Index of the phenotype `gender` (0 male, 1 female), kept near 0.5 unless the evidence is strong.
+const GENDER_PHENOTYPE: usize = 0;
+const IK_GENDER_PRIOR: f64 = 0.2;
+/// Index of the phenotype `age` (0.5: a young adult); kept near adult age, which sets the body's size.
+const AGE_PHENOTYPE: usize = 1;
+const IK_AGE_PRIOR: f64 = 0.3;
+/// Target of the age prior: an adult (Anny's standing height stops growing at about 0.65).
+const ADULT_AGE: f64 = 0.65;
+/// Weight of the upright prior of the inverse kinematics: the body's up axis along the camera's -y
+/// (people stand on the ground of a roughly level camera); residual in metres per unit of tilt.
+const IK_UPRIGHT_PRIOR: f64 = 0.3;
 /// Weight of BlazePose's hips, whose convention differs from COCO's by a few centimetres.
 const BLAZEPOSE_HIP_WEIGHT: f64 = 0.3;
 
@@ -37,7 +48,7 @@ impl Default for FitOptions {
             ik_iterations: 15,
             fit_iterations: 15,
             min_keypoint_score: 0.3,
-            min_landmark_visibility: 0.5,
+            min_landmark_visibility: 0.8,
             prior_weight: 1.0,
         }
     }
@@ -259,6 +270,7 @@ impl Fitter {
                 }
             }
             push_priors(&mut r, &mut j, x, cols, sc, None);
+            push_upright(&mut r, &mut j, x, cols, IK_UPRIGHT_PRIOR);
             Ok((r, j))
         };
         let x = levenberg_marquardt(params.to_vector(), options.ik_iterations, eval, |x| {
@@ -407,12 +419,13 @@ fn push_priors(
                 row(c, IK_POSE_PRIOR, 0.0);
             }
             for q in 0..SHAPE_COUNT {
-                let w = if q == HEIGHT_PHENOTYPE {
-                    IK_HEIGHT_PRIOR
-                } else {
-                    IK_SHAPE_PRIOR
+                let (w, target) = match q {
+                    HEIGHT_PHENOTYPE => (IK_HEIGHT_PRIOR, 0.5),
+                    AGE_PHENOTYPE => (IK_AGE_PRIOR, ADULT_AGE),
+                    GENDER_PHENOTYPE => (IK_GENDER_PRIOR, 0.5),
+                    _ => (IK_SHAPE_PRIOR, 0.5),
                 };
-                row(shape_column + q, w, 0.5);
+                row(shape_column + q, w, target);
             }
         }
         Some((p, w)) => {
@@ -423,9 +436,28 @@ fn push_priors(
             for c in 3..shape_column {
                 row(c, w, p[c]);
             }
+            // 2D keypoints cannot tell a taller person further away from a shorter one nearer: the
+            // shape stays close to the inverse kinematics' (bone lengths and the height prior)
             for q in 0..SHAPE_COUNT {
-                row(shape_column + q, 3.0 * w, p[shape_column + q]);
+                row(shape_column + q, 10.0 * w, p[shape_column + q]);
             }
+        }
+    }
+}
+
+/// Rows `w (R(theta) z - (0, -1, 0))`: the body's up axis (+Z) towards the camera's up (-y).
+fn push_upright(r: &mut Vec<f64>, j: &mut Vec<f64>, x: &[f64], cols: usize, w: f64) {
+    let theta = Vector3::new(x[0], x[1], x[2]);
+    let up = troupe_body::rotation::exp(&theta) * Vector3::z();
+    // d(R z) = (J_l d theta) x (R z) = -[R z]_x J_l d theta
+    let d = -troupe_body::rotation::skew(&up) * troupe_body::rotation::left_jacobian(&theta);
+    let target = Vector3::new(0.0, -1.0, 0.0);
+    for row in 0..3 {
+        r.push(w * (up[row] - target[row]));
+        let start = j.len();
+        j.resize(start + cols, 0.0);
+        for c in 0..3 {
+            j[start + c] = w * d[(row, c)];
         }
     }
 }

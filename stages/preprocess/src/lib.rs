@@ -383,12 +383,21 @@ impl Preprocessor {
         let t = Instant::now();
         let options = self.fit_options();
         let mut fits = Vec::with_capacity(people.len());
-        for (p, (_, pose)) in people.iter().zip(&poses) {
+        for (p, (crop, pose)) in people.iter().zip(&poses) {
+            // landmarks outside the image (a person cut by the border) are guesses: not used by the IK
+            let in_image = pose
+                .to_image(crop)
+                .map(|l| l.x >= 0.0 && l.y >= 0.0 && l.x < width as f32 && l.y < height as f32);
             let obs = PersonObservation {
                 keypoints_2d: usable_keypoints(p, width, height),
                 landmarks_3d: std::array::from_fn(|i| {
                     let w = pose.world[i];
-                    [w[0], w[1], w[2], pose.landmarks[i].visibility]
+                    let v = if in_image[i] {
+                        pose.landmarks[i].visibility
+                    } else {
+                        0.0
+                    };
+                    [w[0], w[1], w[2], v]
                 }),
                 box_height: p.bbox.height(),
             };
