@@ -540,3 +540,77 @@ fn usable_keypoints(p: &Person, width: usize, height: usize) -> [[f32; 3]; 17] {
         [kp.x, kp.y, if inside { kp.score } else { 0.0 }]
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use troupe_nn::perception::Keypoint;
+
+    fn person(score: f32, height: f32) -> Person {
+        Person {
+            bbox: BoundingBox {
+                x0: 10.0,
+                y0: 10.0,
+                x1: 10.0 + height / 3.0,
+                y1: 10.0 + height,
+            },
+            keypoints: [Keypoint {
+                x: 0.0,
+                y: 0.0,
+                score: 0.5,
+            }; 17],
+            score,
+        }
+    }
+
+    #[test]
+    fn tiny_people_are_skipped_and_at_most_max_people_kept() {
+        let config = PreprocessConfig {
+            max_people: 3,
+            ..PreprocessConfig::default()
+        };
+        let detected = vec![
+            person(0.9, 200.0),
+            person(0.8, 20.0),
+            person(0.7, 100.0),
+            person(0.6, 40.0),
+            person(0.5, 33.0),
+            person(0.4, 300.0),
+        ];
+        let mut warnings = Vec::new();
+        let kept = select_people(detected, &config, &mut warnings);
+        let scores: Vec<f32> = kept.iter().map(|p| p.score).collect();
+        assert_eq!(scores, vec![0.9, 0.7, 0.6]);
+        assert!(warnings
+            .iter()
+            .any(|w| w.contains("MoveNet found 6 people")));
+        assert!(warnings
+            .iter()
+            .any(|w| w.contains("20 px tall, under min_person_height_px = 32")));
+        assert_eq!(
+            warnings
+                .iter()
+                .filter(|w| w.contains("more than max_people"))
+                .count(),
+            2
+        );
+    }
+
+    #[test]
+    fn keypoints_outside_the_image_are_not_used() {
+        let mut p = person(0.9, 100.0);
+        p.keypoints[15] = Keypoint {
+            x: 50.0,
+            y: 500.0,
+            score: 0.9,
+        };
+        p.keypoints[3] = Keypoint {
+            x: 50.0,
+            y: 50.0,
+            score: 0.9,
+        };
+        let k = usable_keypoints(&p, 640, 480);
+        assert_eq!(k[15][2], 0.0);
+        assert_eq!(k[3][2], 0.9);
+    }
+}
