@@ -9,6 +9,7 @@ use troupe_synth::scene::{Category, Generator, SynthOptions};
 
 const USAGE: &str = "usage: troupe-synth --category single|occluded|interacting|close|three|all --count N --seed S --out DIR
        [--size PIXELS (512)] [--model models/body/anny_notoes.safetensors] [--assets assets/makehuman]
+       [--threads N (all cores): scenes generated at once; the output does not depend on it]
 Writes DIR/<category>_<index>/ per scene (layout: docs/synth.md) and prints scenes per second.";
 
 fn main() -> Result<()> {
@@ -16,6 +17,7 @@ fn main() -> Result<()> {
     let (mut cat, mut count, mut seed, mut out, mut size) = (None, 10u64, 0u64, None, 512u32);
     let mut model = PathBuf::from("models/body/anny_notoes.safetensors");
     let mut assets = PathBuf::from("assets/makehuman");
+    let mut threads: Option<usize> = None;
     while let Some(a) = args.next() {
         let mut val = || {
             args.next()
@@ -29,6 +31,7 @@ fn main() -> Result<()> {
             "--size" => size = val()?.parse().context("--size: not a number")?,
             "--model" => model = PathBuf::from(val()?),
             "--assets" => assets = PathBuf::from(val()?),
+            "--threads" => threads = Some(val()?.parse().context("--threads: not a number")?),
             "-h" | "--help" => {
                 println!("{USAGE}");
                 return Ok(());
@@ -54,21 +57,49 @@ fn main() -> Result<()> {
         height: size,
     };
     let t1 = Instant::now();
-    let mut n = 0;
-    for &c in &cats {
-        for i in 0..count {
-            let scene = generator.generate(c, seed, i, &options)?;
-            write_scene(
-                &generator,
-                &scene,
-                &out.join(format!("{}_{i:05}", c.name())),
-                seed,
-                i,
-            )?;
-            n += 1;
+    let jobs: Vec<(Category, u64)> = cats
+        .iter()
+        .flat_map(|&c| (0..count).map(move |i| (c, i)))
+        .collect();
+    let workers = threads
+        .unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        })
+        .clamp(1, 64);
+    // Scenes are independent and seeded by (seed, category, index): the output does not depend
+    // on the number of workers.
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|s| -> Result<()> {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                s.spawn(|| -> Result<()> {
+                    loop {
+                        let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&(c, i)) = jobs.get(j) else {
+                            return Ok(());
+                        };
+                        let scene = generator.generate(c, seed, i, &options)?;
+                        write_scene(
+                            &generator,
+                            &scene,
+                            &out.join(format!("{}_{i:05}", c.name())),
+                            seed,
+                            i,
+                        )?;
+                    }
+                })
+            })
+            .collect();
+        for h in handles {
+            h.join()
+                .map_err(|_| anyhow::anyhow!("a worker thread panicked"))??;
         }
-    }
+        Ok(())
+    })?;
+    let n = jobs.len();
     let dt = t1.elapsed().as_secs_f64();
-    println!("wrote {n} scenes to {} in {dt:.2} s ({:.2} scenes/s at {size}x{size}; model and assets loaded in {load:.2} s)", out.display(), n as f64 / dt.max(1e-9));
+    println!("wrote {n} scenes to {} in {dt:.2} s ({:.2} scenes/s at {size}x{size}, {workers} worker threads; model and assets loaded in {load:.2} s)", out.display(), n as f64 / dt.max(1e-9));
     Ok(())
 }

@@ -180,12 +180,27 @@ pub struct Scene {
 /// A pose: rotations of named bones (axis-angle, world-aligned at the reference pose).
 type PoseSpec = Vec<(&'static str, [f64; 3])>;
 
-/// Arm rotations that lower the arms from the reference pose to the sides, by `a` radians.
-fn arms_down(a: f64) -> PoseSpec {
-    vec![
-        ("upperarm01.L", [0.0, a, 0.0]),
-        ("upperarm01.R", [0.0, -a, 0.0]),
-    ]
+/// Which side of the body.
+#[derive(Clone, Copy, PartialEq)]
+enum Side {
+    Left,
+    Right,
+}
+
+/// Mirrors a left-side rotation vector to the right side (reflection x -> -x of an axial vector).
+fn mirror(side: Side, r: [f64; 3]) -> [f64; 3] {
+    match side {
+        Side::Left => r,
+        Side::Right => [r[0], -r[1], -r[2]],
+    }
+}
+
+/// Rotation vector of `second ∘ first`.
+fn compose(first: [f64; 3], second: [f64; 3]) -> [f64; 3] {
+    let r = Rotation3::from_scaled_axis(Vector3::from(second))
+        * Rotation3::from_scaled_axis(Vector3::from(first));
+    let v = r.scaled_axis();
+    [v.x, v.y, v.z]
 }
 
 fn set(pose: &mut PoseSpec, bone: &'static str, r: [f64; 3]) {
@@ -196,32 +211,81 @@ fn set(pose: &mut PoseSpec, bone: &'static str, r: [f64; 3]) {
     }
 }
 
+/// Sets an arm. The reference pose is an A-pose (arms 45 degrees down, in the body's plane).
+/// `raise`: elevation above the A-pose (0.785 is horizontal, negative lowers towards the side);
+/// `forward`: swing towards the front about the vertical (1.57 points straight ahead);
+/// `elbow`: forward bend of the forearm.
+fn arm(pose: &mut PoseSpec, side: Side, raise: f64, forward: f64, elbow: f64) {
+    let upper = compose([0.0, -raise, 0.0], [0.0, 0.0, -forward]);
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let lower = [-elbow * h, 0.0, -elbow * h];
+    let (u, l) = match side {
+        Side::Left => ("upperarm01.L", "lowerarm01.L"),
+        Side::Right => ("upperarm01.R", "lowerarm01.R"),
+    };
+    set(pose, u, mirror(side, upper));
+    set(pose, l, mirror(side, lower));
+}
+
+/// Sets a leg: hip flexion (forward, radians) and knee bend.
+fn leg(pose: &mut PoseSpec, side: Side, hip: f64, knee: f64) {
+    let (u, l) = match side {
+        Side::Left => ("upperleg01.L", "lowerleg01.L"),
+        Side::Right => ("upperleg01.R", "lowerleg01.R"),
+    };
+    set(pose, u, [-hip, 0.0, 0.0]);
+    set(pose, l, [knee, 0.0, 0.0]);
+}
+
 /// A random everyday pose (standing, walking, gesturing).
 fn casual_pose(rng: &mut Rng) -> PoseSpec {
-    let mut p = arms_down(rng.range(1.0, 1.35));
-    let l = p[0].1[1];
-    set(
-        &mut p,
-        "upperarm01.L",
-        [rng.normal(0.2), l, rng.normal(0.25)],
-    );
-    let r = p[1].1[1];
-    set(
-        &mut p,
-        "upperarm01.R",
-        [rng.normal(0.2), r, rng.normal(0.25)],
-    );
-    set(&mut p, "lowerarm01.L", [0.0, 0.0, rng.range(-0.9, 0.0)]);
-    set(&mut p, "lowerarm01.R", [0.0, 0.0, rng.range(0.0, 0.9)]);
+    let mut p = PoseSpec::new();
+    for side in [Side::Left, Side::Right] {
+        arm(
+            &mut p,
+            side,
+            rng.range(-0.75, -0.35),
+            rng.range(-0.2, 0.5),
+            rng.range(0.0, 1.0),
+        );
+    }
+    match rng.below(4) {
+        0 => {
+            // Hands on the hips.
+            for side in [Side::Left, Side::Right] {
+                arm(
+                    &mut p,
+                    side,
+                    rng.range(-0.2, 0.0),
+                    rng.range(-0.6, -0.3),
+                    rng.range(1.4, 1.7),
+                );
+            }
+        }
+        1 => {
+            // One arm gesturing forward.
+            let side = if rng.chance(0.5) {
+                Side::Left
+            } else {
+                Side::Right
+            };
+            arm(
+                &mut p,
+                side,
+                rng.range(-0.3, 0.6),
+                rng.range(0.9, 1.5),
+                rng.range(0.2, 1.3),
+            );
+        }
+        _ => {}
+    }
     let stride = rng.normal(0.2);
-    set(&mut p, "upperleg01.L", [stride, 0.0, 0.0]);
-    set(&mut p, "upperleg01.R", [-stride, 0.0, 0.0]);
-    set(&mut p, "lowerleg01.L", [-rng.range(0.0, 0.3), 0.0, 0.0]);
-    set(&mut p, "lowerleg01.R", [-rng.range(0.0, 0.3), 0.0, 0.0]);
+    leg(&mut p, Side::Left, stride, rng.range(0.0, 0.3));
+    leg(&mut p, Side::Right, -stride, rng.range(0.0, 0.3));
     set(
         &mut p,
         "spine03",
-        [rng.normal(0.05), rng.normal(0.05), rng.normal(0.1)],
+        [rng.normal(0.05), rng.normal(0.04), rng.normal(0.1)],
     );
     set(
         &mut p,
@@ -233,63 +297,81 @@ fn casual_pose(rng: &mut Rng) -> PoseSpec {
 
 /// An interaction template: poses of A and B and B's placement relative to A (A at the
 /// origin facing -Y): B's heading (radians about Z, 0 = same as A) and the direction along
-/// which B approaches A until they touch.
+/// which B approaches A until they touch; `align` names a keypoint of A and one of B that are
+/// lined up across that direction (e.g. the two right wrists of a handshake).
 struct Template {
     name: &'static str,
     a: PoseSpec,
     b: PoseSpec,
     /// B's yaw relative to A.
     yaw: f64,
-    /// Unit horizontal direction from A to B (B starts far along it and moves in).
+    /// Unit horizontal direction from A to B (in A's frame).
     direction: [f64; 2],
-    /// Lateral offset of B perpendicular to `direction` (metres).
+    /// Keypoints (Anny's 23) to line up, or `None` for the roots.
+    align: Option<(usize, usize)>,
+    /// Extra lateral offset of B (metres).
     lateral: f64,
 }
 
+const NOSE: usize = 0;
+const L_SHOULDER: usize = 5;
+const L_WRIST: usize = 9;
+const R_WRIST: usize = 10;
+
 fn close_template(rng: &mut Rng) -> Template {
+    use std::f64::consts::PI;
     let j = |rng: &mut Rng, s: f64| rng.normal(s);
     match rng.below(7) {
         0 => {
-            // Hug: facing, both arms around the other.
+            // Hug: facing, both arms around the other (B's arms a little lower).
             let mut a = casual_pose(rng);
-            set(&mut a, "upperarm01.L", [0.0, 0.3 + j(rng, 0.1), -0.9]);
-            set(&mut a, "upperarm01.R", [0.0, -0.3 + j(rng, 0.1), 0.9]);
-            set(&mut a, "lowerarm01.L", [0.0, 0.0, -1.2]);
-            set(&mut a, "lowerarm01.R", [0.0, 0.0, 1.2]);
-            let mut b = a.clone();
-            set(&mut b, "upperarm01.L", [0.0, 0.6 + j(rng, 0.1), -0.9]);
-            set(&mut b, "upperarm01.R", [0.0, -0.6 + j(rng, 0.1), 0.9]);
+            let mut b = casual_pose(rng);
+            for side in [Side::Left, Side::Right] {
+                arm(&mut a, side, 0.65 + j(rng, 0.05), 1.35, 1.3 + j(rng, 0.1));
+                arm(&mut b, side, 0.35 + j(rng, 0.05), 1.35, 1.3 + j(rng, 0.1));
+            }
             Template {
                 name: "hug",
                 a,
                 b,
-                yaw: std::f64::consts::PI,
+                yaw: PI + j(rng, 0.1),
                 direction: [0.0, -1.0],
-                lateral: j(rng, 0.03),
+                align: Some((NOSE, NOSE)),
+                lateral: j(rng, 0.02),
             }
         }
         1 => {
             // Handshake: right hands forward.
             let mut a = casual_pose(rng);
-            set(&mut a, "upperarm01.R", [0.0, -0.9, 1.0]);
-            set(&mut a, "lowerarm01.R", [0.0, 0.0, 0.3]);
             let mut b = casual_pose(rng);
-            set(&mut b, "upperarm01.R", [0.0, -0.9, 1.0]);
-            set(&mut b, "lowerarm01.R", [0.0, 0.0, 0.3]);
+            arm(
+                &mut a,
+                Side::Right,
+                0.25 + j(rng, 0.05),
+                1.25,
+                0.5 + j(rng, 0.1),
+            );
+            arm(
+                &mut b,
+                Side::Right,
+                0.25 + j(rng, 0.05),
+                1.25,
+                0.5 + j(rng, 0.1),
+            );
             Template {
                 name: "handshake",
                 a,
                 b,
-                yaw: std::f64::consts::PI,
+                yaw: PI + j(rng, 0.1),
                 direction: [0.0, -1.0],
-                lateral: 0.0,
+                align: Some((R_WRIST, R_WRIST)),
+                lateral: j(rng, 0.02),
             }
         }
         2 => {
-            // Arm over the shoulder: side by side, A's right arm over B's shoulders.
+            // Arm over the shoulder: side by side, B on A's right, A's right arm over B's shoulders.
             let mut a = casual_pose(rng);
-            set(&mut a, "upperarm01.R", [0.0, -0.15, 0.3]);
-            set(&mut a, "lowerarm01.R", [0.0, 0.0, 0.6]);
+            arm(&mut a, Side::Right, 1.05 + j(rng, 0.05), 0.35, 0.4);
             let b = casual_pose(rng);
             Template {
                 name: "arm_over_shoulder",
@@ -297,60 +379,66 @@ fn close_template(rng: &mut Rng) -> Template {
                 b,
                 yaw: j(rng, 0.1),
                 direction: [-1.0, 0.0],
-                lateral: 0.05,
+                align: None,
+                lateral: j(rng, 0.03),
             }
         }
         3 => {
             // Holding hands: side by side, A's right hand and B's left hand.
             let mut a = casual_pose(rng);
-            set(&mut a, "upperarm01.R", [0.0, -1.1, 0.0]);
             let mut b = casual_pose(rng);
-            set(&mut b, "upperarm01.L", [0.0, 1.1, 0.0]);
+            arm(&mut a, Side::Right, -0.4, 0.15, 0.2);
+            arm(&mut b, Side::Left, -0.4, 0.15, 0.2);
             Template {
                 name: "holding_hands",
                 a,
                 b,
-                yaw: j(rng, 0.15),
+                yaw: j(rng, 0.1),
                 direction: [-1.0, 0.0],
+                align: Some((R_WRIST, L_WRIST)),
                 lateral: 0.0,
             }
         }
         4 => {
             // Back to back.
-            let a = casual_pose(rng);
-            let b = casual_pose(rng);
+            let mut a = casual_pose(rng);
+            let mut b = casual_pose(rng);
+            for side in [Side::Left, Side::Right] {
+                arm(&mut a, side, -0.6, 0.3, 1.0 + j(rng, 0.3));
+                arm(&mut b, side, -0.6, 0.3, 1.0 + j(rng, 0.3));
+            }
             Template {
                 name: "back_to_back",
                 a,
                 b,
-                yaw: std::f64::consts::PI + j(rng, 0.1),
+                yaw: PI + j(rng, 0.1),
                 direction: [0.0, 1.0],
-                lateral: j(rng, 0.05),
+                align: None,
+                lateral: j(rng, 0.04),
             }
         }
         5 => {
             // High five: right hands up.
             let mut a = casual_pose(rng);
-            set(&mut a, "upperarm01.R", [0.0, 0.6, 0.6]);
-            set(&mut a, "lowerarm01.R", [0.0, 0.7, 0.0]);
             let mut b = casual_pose(rng);
-            set(&mut b, "upperarm01.R", [0.0, 0.6, 0.6]);
-            set(&mut b, "lowerarm01.R", [0.0, 0.7, 0.0]);
+            arm(&mut a, Side::Right, 1.5 + j(rng, 0.1), 1.1, 0.3);
+            arm(&mut b, Side::Right, 1.5 + j(rng, 0.1), 1.1, 0.3);
             Template {
                 name: "high_five",
                 a,
                 b,
-                yaw: std::f64::consts::PI,
+                yaw: PI + j(rng, 0.1),
                 direction: [0.0, -1.0],
-                lateral: 0.1,
+                align: Some((R_WRIST, R_WRIST)),
+                lateral: 0.0,
             }
         }
         _ => {
-            // Leaning on the other: A's hand on B's shoulder, A leaning in.
+            // Leaning on the other: A's right hand on B's left shoulder, A leaning towards B.
             let mut a = casual_pose(rng);
-            set(&mut a, "upperarm01.R", [0.0, -0.4, 0.2]);
-            set(&mut a, "lowerarm01.R", [0.0, 0.0, 0.4]);
+            arm(&mut a, Side::Right, 0.7 + j(rng, 0.05), 0.25, 0.3);
             set(&mut a, "spine03", [0.0, -0.12, 0.0]);
+            set(&mut a, "spine05", [0.0, -0.08, 0.0]);
             let b = casual_pose(rng);
             Template {
                 name: "leaning",
@@ -358,6 +446,7 @@ fn close_template(rng: &mut Rng) -> Template {
                 b,
                 yaw: j(rng, 0.2),
                 direction: [-1.0, 0.0],
+                align: Some((R_WRIST, L_SHOULDER)),
                 lateral: 0.0,
             }
         }
@@ -413,6 +502,8 @@ struct Placed {
     rest: RestBody,
     /// Posed vertices before the horizontal offset.
     local: Vec<[f32; 3]>,
+    /// Posed keypoints before the horizontal offset.
+    keypoints: Vec<[f64; 3]>,
     offset: [f32; 3],
 }
 
@@ -500,10 +591,16 @@ impl Generator {
             .iter()
             .map(|v| [v[0] as f32, v[1] as f32, (v[2] - min_z) as f32])
             .collect();
+        let keypoints = posed
+            .keypoints
+            .iter()
+            .map(|k| [k[0], k[1], k[2] - min_z])
+            .collect();
         Ok(Placed {
             params,
             rest,
             local,
+            keypoints,
             offset: [0.0; 3],
         })
     }
@@ -516,14 +613,17 @@ impl Generator {
         b: &[[f32; 3]],
         sb: &MeshSdf,
         shift: [f32; 3],
+        stride: usize,
     ) -> f32 {
         // b is at its local position + shift; sb was built at its local position.
         let a_in_b: Vec<[f32; 3]> = a
             .iter()
+            .step_by(stride)
             .map(|v| [v[0] - shift[0], v[1] - shift[1], v[2] - shift[2]])
             .collect();
         let b_in_a: Vec<[f32; 3]> = b
             .iter()
+            .step_by(stride)
             .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
             .collect();
         let d1 = sb
@@ -551,38 +651,20 @@ impl Generator {
     fn place_people(
         &self,
         placed: &mut [Placed],
+        sdfs: &[MeshSdf],
         dirs: &[[f32; 2]],
         approach: bool,
-    ) -> Result<f32, SynthError> {
-        let sdfs: Vec<MeshSdf> = placed
-            .iter()
-            .map(|p| self.sdf(&p.local))
-            .collect::<Result<_, _>>()?;
-        let pen_of = |placed: &[Placed], k: usize, off: [f32; 3]| -> f32 {
-            let mut worst = 0f32;
-            for j in 0..placed.len() {
-                if j == k {
-                    continue;
-                }
-                let oj = placed[j].offset;
-                let shift = [off[0] - oj[0], off[1] - oj[1], off[2] - oj[2]];
-                worst = worst.max(self.penetration(
-                    &placed[j].local,
-                    &sdfs[j],
-                    &placed[k].local,
-                    &sdfs[k],
-                    shift,
-                ));
-            }
-            worst
-        };
+    ) -> f32 {
+        /// Vertex stride of the coarse checks during the search (the final check uses all).
+        const COARSE: usize = 8;
+        let mut worst = 0f32;
         for k in 1..placed.len() {
             let d = dirs[k];
             let new_offset = {
                 let others = &placed[..k];
                 let me = &placed[k];
                 // Penetration of person k at offset `off` against the earlier (fixed) people.
-                let check = |off: [f32; 3]| {
+                let check_with = |off: [f32; 3], stride: usize| {
                     let mut worst = 0f32;
                     for (j, o) in others.iter().enumerate() {
                         let shift = [
@@ -590,61 +672,64 @@ impl Generator {
                             off[1] - o.offset[1],
                             off[2] - o.offset[2],
                         ];
-                        worst = worst
-                            .max(self.penetration(&o.local, &sdfs[j], &me.local, &sdfs[k], shift));
+                        worst =
+                            worst.max(self.penetration(
+                                &o.local, &sdfs[j], &me.local, &sdfs[k], shift, stride,
+                            ));
                     }
                     worst
                 };
+                let check = |off: [f32; 3]| check_with(off, COARSE);
                 let along =
                     |base: [f32; 3], t: f32| [base[0] + d[0] * t, base[1] + d[1] * t, base[2]];
                 let mut base = me.offset;
-                let mut result = None;
-                if check(base) <= MAX_PENETRATION {
-                    if approach {
-                        // Not touching yet: move in (against the direction) until they overlap,
-                        // then search back out below.
-                        let mut t = 0.0f32;
-                        while t > -1.5 && check(along(base, t)) <= MAX_PENETRATION {
-                            t -= 0.05;
-                        }
-                        if check(along(base, t)) <= MAX_PENETRATION {
-                            result = Some(me.offset);
-                        } else {
-                            base = along(base, t);
-                        }
-                    } else {
-                        result = Some(me.offset);
+                let mut t = 0.0f32;
+                let mut search = check(base) > MAX_PENETRATION;
+                if !search && approach {
+                    // Not touching yet: move in (against the direction) until they overlap,
+                    // then search back out.
+                    while t > -1.5 && check(along(base, t)) <= MAX_PENETRATION {
+                        t -= 0.05;
                     }
+                    if check(along(base, t)) > MAX_PENETRATION {
+                        base = along(base, t);
+                        search = true;
+                    }
+                    t = 0.0;
                 }
-                match result {
-                    Some(o) => o,
-                    None => {
-                        let mut hi = 0.05f32;
-                        while check(along(base, hi)) > MAX_PENETRATION && hi < 4.0 {
-                            hi *= 2.0;
-                        }
-                        if approach {
-                            let mut lo = 0.0f32;
-                            for _ in 0..10 {
-                                let mid = 0.5 * (lo + hi);
-                                if check(along(base, mid)) > MAX_PENETRATION {
-                                    lo = mid;
-                                } else {
-                                    hi = mid;
-                                }
+                if search {
+                    let mut hi = 0.05f32;
+                    while check(along(base, hi)) > MAX_PENETRATION && hi < 4.0 {
+                        hi *= 2.0;
+                    }
+                    if approach {
+                        let mut lo = 0.0f32;
+                        for _ in 0..10 {
+                            let mid = 0.5 * (lo + hi);
+                            if check(along(base, mid)) > MAX_PENETRATION {
+                                lo = mid;
+                            } else {
+                                hi = mid;
                             }
                         }
-                        along(base, hi)
                     }
+                    t = hi;
                 }
+                // Exact check on all vertices; step out in 2 mm steps until it passes.
+                let mut steps = 0;
+                let mut depth = check_with(along(base, t), 1);
+                while depth > MAX_PENETRATION && steps < 500 {
+                    t += 0.002;
+                    steps += 1;
+                    depth = check_with(along(base, t), 1);
+                }
+                (along(base, t), depth)
             };
-            placed[k].offset = new_offset;
+            placed[k].offset = new_offset.0;
+            // Against every earlier person, at their final places (they do not move again).
+            worst = worst.max(new_offset.1);
         }
-        let mut worst = 0f32;
-        for k in 0..placed.len() {
-            worst = worst.max(pen_of(placed, k, placed[k].offset));
-        }
-        Ok(worst)
+        worst
     }
 
     /// Generates scene `index` of `category` under `seed`.
@@ -672,8 +757,19 @@ impl Generator {
                 for k in 0..n {
                     let mut pose = casual_pose(&mut rng);
                     if rng.chance(0.4) {
-                        // A gesture towards the other: one forearm raised.
-                        set(&mut pose, "lowerarm01.R", [0.0, 0.0, rng.range(0.8, 1.6)]);
+                        // Waving.
+                        let side = if rng.chance(0.5) {
+                            Side::Left
+                        } else {
+                            Side::Right
+                        };
+                        arm(
+                            &mut pose,
+                            side,
+                            rng.range(1.2, 1.6),
+                            rng.range(0.2, 0.6),
+                            rng.range(1.2, 1.8),
+                        );
                     }
                     let (pos, yaw) = if k == 0 {
                         ([0.0, 0.0], yaw0)
@@ -708,16 +804,43 @@ impl Generator {
                 let d = rot_z(yaw0, t.direction);
                 let perp = [-d[1], d[0]];
                 // Start with B overlapping A (only the lateral offset), then push it out along d.
+                let along_perp = match t.align {
+                    Some((ka, kb)) => {
+                        let pa = placed[0].keypoints[ka];
+                        let qb = pb.keypoints[kb];
+                        (pa[0] - qb[0]) * perp[0] + (pa[1] - qb[1]) * perp[1]
+                    }
+                    None => 0.0,
+                } + t.lateral;
                 pb.offset = [
-                    (perp[0] * t.lateral) as f32,
-                    (perp[1] * t.lateral) as f32,
+                    (perp[0] * along_perp) as f32,
+                    (perp[1] * along_perp) as f32,
                     0.0,
                 ];
                 dirs[1] = [d[0] as f32, d[1] as f32];
                 placed.push(pb);
             }
         }
-        let max_penetration = self.place_people(&mut placed, &dirs, category == Category::Close)?;
+        let prof = std::env::var_os("TROUPE_SYNTH_PROFILE").is_some();
+        let mut clock = std::time::Instant::now();
+        let mut lap = |what: &str| {
+            if prof {
+                eprintln!("  {what}: {:.1} ms", clock.elapsed().as_secs_f64() * 1e3);
+                clock = std::time::Instant::now();
+            }
+        };
+        lap("pose");
+        // Signed distances of each body at its local position (people are only translated).
+        let sdfs: Vec<MeshSdf> = if n > 1 {
+            placed
+                .iter()
+                .map(|p| self.sdf(&p.local))
+                .collect::<Result<_, _>>()?
+        } else {
+            Vec::new()
+        };
+        let max_penetration =
+            self.place_people(&mut placed, &sdfs, &dirs, category == Category::Close);
         // Centre the group at the origin (horizontally).
         let all: Vec<[f32; 3]> = placed.iter().flat_map(|p| p.vertices()).collect();
         let (lo, hi) = bounds(&all);
@@ -727,6 +850,7 @@ impl Generator {
             p.offset[1] -= centre[1];
         }
 
+        lap("place");
         // Dress.
         let mut people = Vec::with_capacity(n);
         for p in &placed {
@@ -735,10 +859,13 @@ impl Generator {
         let occluder =
             (category == Category::Occluded).then(|| make_occluder(&mut rng, &people[0].body));
 
+        lap("dress");
         // Contacts on the bodies.
         let bodies: Vec<&[[f32; 3]]> = people.iter().map(|p| p.body.as_slice()).collect();
-        let (contacts, contact_regions, contact_vertices) = self.contacts(&bodies)?;
+        let offsets: Vec<[f32; 3]> = placed.iter().map(|p| p.offset).collect();
+        let (contacts, contact_regions, contact_vertices) = self.contacts(&bodies, &sdfs, &offsets);
 
+        lap("contacts");
         // Camera.
         let (camera, camera_from_world) = make_camera(&mut rng, &people, options);
         let mut meshes: Vec<&TriMesh> = people.iter().map(|p| &p.clothed).collect();
@@ -761,6 +888,7 @@ impl Generator {
             },
         )
         .map_err(|e| SynthError::Render(e.to_string()))?;
+        lap("render");
         let background = make_background(&mut rng, camera.width, camera.height);
         let mut rgb = r.rgb;
         let mut instance = vec![0u8; r.instance.len()];
@@ -776,6 +904,7 @@ impl Generator {
                 }
             }
         }
+        lap("composite");
         Ok(Scene {
             category,
             template: template_name,
@@ -884,7 +1013,9 @@ impl Generator {
     fn contacts(
         &self,
         bodies: &[&[[f32; 3]]],
-    ) -> Result<(Vec<ContactPair>, Vec<Vec<bool>>, Vec<Vec<u32>>), SynthError> {
+        sdfs: &[MeshSdf],
+        offsets: &[[f32; 3]],
+    ) -> (Vec<ContactPair>, Vec<Vec<bool>>, Vec<Vec<u32>>) {
         let n = bodies.len();
         let vreg = self.model.vertex_regions();
         let freg = self.model.face_regions();
@@ -892,25 +1023,37 @@ impl Generator {
         let mut seg = vec![vec![false; regions]; n];
         let mut verts = vec![std::collections::BTreeSet::new(); n];
         let mut pairs = Vec::new();
-        let sdfs: Vec<MeshSdf> = bodies
+        // Prefilter: a vertex can be within CONTACT_DISTANCE of the other surface only if some
+        // vertex of the other lies within CONTACT_DISTANCE + the longest edge (< 3 cm on notoes).
+        const CELL: f32 = 0.045;
+        let cell = |p: [f32; 3]| p.map(|x| (x / CELL).floor() as i32);
+        let grids: Vec<std::collections::HashSet<[i32; 3]>> = bodies
             .iter()
-            .map(|b| self.sdf(b))
-            .collect::<Result<_, _>>()?;
-        let boxes: Vec<([f32; 3], [f32; 3])> = bodies.iter().map(|b| bounds(b)).collect();
+            .map(|b| b.iter().map(|&p| cell(p)).collect())
+            .collect();
         for a in 0..n {
             for b in a + 1..n {
                 let mut set = std::collections::BTreeSet::new();
                 for (x, y, flip) in [(a, b, false), (b, a, true)] {
-                    let (lo, hi) = boxes[y];
                     let near: Vec<usize> = (0..bodies[x].len())
                         .filter(|&v| {
-                            let p = bodies[x][v];
-                            (0..3).all(|k| {
-                                p[k] > lo[k] - CONTACT_DISTANCE && p[k] < hi[k] + CONTACT_DISTANCE
+                            let c = cell(bodies[x][v]);
+                            (-1..=1).any(|i| {
+                                (-1..=1).any(|j| {
+                                    (-1..=1)
+                                        .any(|k| grids[y].contains(&[c[0] + i, c[1] + j, c[2] + k]))
+                                })
                             })
                         })
                         .collect();
-                    let pts: Vec<[f32; 3]> = near.iter().map(|&v| bodies[x][v]).collect();
+                    let o = offsets[y];
+                    let pts: Vec<[f32; 3]> = near
+                        .iter()
+                        .map(|&v| {
+                            let p = bodies[x][v];
+                            [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
+                        })
+                        .collect();
                     for (&v, c) in near.iter().zip(sdfs[y].closest_points(&pts)) {
                         if c.signed_distance < CONTACT_DISTANCE {
                             let rx = vreg[v] as u16;
@@ -930,11 +1073,11 @@ impl Generator {
                 }
             }
         }
-        Ok((
+        (
             pairs,
             seg,
             verts.into_iter().map(|s| s.into_iter().collect()).collect(),
-        ))
+        )
     }
 }
 
