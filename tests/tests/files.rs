@@ -60,6 +60,8 @@ inputs = { frames = "emit.frames", meshes = "emit.meshes", people = "emit.people
                 rec.triangle_count as usize
             );
         }
+        let overlay = image::open(d.join("overlay.png")).expect("overlay.png decodes");
+        assert_eq!((overlay.width(), overlay.height()), (32, 24));
         let (doc, _, _) = gltf::import(d.join("scene.glb")).expect("scene glb loads");
         assert_eq!(doc.meshes().count(), 2);
         let json: serde_json::Value =

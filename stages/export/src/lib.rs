@@ -21,6 +21,8 @@ pub struct ExportConfig {
     pub obj: bool,
     pub ply: bool,
     pub glb: bool,
+    /// Also write `overlay.png`: the meshes rendered over the input image with the frame's camera.
+    pub overlay: bool,
 }
 
 impl Default for ExportConfig {
@@ -30,6 +32,7 @@ impl Default for ExportConfig {
             obj: true,
             ply: true,
             glb: true,
+            overlay: true,
         }
     }
 }
@@ -121,6 +124,8 @@ pub struct SceneJson {
     pub coordinate_frame: &'static str,
     pub people: Vec<PersonEntry>,
     pub scene_file: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub overlay_file: Option<String>,
 }
 
 pub const COORDINATE_FRAME: &str = "metres; camera frame turned to glTF axes: x right, y up, z towards the viewer (a half turn about x of OpenCV's x right, y down, z forward)";
@@ -167,4 +172,47 @@ pub fn write_frame(
     })?;
     write_bytes_atomically(dir.join("scene.json"), &json)?;
     Ok(scene)
+}
+
+/// The meshes (in the camera frame, OpenCV axes) rendered with the frame's camera and blended over
+/// the frame's pixels, as PNG bytes.
+pub fn render_overlay(
+    camera: &PinholeCamera,
+    pixels: &[u8],
+    meshes: &[TriMesh],
+) -> Result<Vec<u8>, String> {
+    use troupe_geometry::raster::{self, RenderOptions};
+    let cam = raster::PinholeCamera {
+        fx: camera.fx,
+        fy: camera.fy,
+        cx: camera.cx,
+        cy: camera.cy,
+        width: camera.width,
+        height: camera.height,
+    };
+    let refs: Vec<&TriMesh> = meshes.iter().collect();
+    let mut out = pixels.to_vec();
+    if !refs.is_empty() {
+        let r = raster::render(
+            &cam,
+            &nalgebra::Isometry3::identity(),
+            &refs,
+            &RenderOptions::default(),
+        )
+        .map_err(|e| e.to_string())?;
+        for (i, (&inst, rgb)) in r.instance.iter().zip(&r.rgb).enumerate() {
+            if inst > 0 {
+                for c in 0..3 {
+                    let o = &mut out[i * 3 + c];
+                    *o = ((*o as u16 * 2 + rgb[c] as u16 * 3) / 5) as u8;
+                }
+            }
+        }
+    }
+    let img = image::RgbImage::from_raw(camera.width, camera.height, out)
+        .ok_or("the frame's pixels do not match its size")?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| e.to_string())?;
+    Ok(png)
 }

@@ -4,9 +4,11 @@
 use std::process::ExitCode;
 
 use troupe_export::{
-    frame_dir_name, to_file_mesh, write_frame, BodyEntry, ExportConfig, PersonEntry, SceneJson,
-    COORDINATE_FRAME,
+    frame_dir_name, render_overlay, to_file_mesh, write_frame, BodyEntry, ExportConfig,
+    PersonEntry, SceneJson, COORDINATE_FRAME,
 };
+use troupe_geometry::io::write_bytes_atomically;
+use troupe_geometry::TriMesh;
 use troupe_graph::recording::rerun;
 use troupe_graph::stage::{self, Port, StageSpec};
 use troupe_schemas::{Frame, Meshes, People};
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
                 coordinate_frame: COORDINATE_FRAME,
                 people: Vec::new(),
                 scene_file: None,
+                overlay_file: None,
             };
             let mut file_meshes = Vec::new();
             for m in meshes.iter().flat_map(|m| m.iter()) {
@@ -72,6 +75,29 @@ fn main() -> ExitCode {
                 file_meshes.push((m.record.person_id, m.record.kind, to_file_mesh(&m)));
             }
             let dir = root.join(frame_dir_name(joined.key));
+            if config.overlay {
+                let camera_meshes: Vec<TriMesh> = meshes
+                    .iter()
+                    .flat_map(|m| m.iter())
+                    .map(|m| {
+                        let colors = m
+                            .vertex_colors
+                            .map(<[_]>::to_vec)
+                            .unwrap_or_else(|| vec![m.record.color; m.positions.len()]);
+                        TriMesh::new(m.positions.to_vec(), m.triangles.to_vec()).with_colors(colors)
+                    })
+                    .collect();
+                match render_overlay(&frame.info.camera, frame.pixels, &camera_meshes) {
+                    Ok(png) => {
+                        std::fs::create_dir_all(&dir)?;
+                        write_bytes_atomically(dir.join("overlay.png"), &png)?;
+                        scene.overlay_file = Some("overlay.png".into());
+                    }
+                    Err(e) => {
+                        eprintln!("warning: frame {}: no overlay: {e}", joined.key.frame_index)
+                    }
+                }
+            }
             let scene = write_frame(&dir, &config, scene, &file_meshes)?;
             if scene.people.is_empty() {
                 eprintln!(
