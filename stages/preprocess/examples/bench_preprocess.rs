@@ -1,6 +1,6 @@
 //! Per-part timing of the preprocess stage on `examples/basketball1.png`.
 //! Run (release, from the repository root): `taskset -c 0,1 cargo run --release -p troupe-preprocess
-//! --example bench_preprocess [-- RUNS]`. Prints the median over the runs (after one warm-up) of every
+//! --example bench_preprocess [-- RUNS [THREADS]]`. Prints the median over the runs (after one warm-up) of every
 //! part and of the total, in milliseconds.
 
 use std::path::Path;
@@ -22,7 +22,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let img = image::open(root.join("examples/basketball1.png"))?.to_rgb8();
     let (w, h) = (img.width() as usize, img.height() as usize);
     let camera = PinholeCamera::from_fov(w as u32, h as u32, 60.0);
-    let mut pre = Preprocessor::load(PreprocessConfig::default(), &root)?;
+    let threads: usize = std::env::args()
+        .nth(2)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(2);
+    let config = PreprocessConfig {
+        threads,
+        ..PreprocessConfig::default()
+    };
+    let mut pre = Preprocessor::load(config, &root)?;
+    println!("ONNX Runtime threads per session: {threads}");
     let warm = pre.process(img.as_raw(), w, h, camera)?;
     println!(
         "basketball1.png {w}x{h}: {} people, {} runs after one warm-up",
@@ -30,9 +39,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         runs
     );
     let mut all: Vec<Timings> = Vec::new();
+    let before = troupe_preprocess::fit::EVALUATIONS.load(std::sync::atomic::Ordering::Relaxed);
     for _ in 0..runs {
         all.push(pre.process(img.as_raw(), w, h, camera)?.timings);
     }
+    let evaluations =
+        troupe_preprocess::fit::EVALUATIONS.load(std::sync::atomic::Ordering::Relaxed) - before;
     let col = |f: fn(&Timings) -> f64| median(all.iter().map(f).collect());
     println!("median ms per frame:");
     println!("  MoveNet               {:7.1}", col(|t| t.movenet_ms));
@@ -46,5 +58,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("  rendering (pose+part) {:7.1}", col(|t| t.rendering_ms));
     println!("  heatmaps + crops      {:7.1}", col(|t| t.heatmaps_ms));
     println!("  total                 {:7.1}", col(|t| t.total_ms));
+    // the fit's parts on the warm-up frame's people
+    let fitter = troupe_preprocess::fit::Fitter::new(&pre.fit_body)?;
+    let options = troupe_preprocess::fit::FitOptions::default();
+    let observations: Vec<_> = warm
+        .persons
+        .iter()
+        .map(|p| troupe_preprocess::fit::PersonObservation {
+            keypoints_2d: p.keypoints_2d,
+            landmarks_3d: p.landmarks_3d,
+            box_height: p.bbox.height(),
+        })
+        .collect();
+    let (mut ik, mut full) = (Vec::new(), Vec::new());
+    for _ in 0..runs {
+        let t = std::time::Instant::now();
+        for o in &observations {
+            std::hint::black_box(fitter.inverse_kinematics(&pre.fit_body, o, &options)?);
+        }
+        ik.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = std::time::Instant::now();
+        for o in &observations {
+            std::hint::black_box(fitter.fit(&pre.fit_body, &camera, o, &options)?);
+        }
+        full.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    println!(
+        "  (fitting alone, all people: IK {:.1} ms, IK + camera + 2D fit {:.1} ms)",
+        median(ik),
+        median(full)
+    );
+    // the cost of one evaluation of the fit's residuals: posed keypoints and their Jacobian
+    let params = pre.fit_body.neutral_params();
+    let t = std::time::Instant::now();
+    for _ in 0..100 {
+        std::hint::black_box(pre.fit_body.keypoint_jacobian(&params)?);
+    }
+    println!(
+        "  (fit: {:.0} residual evaluations per frame)",
+        evaluations as f64 / runs as f64
+    );
+    println!(
+        "  (one keypoint Jacobian of the fit body: {:.3} ms)",
+        t.elapsed().as_secs_f64() * 10.0
+    );
     Ok(())
 }

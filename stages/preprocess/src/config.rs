@@ -47,8 +47,12 @@ pub struct PreprocessConfig {
     pub heatmap_sigma: f32,
     /// Side of each person's RGB crop.
     pub crop_size: u32,
-    /// Threads of each ONNX Runtime session.
+    /// Threads of each ONNX Runtime session. 1 is fastest on 2 cores: the selfie segmentation runs
+    /// beside BlazePose on a second thread, and ONNX Runtime's spinning pool threads would otherwise
+    /// compete with the fitting that follows.
     pub threads: usize,
+    /// Threads fitting and posing people in parallel.
+    pub workers: usize,
 }
 
 impl Default for PreprocessConfig {
@@ -73,7 +77,8 @@ impl Default for PreprocessConfig {
             heatmap_size: 64,
             heatmap_sigma: 2.0,
             crop_size: 256,
-            threads: 2,
+            threads: 1,
+            workers: 2,
         }
     }
 }
@@ -94,8 +99,8 @@ impl PreprocessConfig {
                 self.max_people
             ));
         }
-        if self.heatmap_size == 0 || self.crop_size == 0 || self.threads == 0 {
-            return bad("heatmap_size, crop_size and threads must be at least 1".into());
+        if self.heatmap_size == 0 || self.crop_size == 0 || self.threads == 0 || self.workers == 0 {
+            return bad("heatmap_size, crop_size, threads and workers must be at least 1".into());
         }
         if !(self.heatmap_sigma > 0.0) {
             return bad(format!(

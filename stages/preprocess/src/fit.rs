@@ -120,23 +120,49 @@ fn rotation_vector(m: &Matrix3<f64>) -> [f64; 3] {
     [r.x, r.y, r.z]
 }
 
-/// Solves `min |r(x)|^2` by Levenberg-Marquardt; `eval` returns the residuals and their Jacobian
-/// (row-major, `r.len() x x.len()`); `project` maps a step's result back into the feasible set.
+/// A diagonal prior: cost `sum_i (w_i (x_i - t_i))^2`.
+struct DiagonalPrior {
+    weights: Vec<f64>,
+    targets: Vec<f64>,
+}
+
+impl DiagonalPrior {
+    fn cost(&self, x: &[f64]) -> f64 {
+        x.iter()
+            .zip(&self.weights)
+            .zip(&self.targets)
+            .map(|((x, w), t)| (w * (x - t)).powi(2))
+            .sum()
+    }
+}
+
+/// Solves `min |r(x)|^2 + prior(x)` by Levenberg-Marquardt; `eval` returns the residuals and their
+/// Jacobian (row-major, `r.len() x x.len()`); `project` maps a step's result back into the feasible set.
 fn levenberg_marquardt(
     mut x: Vec<f64>,
     iterations: usize,
+    prior: &DiagonalPrior,
     mut eval: impl FnMut(&[f64]) -> Result<(Vec<f64>, Vec<f64>), ParamsError>,
     project: impl Fn(&mut [f64]),
 ) -> Result<Vec<f64>, ParamsError> {
     let n = x.len();
+    let mut count = 0usize;
+    let mut eval = |x: &[f64]| {
+        count += 1;
+        eval(x)
+    };
     let (mut r, mut j) = eval(&x)?;
-    let mut cost: f64 = r.iter().map(|v| v * v).sum();
+    let mut cost: f64 = r.iter().map(|v| v * v).sum::<f64>() + prior.cost(&x);
     let mut lambda = 1e-3;
     for _ in 0..iterations {
         let jm = DMatrix::from_row_slice(r.len(), n, &j);
-        let jt = jm.transpose();
-        let a = &jt * &jm;
-        let g = &jt * DVector::from_column_slice(&r);
+        let mut a = jm.tr_mul(&jm);
+        let mut g = jm.tr_mul(&DVector::from_column_slice(&r));
+        for i in 0..n {
+            let w2 = prior.weights[i] * prior.weights[i];
+            a[(i, i)] += w2;
+            g[i] += w2 * (x[i] - prior.targets[i]);
+        }
         let mut accepted = false;
         for _ in 0..6 {
             let mut m = a.clone();
@@ -151,7 +177,7 @@ fn levenberg_marquardt(
             let mut trial: Vec<f64> = x.iter().zip(step.iter()).map(|(a, b)| a + b).collect();
             project(&mut trial);
             let (tr, tj) = eval(&trial)?;
-            let tcost: f64 = tr.iter().map(|v| v * v).sum();
+            let tcost: f64 = tr.iter().map(|v| v * v).sum::<f64>() + prior.cost(&trial);
             if tcost < cost {
                 x = trial;
                 r = tr;
@@ -160,7 +186,8 @@ fn levenberg_marquardt(
                 cost = tcost;
                 lambda = (lambda / 3.0).max(1e-7);
                 accepted = true;
-                if gain < 1e-10 * cost.max(1e-12) {
+                if gain < 1e-6 * cost.max(1e-12) {
+                    EVALUATIONS.fetch_add(count, std::sync::atomic::Ordering::Relaxed);
                     return Ok(x);
                 }
                 break;
@@ -171,8 +198,12 @@ fn levenberg_marquardt(
             break;
         }
     }
+    EVALUATIONS.fetch_add(count, std::sync::atomic::Ordering::Relaxed);
     Ok(x)
 }
+
+/// Residual evaluations (each one keypoint Jacobian) of every fit so far, for benchmarks.
+pub static EVALUATIONS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 
 fn clamp_shape(x: &mut [f64], shape_column: usize) {
     for v in &mut x[shape_column..shape_column + SHAPE_COUNT] {
@@ -269,13 +300,17 @@ impl Fitter {
                     j.extend(block[d * cols..(d + 1) * cols].iter().map(|v| v * sw));
                 }
             }
-            push_priors(&mut r, &mut j, x, cols, sc, None);
             push_upright(&mut r, &mut j, x, cols, IK_UPRIGHT_PRIOR);
             Ok((r, j))
         };
-        let x = levenberg_marquardt(params.to_vector(), options.ik_iterations, eval, |x| {
-            clamp_shape(x, sc)
-        })?;
+        let prior = diagonal_prior(cols, sc, None);
+        let x = levenberg_marquardt(
+            params.to_vector(),
+            options.ik_iterations,
+            &prior,
+            eval,
+            |x| clamp_shape(x, sc),
+        )?;
         BodyParams::from_vector(&x, nb, SHAPE_COUNT)
     }
 
@@ -342,15 +377,19 @@ impl Fitter {
                 r.push(w * (fy * p[1] / z + cy - v as f64));
                 j.extend((0..cols).map(|c| w * fy * (jy[c] / z - p[1] * jz[c] / (z * z))));
             }
-            push_priors(&mut r, &mut j, x, cols, sc, Some((&prior_x, w_prior)));
             Ok((r, j))
         };
         let x = if used.is_empty() {
             params.to_vector()
         } else {
-            levenberg_marquardt(params.to_vector(), options.fit_iterations, eval, |x| {
-                clamp_shape(x, sc)
-            })?
+            let prior = diagonal_prior(cols, sc, Some((&prior_x, w_prior)));
+            levenberg_marquardt(
+                params.to_vector(),
+                options.fit_iterations,
+                &prior,
+                eval,
+                |x| clamp_shape(x, sc),
+            )?
         };
         let params = BodyParams::from_vector(&x, nb, SHAPE_COUNT)?;
         let kp = model.keypoints(&params)?;
@@ -397,26 +436,15 @@ impl Fitter {
     }
 }
 
-/// Prior rows: pose (and global rotation for the 2D fit) and shape towards `prior` (or towards zero
-/// pose / mean shape for the inverse kinematics), with the height prior on the height phenotype.
-fn push_priors(
-    r: &mut Vec<f64>,
-    j: &mut Vec<f64>,
-    x: &[f64],
-    cols: usize,
-    shape_column: usize,
-    prior: Option<(&[f64], f64)>,
-) {
-    let mut row = |col: usize, w: f64, target: f64| {
-        r.push(w * (x[col] - target));
-        let start = j.len();
-        j.resize(start + cols, 0.0);
-        j[start + col] = w;
-    };
+/// The diagonal prior: pose (and global rotation for the 2D fit) and shape towards `prior` (or
+/// towards zero pose / mean adult shape for the inverse kinematics, with the height prior).
+fn diagonal_prior(cols: usize, shape_column: usize, prior: Option<(&[f64], f64)>) -> DiagonalPrior {
+    let mut weights = vec![0.0; cols];
+    let mut targets = vec![0.0; cols];
     match prior {
         None => {
-            for c in 3..shape_column {
-                row(c, IK_POSE_PRIOR, 0.0);
+            for w in &mut weights[3..shape_column] {
+                *w = IK_POSE_PRIOR;
             }
             for q in 0..SHAPE_COUNT {
                 let (w, target) = match q {
@@ -425,24 +453,27 @@ fn push_priors(
                     GENDER_PHENOTYPE => (IK_GENDER_PRIOR, 0.5),
                     _ => (IK_SHAPE_PRIOR, 0.5),
                 };
-                row(shape_column + q, w, target);
+                weights[shape_column + q] = w;
+                targets[shape_column + q] = target;
             }
         }
         Some((p, w)) => {
-            // global rotation weakly, body pose and shape firmly (units: 1 % of the box height)
+            targets[..shape_column + SHAPE_COUNT].copy_from_slice(&p[..shape_column + SHAPE_COUNT]);
+            // global rotation weakly, body pose firmly (units: 1 % of the box height); 2D keypoints
+            // cannot tell a taller person further away from a shorter one nearer: the shape stays
+            // close to the inverse kinematics' (bone lengths and the height prior)
             for c in 0..3 {
-                row(c, 0.3 * w, p[c]);
+                weights[c] = 0.3 * w;
             }
             for c in 3..shape_column {
-                row(c, w, p[c]);
+                weights[c] = w;
             }
-            // 2D keypoints cannot tell a taller person further away from a shorter one nearer: the
-            // shape stays close to the inverse kinematics' (bone lengths and the height prior)
             for q in 0..SHAPE_COUNT {
-                row(shape_column + q, 10.0 * w, p[shape_column + q]);
+                weights[shape_column + q] = 10.0 * w;
             }
         }
     }
+    DiagonalPrior { weights, targets }
 }
 
 /// Rows `w (R(theta) z - (0, -1, 0))`: the body's up axis (+Z) towards the camera's up (-y).

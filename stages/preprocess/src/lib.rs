@@ -54,6 +54,8 @@ pub enum PreprocessError {
     Image(#[from] troupe_nn::perception::ImageError),
     #[error("body fitting: {0}")]
     Params(#[from] troupe_body::ParamsError),
+    #[error("a worker thread of the {0} failed")]
+    Thread(&'static str),
     #[error("part masks: {0}")]
     Render(#[from] troupe_geometry::raster::RenderError),
 }
@@ -353,81 +355,108 @@ impl Preprocessor {
         timings.movenet_ms = ms(t);
         let people = select_people(detected, &self.config, &mut warnings);
 
-        // 2. BlazePose per person, masks
-        let t = Instant::now();
-        let mut poses = Vec::with_capacity(people.len());
-        for p in &people {
-            poses.push(self.blazepose.estimate_in_image(image, &p.bbox)?);
-        }
-        timings.blazepose_ms = ms(t);
+        // 2. BlazePose per person, with the selfie segmentation beside it on a second thread
+        let blazepose = &mut self.blazepose;
+        let selfie_model = &mut self.selfie;
+        let (poses, selfie) = std::thread::scope(|scope| {
+            let selfie = (!people.is_empty()).then(|| {
+                scope.spawn(move || {
+                    let t = Instant::now();
+                    (selfie_model.segment(image), ms(t))
+                })
+            });
+            let t = Instant::now();
+            let poses: Result<Vec<_>, _> = people
+                .iter()
+                .map(|p| blazepose.estimate_in_image(image, &p.bbox))
+                .collect();
+            timings.blazepose_ms = ms(t);
+            let selfie = selfie.map(|h| {
+                h.join()
+                    .map_err(|_| PreprocessError::Thread("selfie segmentation"))
+            });
+            (poses, selfie)
+        });
+        let poses = poses?;
         timings.blazepose_per_person_ms = timings.blazepose_ms / people.len().max(1) as f64;
         let t = Instant::now();
-        let masks = if people.is_empty() {
-            Vec::new()
-        } else {
-            let selfie = self.selfie.segment(image)?;
-            let probabilities: Vec<_> = poses
-                .iter()
-                .map(|(crop, pose)| crop.mask_to_image(&pose.mask, width, height))
-                .collect();
-            masks::resolve_masks(
-                &probabilities,
-                &selfie,
-                self.config.mask_threshold,
-                self.config.selfie_threshold,
-            )
+        let masks = match selfie {
+            None => Vec::new(),
+            Some(joined) => {
+                let (selfie, selfie_ms) = joined?;
+                let selfie = selfie?;
+                let probabilities: Vec<_> = poses
+                    .iter()
+                    .map(|(crop, pose)| crop.mask_to_image(&pose.mask, width, height))
+                    .collect();
+                let m = masks::resolve_masks(
+                    &probabilities,
+                    &selfie,
+                    self.config.mask_threshold,
+                    self.config.selfie_threshold,
+                );
+                timings.masks_ms = selfie_ms;
+                m
+            }
         };
-        timings.masks_ms = ms(t);
+        timings.masks_ms += ms(t);
 
-        // 3. bodies
+        // 3. bodies, people in parallel
         let t = Instant::now();
         let options = self.fit_options();
-        let mut fits = Vec::with_capacity(people.len());
-        for (p, (crop, pose)) in people.iter().zip(&poses) {
-            // landmarks outside the image (a person cut by the border) are guesses: not used by the IK
-            let in_image = pose
-                .to_image(crop)
-                .map(|l| l.x >= 0.0 && l.y >= 0.0 && l.x < width as f32 && l.y < height as f32);
-            let obs = PersonObservation {
-                keypoints_2d: usable_keypoints(p, width, height),
-                landmarks_3d: std::array::from_fn(|i| {
-                    let w = pose.world[i];
-                    let v = if in_image[i] {
-                        pose.landmarks[i].visibility
-                    } else {
-                        0.0
-                    };
-                    [w[0], w[1], w[2], v]
-                }),
-                box_height: p.bbox.height(),
-            };
-            fits.push((
-                obs.landmarks_3d,
-                self.fitter.fit(&self.fit_body, &camera, &obs, &options)?,
-            ));
-        }
+        let observations: Vec<PersonObservation> = people
+            .iter()
+            .zip(&poses)
+            .map(|(p, (crop, pose))| {
+                // landmarks outside the image (a person cut by the border) are guesses: not used by
+                // the IK
+                let in_image = pose
+                    .to_image(crop)
+                    .map(|l| l.x >= 0.0 && l.y >= 0.0 && l.x < width as f32 && l.y < height as f32);
+                PersonObservation {
+                    keypoints_2d: usable_keypoints(p, width, height),
+                    landmarks_3d: std::array::from_fn(|i| {
+                        let w = pose.world[i];
+                        let v = if in_image[i] {
+                            pose.landmarks[i].visibility
+                        } else {
+                            0.0
+                        };
+                        [w[0], w[1], w[2], v]
+                    }),
+                    box_height: p.bbox.height(),
+                }
+            })
+            .collect();
+        let (fitter, fit_body, mesh_body) = (&self.fitter, &self.fit_body, &self.mesh_body);
+        let same_body = self.config.mesh_body == self.config.fit_body;
+        let fits = par_map(&observations, self.config.workers, |obs| {
+            Ok::<_, PreprocessError>(fitter.fit(fit_body, &camera, obs, &options)?)
+        })?;
+        let fits: Vec<_> = observations
+            .iter()
+            .map(|o| o.landmarks_3d)
+            .zip(fits)
+            .collect();
         timings.fitting_ms = ms(t);
 
         // 4. meshes and part masks
         let t = Instant::now();
-        let mut fit_meshes = Vec::with_capacity(fits.len());
-        let mut output_vertices = Vec::with_capacity(fits.len());
-        for (_, f) in &fits {
-            let posed = self.fit_body.pose(&f.params)?;
-            fit_meshes.push(render::labelled_mesh(&self.fit_body, &posed.vertices));
-            let out = if std::ptr::eq(&self.mesh_body, &self.fit_body)
-                || self.config.mesh_body == self.config.fit_body
-            {
+        let posed = par_map(&fits, self.config.workers, |(_, f)| {
+            let posed = fit_body.pose(&f.params)?;
+            let mesh = render::labelled_mesh(fit_body, &posed.vertices);
+            let out = if same_body {
                 posed.vertices
             } else {
-                self.mesh_body.pose(&f.params)?.vertices
+                mesh_body.pose(&f.params)?.vertices
             };
-            output_vertices.push(
-                out.iter()
-                    .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
-                    .collect::<Vec<_>>(),
-            );
-        }
+            let out: Vec<[f32; 3]> = out
+                .iter()
+                .map(|v| [v[0] as f32, v[1] as f32, v[2] as f32])
+                .collect();
+            Ok::<_, PreprocessError>((mesh, out))
+        })?;
+        let (fit_meshes, output_vertices): (Vec<_>, Vec<_>) = posed.into_iter().unzip();
         let part_masks = render::part_masks(&camera, &fit_meshes)?;
         timings.rendering_ms = ms(t);
 
@@ -489,6 +518,42 @@ impl Preprocessor {
             timings,
         })
     }
+}
+
+/// `f` over `items` on up to `workers` threads (interleaved), results in order; the first error wins.
+fn par_map<T: Sync, R: Send, E: Send + From<PreprocessError>>(
+    items: &[T],
+    workers: usize,
+    f: impl Fn(&T) -> Result<R, E> + Sync,
+) -> Result<Vec<R>, E> {
+    let workers = workers.clamp(1, items.len().max(1));
+    if workers == 1 {
+        return items.iter().map(&f).collect();
+    }
+    let f = &f;
+    let parts: Vec<Vec<(usize, Result<R, E>)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|w| {
+                scope.spawn(move || {
+                    (w..items.len())
+                        .step_by(workers)
+                        .map(|i| (i, f(&items[i])))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_default())
+            .collect()
+    });
+    let mut out: Vec<Option<Result<R, E>>> = (0..items.len()).map(|_| None).collect();
+    for (i, r) in parts.into_iter().flatten() {
+        out[i] = Some(r);
+    }
+    out.into_iter()
+        .map(|r| r.unwrap_or_else(|| Err(PreprocessError::Thread("body fitting").into())))
+        .collect()
 }
 
 /// Keeps the people the stage fits: not tiny, at most `max_people`, best first.
