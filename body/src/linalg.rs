@@ -46,26 +46,44 @@ macro_rules! kernels {
             $(#[$attr])*
             #[allow(clippy::redundant_closure_call)]
             pub(crate) unsafe fn dot8(row: &[f64], c: &[Coef8]) -> Coef8 {
-                let mut acc = [0.0; 8];
-                for (&b, ci) in row.iter().zip(c) {
-                    for j in 0..8 {
-                        acc[j] = $madd(b, ci[j], acc[j]);
+                // Four accumulator sets, so consecutive multiply-adds do not wait on each other.
+                let mut acc = [[0.0; 8]; 4];
+                let n = row.len().min(c.len()) / 4 * 4;
+                for (rb, cb) in row[..n].chunks_exact(4).zip(c[..n].chunks_exact(4)) {
+                    for k in 0..4 {
+                        for j in 0..8 {
+                            acc[k][j] = $madd(rb[k], cb[k][j], acc[k][j]);
+                        }
                     }
                 }
-                acc
+                for (&b, ci) in row[n..].iter().zip(&c[n..]) {
+                    for j in 0..8 {
+                        acc[0][j] = $madd(b, ci[j], acc[0][j]);
+                    }
+                }
+                std::array::from_fn(|j| (acc[0][j] + acc[1][j]) + (acc[2][j] + acc[3][j]))
             }
 
             $(#[$attr])*
             #[allow(clippy::redundant_closure_call)]
             pub(crate) unsafe fn dot8_f32(row: &[f32], c: &[Coef8]) -> Coef8 {
-                let mut acc = [0.0; 8];
-                for (&b, ci) in row.iter().zip(c) {
-                    let b = f64::from(b);
-                    for j in 0..8 {
-                        acc[j] = $madd(b, ci[j], acc[j]);
+                let mut acc = [[0.0; 8]; 4];
+                let n = row.len().min(c.len()) / 4 * 4;
+                for (rb, cb) in row[..n].chunks_exact(4).zip(c[..n].chunks_exact(4)) {
+                    for k in 0..4 {
+                        let b = f64::from(rb[k]);
+                        for j in 0..8 {
+                            acc[k][j] = $madd(b, cb[k][j], acc[k][j]);
+                        }
                     }
                 }
-                acc
+                for (&b, ci) in row[n..].iter().zip(&c[n..]) {
+                    let b = f64::from(b);
+                    for j in 0..8 {
+                        acc[0][j] = $madd(b, ci[j], acc[0][j]);
+                    }
+                }
+                std::array::from_fn(|j| (acc[0][j] + acc[1][j]) + (acc[2][j] + acc[3][j]))
             }
         }
     };
