@@ -656,7 +656,7 @@ impl Generator {
         approach: bool,
     ) -> f32 {
         /// Vertex stride of the coarse checks during the search (the final check uses all).
-        const COARSE: usize = 8;
+        const COARSE: usize = 16;
         let mut worst = 0f32;
         for k in 1..placed.len() {
             let d = dirs[k];
@@ -704,9 +704,11 @@ impl Generator {
                     }
                     if approach {
                         let mut lo = 0.0f32;
-                        for _ in 0..10 {
+                        // Coarse bisection, then a finer vertex sample.
+                        for it in 0..9 {
                             let mid = 0.5 * (lo + hi);
-                            if check(along(base, mid)) > MAX_PENETRATION {
+                            let stride = if it < 5 { COARSE } else { 4 };
+                            if check_with(along(base, mid), stride) > MAX_PENETRATION {
                                 lo = mid;
                             } else {
                                 hi = mid;
@@ -715,13 +717,37 @@ impl Generator {
                     }
                     t = hi;
                 }
-                // Exact check on all vertices; step out in 2 mm steps until it passes.
+                // Step out on every other vertex: exponentially (2, 4, 8 mm ...), then bisect
+                // back to 1 mm; the exact check on all vertices follows.
                 let mut steps = 0;
+                if search && check_with(along(base, t), 2) > MAX_PENETRATION {
+                    let mut step = 0.002f32;
+                    let mut lo = t;
+                    while check_with(along(base, t + step), 2) > MAX_PENETRATION && step < 1.0 {
+                        lo = t + step;
+                        step *= 2.0;
+                        steps += 1;
+                    }
+                    let mut hi = t + step;
+                    while hi - lo > 0.001 {
+                        let mid = 0.5 * (lo + hi);
+                        if check_with(along(base, mid), 2) > MAX_PENETRATION {
+                            lo = mid;
+                        } else {
+                            hi = mid;
+                        }
+                        steps += 1;
+                    }
+                    t = hi;
+                }
                 let mut depth = check_with(along(base, t), 1);
-                while depth > MAX_PENETRATION && steps < 500 {
+                while depth > MAX_PENETRATION && steps < 1000 {
                     t += 0.002;
                     steps += 1;
                     depth = check_with(along(base, t), 1);
+                }
+                if std::env::var_os("TROUPE_SYNTH_PROFILE").is_some() {
+                    eprintln!("  person {k}: {steps} steps out, search {search}, t {t:.3}");
                 }
                 (along(base, t), depth)
             };
