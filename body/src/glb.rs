@@ -33,7 +33,7 @@ pub fn encode(positions: &[[f32; 3]], triangles: &[[u32; 3]], colours: &[[u8; 4]
     let mut bin = Vec::new();
     let mut views = Vec::new();
     let mut push = |bytes: &[u8], target: u32| {
-        while bin.len() % 4 != 0 {
+        while !bin.len().is_multiple_of(4) {
             bin.push(0);
         }
         views.push(json!({"buffer": 0, "byteOffset": bin.len(), "byteLength": bytes.len(), "target": target}));
@@ -67,7 +67,7 @@ pub fn encode(positions: &[[f32; 3]], triangles: &[[u32; 3]], colours: &[[u8; 4]
         lo = [0.0; 3];
         hi = [0.0; 3];
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let doc = json!({
@@ -90,7 +90,7 @@ pub fn encode(positions: &[[f32; 3]], triangles: &[[u32; 3]], colours: &[[u8; 4]
         "buffers": [{"byteLength": bin.len()}]
     });
     let mut text = doc.to_string().into_bytes();
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let total = 12 + 8 + text.len() + 8 + bin.len();

@@ -856,7 +856,7 @@ impl BodyModel {
             joints.push(h);
             orientations.push(r);
         }
-        let derivatives = derivatives.then(|| ShapeDerivatives {
+        let derivatives = derivatives.then_some(ShapeDerivatives {
             coef8,
             joints: dj,
             orientations: dr,

@@ -91,7 +91,7 @@ fn parse(mut raw: impl Iterator<Item = String>) -> Result<Args> {
 fn region_colour(region: usize, mirror: usize) -> [u8; 4] {
     let key = region.min(mirror) as f64;
     let hue = (key * 0.618_033_988_75).fract() * 6.0;
-    let light = if (region.min(mirror) / 7) % 2 == 0 {
+    let light = if (region.min(mirror) / 7).is_multiple_of(2) {
         0.85
     } else {
         0.6
