@@ -1049,28 +1049,39 @@ impl Generator {
         let mut seg = vec![vec![false; regions]; n];
         let mut verts = vec![std::collections::BTreeSet::new(); n];
         let mut pairs = Vec::new();
-        // Prefilter: a vertex can be within CONTACT_DISTANCE of the other surface only if some
-        // vertex of the other lies within CONTACT_DISTANCE + the longest edge (< 3 cm on notoes).
-        const CELL: f32 = 0.045;
+        if n < 2 {
+            return (Vec::new(), seg, vec![Vec::new(); n]);
+        }
+        // Conservative prefilter: a vertex within CONTACT_DISTANCE of a triangle lies in the
+        // triangle's bounding box grown by CONTACT_DISTANCE, so only vertices in grid cells
+        // touched by such a box are queried exactly.
+        const CELL: f32 = 0.03;
         let cell = |p: [f32; 3]| p.map(|x| (x / CELL).floor() as i32);
         let grids: Vec<std::collections::HashSet<[i32; 3]>> = bodies
             .iter()
-            .map(|b| b.iter().map(|&p| cell(p)).collect())
+            .map(|b| {
+                let mut g = std::collections::HashSet::new();
+                for t in &self.faces {
+                    let (lo, hi) = bounds(&t.map(|i| b[i as usize]));
+                    let lo = cell(lo.map(|x| x - CONTACT_DISTANCE));
+                    let hi = cell(hi.map(|x| x + CONTACT_DISTANCE));
+                    for i in lo[0]..=hi[0] {
+                        for j in lo[1]..=hi[1] {
+                            for k in lo[2]..=hi[2] {
+                                g.insert([i, j, k]);
+                            }
+                        }
+                    }
+                }
+                g
+            })
             .collect();
         for a in 0..n {
             for b in a + 1..n {
                 let mut set = std::collections::BTreeSet::new();
                 for (x, y, flip) in [(a, b, false), (b, a, true)] {
                     let near: Vec<usize> = (0..bodies[x].len())
-                        .filter(|&v| {
-                            let c = cell(bodies[x][v]);
-                            (-1..=1).any(|i| {
-                                (-1..=1).any(|j| {
-                                    (-1..=1)
-                                        .any(|k| grids[y].contains(&[c[0] + i, c[1] + j, c[2] + k]))
-                                })
-                            })
-                        })
+                        .filter(|&v| grids[y].contains(&cell(bodies[x][v])))
                         .collect();
                     let o = offsets[y];
                     let pts: Vec<[f32; 3]> = near
