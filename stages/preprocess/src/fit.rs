@@ -28,8 +28,12 @@ const ADULT_AGE: f64 = 0.65;
 /// Weight of the upright prior of the inverse kinematics: the body's up axis along the camera's -y
 /// (people stand on the ground of a roughly level camera); residual in metres per unit of tilt.
 const IK_UPRIGHT_PRIOR: f64 = 0.3;
+/// The same in the 2D fit (residual units: 1 % of the box height per unit of tilt).
+const FIT_UPRIGHT_PRIOR: f64 = 10.0;
 /// Weight of BlazePose's hips, whose convention differs from COCO's by a few centimetres.
 const BLAZEPOSE_HIP_WEIGHT: f64 = 0.3;
+/// Weight of a BlazePose 2D landmark in the 2D fit relative to a MoveNet keypoint of the same score.
+const BLAZEPOSE_2D_WEIGHT: f64 = 0.5;
 
 /// How the fit runs.
 #[derive(Debug, Clone, Copy)]
@@ -61,6 +65,9 @@ pub struct PersonObservation {
     pub keypoints_2d: [[f32; 3]; 17],
     /// BlazePose's 33 world landmarks (metres, hip-centred, camera-aligned axes) and visibility.
     pub landmarks_3d: [[f32; 4]; 33],
+    /// BlazePose's 33 landmarks in image pixels with visibility (0 outside the image): 2D evidence
+    /// where MoveNet's keypoint is below the score threshold, and for the feet.
+    pub landmarks_2d: [[f32; 3]; 33],
     /// Box height in pixels (the scale of the 2D residuals).
     pub box_height: f32,
 }
@@ -356,14 +363,34 @@ impl Fitter {
             camera.cx as f64,
             camera.cy as f64,
         );
+        // (Anny keypoint, pixel, weight): MoveNet's keypoints, then BlazePose's where MoveNet has none
+        let mut targets: Vec<(usize, f32, f32, f64)> = used
+            .iter()
+            .map(|&k| {
+                let [u, v, score] = obs.keypoints_2d[k];
+                (k, u, v, (score as f64).sqrt())
+            })
+            .collect();
+        for (l, a) in BLAZEPOSE_FROM_ANNY.iter().enumerate() {
+            let Some(a) = *a else { continue };
+            let [u, v, vis] = obs.landmarks_2d[l];
+            if vis < options.min_landmark_visibility || (a < 17 && used.contains(&a)) {
+                continue;
+            }
+            let hip = if l == 23 || l == 24 {
+                BLAZEPOSE_HIP_WEIGHT
+            } else {
+                1.0
+            };
+            targets.push((a, u, v, BLAZEPOSE_2D_WEIGHT * hip * (vis as f64).sqrt()));
+        }
         let eval = |x: &[f64]| -> Result<(Vec<f64>, Vec<f64>), ParamsError> {
             let bp = BodyParams::from_vector(x, nb, SHAPE_COUNT)?;
             let kj = model.keypoint_jacobian(&bp)?;
             let mut r = Vec::new();
             let mut j = Vec::new();
-            for &k in &used {
-                let [u, v, score] = obs.keypoints_2d[k];
-                let w = (score as f64).sqrt() / scale;
+            for &(k, u, v, weight) in &targets {
+                let w = weight / scale;
                 let p = kj.points[k];
                 let z = p[2].max(0.05);
                 let block = kj.jacobian.point(k);
@@ -377,9 +404,11 @@ impl Fitter {
                 r.push(w * (fy * p[1] / z + cy - v as f64));
                 j.extend((0..cols).map(|c| w * fy * (jy[c] / z - p[1] * jz[c] / (z * z))));
             }
+            // leaning towards or away from the camera barely shows in 2D: the upright prior decides
+            push_upright(&mut r, &mut j, x, cols, FIT_UPRIGHT_PRIOR * w_prior);
             Ok((r, j))
         };
-        let x = if used.is_empty() {
+        let x = if targets.is_empty() {
             params.to_vector()
         } else {
             let prior = diagonal_prior(cols, sc, Some((&prior_x, w_prior)));

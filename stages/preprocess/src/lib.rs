@@ -410,8 +410,8 @@ impl Preprocessor {
             .map(|(p, (crop, pose))| {
                 // landmarks outside the image (a person cut by the border) are guesses: not used by
                 // the IK
-                let in_image = pose
-                    .to_image(crop)
+                let in_image_px = pose.to_image(crop);
+                let in_image = in_image_px
                     .map(|l| l.x >= 0.0 && l.y >= 0.0 && l.x < width as f32 && l.y < height as f32);
                 PersonObservation {
                     keypoints_2d: usable_keypoints(p, width, height),
@@ -423,6 +423,10 @@ impl Preprocessor {
                             0.0
                         };
                         [w[0], w[1], w[2], v]
+                    }),
+                    landmarks_2d: std::array::from_fn(|i| {
+                        let l = in_image_px[i];
+                        [l.x, l.y, if in_image[i] { l.visibility } else { 0.0 }]
                     }),
                     box_height: p.bbox.height(),
                 }
