@@ -67,6 +67,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|p| troupe_preprocess::fit::PersonObservation {
             keypoints_2d: p.keypoints_2d,
             landmarks_3d: p.landmarks_3d,
+            landmarks_2d: std::array::from_fn(|i| {
+                let l = p.landmarks[i];
+                [l.x, l.y, p.landmarks_3d[i][3]]
+            }),
             box_height: p.bbox.height(),
         })
         .collect();
