@@ -28,7 +28,6 @@
 
 mod error;
 mod file;
-pub mod glb;
 mod keypoints;
 mod linalg;
 mod model;

@@ -157,8 +157,9 @@ fn run() -> Result<ExitCode> {
         .iter()
         .map(|v| [v[0] as f32, v[2] as f32, -v[1] as f32])
         .collect();
-    troupe_body::glb::write(&out, &positions, model.faces(), &colours)
-        .with_context(|| format!("cannot write {}", out.display()))?;
+    let mesh = troupe_geometry::TriMesh::new(positions, model.faces().to_vec())
+        .with_colors(colours.clone());
+    troupe_geometry::io::write_glb(&out, &mesh)?;
     println!(
         "wrote {} ({} vertices, {} faces, {} regions coloured)",
         out.display(),
