@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use image::{ImageBuffer, Luma, Rgb};
-use troupe_geometry::io::{write_bytes_atomically, write_ply};
+use troupe_geometry::TriMesh as Mesh;
 use troupe_geometry::TriMesh;
 
 use crate::scene::{Generator, Scene};
@@ -14,6 +14,52 @@ fn io(path: &Path) -> impl Fn(String) -> SynthError + '_ {
         path: path.to_path_buf(),
         message,
     }
+}
+
+/// Writes a file without syncing it to disk (a data set is rewritten, not recovered; syncing every
+/// file cost more than making the scene).
+fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
+    std::fs::write(path, bytes).map_err(|e| io(path)(e.to_string()))
+}
+
+/// Binary little-endian PLY, the layout of `troupe_geometry::io::write_ply` (x, y, z float;
+/// optional red, green, blue, alpha uchar; optional label ushort; faces as uchar-int lists).
+fn write_ply(path: &Path, mesh: &Mesh) -> Result<(), SynthError> {
+    mesh.validate().map_err(|e| io(path)(e.to_string()))?;
+    let mut header =
+        String::from("ply\nformat binary_little_endian 1.0\ncomment written by troupe-synth\n");
+    header += &format!("element vertex {}\n", mesh.positions.len());
+    header += "property float x\nproperty float y\nproperty float z\n";
+    if mesh.colors.is_some() {
+        header +=
+            "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n";
+    }
+    if mesh.labels.is_some() {
+        header += "property ushort label\n";
+    }
+    header += &format!("element face {}\n", mesh.triangles.len());
+    header += "property list uchar int vertex_indices\nend_header\n";
+    let mut b =
+        Vec::with_capacity(header.len() + mesh.positions.len() * 18 + mesh.triangles.len() * 13);
+    b.extend_from_slice(header.as_bytes());
+    for i in 0..mesh.positions.len() {
+        for c in mesh.positions[i] {
+            b.extend_from_slice(&c.to_le_bytes());
+        }
+        if let Some(colors) = &mesh.colors {
+            b.extend_from_slice(&colors[i]);
+        }
+        if let Some(labels) = &mesh.labels {
+            b.extend_from_slice(&labels[i].to_le_bytes());
+        }
+    }
+    for t in &mesh.triangles {
+        b.push(3);
+        for &v in t {
+            b.extend_from_slice(&(v as i32).to_le_bytes());
+        }
+    }
+    write_bytes(path, &b)
 }
 
 fn png<P: image::Pixel<Subpixel = S> + image::PixelWithColorType, S: image::Primitive>(
@@ -28,12 +74,15 @@ where
     let img: ImageBuffer<P, Vec<S>> =
         ImageBuffer::from_raw(w, h, data).ok_or_else(|| io(path)("image size mismatch".into()))?;
     let mut bytes = Vec::new();
-    img.write_to(
-        &mut std::io::Cursor::new(&mut bytes),
-        image::ImageFormat::Png,
-    )
-    .map_err(|e| io(path)(e.to_string()))?;
-    write_bytes_atomically(path, &bytes).map_err(|e| io(path)(e.to_string()))
+    // Fast deflate: writing dominated the time per scene with the default compression.
+    let encoder = image::codecs::png::PngEncoder::new_with_quality(
+        &mut bytes,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Sub,
+    );
+    img.write_with_encoder(encoder)
+        .map_err(|e| io(path)(e.to_string()))?;
+    write_bytes(path, &bytes)
 }
 
 /// Writes `scene` into folder `dir` (created): PNG images, PLY meshes and `scene.json`.
@@ -82,13 +131,13 @@ pub fn write_scene(
     for (k, p) in scene.people.iter().enumerate() {
         let body = TriMesh::new(p.body.clone(), faces.clone()).with_labels(labels.clone());
         let f = dir.join(format!("person{k}_body.ply"));
-        write_ply(&f, &body).map_err(|e| io(&f)(e.to_string()))?;
+        write_ply(&f, &body)?;
         let f = dir.join(format!("person{k}_clothed.ply"));
-        write_ply(&f, &p.clothed).map_err(|e| io(&f)(e.to_string()))?;
+        write_ply(&f, &p.clothed)?;
     }
     if let Some(o) = &scene.occluder {
         let f = dir.join("occluder.ply");
-        write_ply(&f, &o.mesh).map_err(|e| io(&f)(e.to_string()))?;
+        write_ply(&f, &o.mesh)?;
     }
     let m = scene.camera_from_world.to_homogeneous();
     let rows: Vec<[f32; 4]> = (0..4)
@@ -124,5 +173,5 @@ pub fn write_scene(
     });
     let text = serde_json::to_string_pretty(&json).map_err(|e| io(dir)(e.to_string()))? + "\n";
     let f = dir.join("scene.json");
-    write_bytes_atomically(&f, text.as_bytes()).map_err(|e| io(&f)(e.to_string()))
+    write_bytes(&f, text.as_bytes())
 }

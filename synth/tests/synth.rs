@@ -103,6 +103,27 @@ fn ten_scenes_of_every_category() {
                 assert!(p.clothed.labels.as_ref().unwrap().iter().all(|&l| l < 75));
                 assert!(p.garments.len() >= 2);
             }
+            // The meshes read back with a PLY reader (first scene of each category).
+            if i == 0 {
+                use ply_rs_bw::parser::Parser;
+                use ply_rs_bw::ply::DefaultElement;
+                for (k, p) in scene.people.iter().enumerate() {
+                    for (name, v, f) in [
+                        ("body", 12_272, 24_540),
+                        (
+                            "clothed",
+                            p.clothed.positions.len(),
+                            p.clothed.triangles.len(),
+                        ),
+                    ] {
+                        let path = dir.join(format!("person{k}_{name}.ply"));
+                        let mut r = std::io::BufReader::new(std::fs::File::open(&path).unwrap());
+                        let ply = Parser::<DefaultElement>::new().read_ply(&mut r).unwrap();
+                        assert_eq!(ply.payload["vertex"].len(), v, "{}", path.display());
+                        assert_eq!(ply.payload["face"].len(), f, "{}", path.display());
+                    }
+                }
+            }
             // Bodies do not interpenetrate by more than a few mm.
             if people > 1 {
                 let meshes: Vec<TriMesh> = scene
