@@ -25,7 +25,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let threads: usize = std::env::args()
         .nth(2)
         .and_then(|a| a.parse().ok())
-        .unwrap_or(2);
+        .unwrap_or(PreprocessConfig::default().threads);
     let config = PreprocessConfig {
         threads,
         ..PreprocessConfig::default()

@@ -102,7 +102,7 @@ impl PreprocessConfig {
         if self.heatmap_size == 0 || self.crop_size == 0 || self.threads == 0 || self.workers == 0 {
             return bad("heatmap_size, crop_size, threads and workers must be at least 1".into());
         }
-        if !(self.heatmap_sigma > 0.0) {
+        if self.heatmap_sigma.is_nan() || self.heatmap_sigma <= 0.0 {
             return bad(format!(
                 "heatmap_sigma = {} must be positive",
                 self.heatmap_sigma

@@ -491,15 +491,9 @@ fn diagonal_prior(cols: usize, shape_column: usize, prior: Option<(&[f64], f64)>
             // global rotation weakly, body pose firmly (units: 1 % of the box height); 2D keypoints
             // cannot tell a taller person further away from a shorter one nearer: the shape stays
             // close to the inverse kinematics' (bone lengths and the height prior)
-            for c in 0..3 {
-                weights[c] = 0.3 * w;
-            }
-            for c in 3..shape_column {
-                weights[c] = w;
-            }
-            for q in 0..SHAPE_COUNT {
-                weights[shape_column + q] = 10.0 * w;
-            }
+            weights[..3].fill(0.3 * w);
+            weights[3..shape_column].fill(w);
+            weights[shape_column..shape_column + SHAPE_COUNT].fill(10.0 * w);
         }
     }
     DiagonalPrior { weights, targets }

@@ -13,6 +13,7 @@ pub fn resolve_masks(
 ) -> Vec<Vec<u8>> {
     let (w, h) = (selfie.width, selfie.height);
     let mut out = vec![vec![0u8; w * h]; person_probability.len()];
+    #[allow(clippy::needless_range_loop)] // one index into every person's mask
     for i in 0..w * h {
         if selfie.data.get(i).copied().unwrap_or(0.0) < selfie_threshold {
             continue;
