@@ -2,7 +2,11 @@
 //!
 //! - [`garment`]: MakeHuman `.mhclo` clothing and hair bound to Anny's `notoes` body.
 //! - [`scene`]: the deterministic scene generator (five categories), its rendering and its
-//!   ground truth; [`scene::write_scene`] writes the folder layout of `docs/synth.md`.
+//!   ground truth.
+//! - [`output`]: [`output::write_scene`] writes the folder layout of `docs/synth.md`.
+
+// Index loops over small fixed arrays (x, y, z; corners) read better than zipped iterators here.
+#![allow(clippy::needless_range_loop)]
 
 pub mod garment;
 pub mod output;

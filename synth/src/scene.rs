@@ -530,6 +530,21 @@ impl Generator {
             )));
         }
         let faces = model.faces().to_vec();
+        // Inside tests need a closed body mesh (built lazily later, so check once here).
+        let rest = model
+            .rest(&model.neutral_params().shape)
+            .map_err(|e| SynthError::Body(e.to_string()))?;
+        let positions = rest
+            .vertices()
+            .iter()
+            .map(|v| v.map(|x| x as f32))
+            .collect();
+        MeshSdf::new(&TriMesh::new(positions, faces.clone())).map_err(|e| {
+            SynthError::Body(format!(
+                "{}: the body mesh is not closed ({e}); use the notoes topology",
+                model.path().display()
+            ))
+        })?;
         let wardrobe = Wardrobe::load(assets, model.vertex_count(), faces.len())?;
         let bone_index = model
             .body_bones()
@@ -609,39 +624,24 @@ impl Generator {
     fn penetration(
         &self,
         a: &[[f32; 3]],
-        sa: &MeshSdf,
+        sa: &Solid,
         b: &[[f32; 3]],
-        sb: &MeshSdf,
+        sb: &Solid,
         shift: [f32; 3],
         stride: usize,
     ) -> f32 {
-        // b is at its local position + shift; sb was built at its local position.
-        let a_in_b: Vec<[f32; 3]> = a
-            .iter()
-            .step_by(stride)
-            .map(|v| [v[0] - shift[0], v[1] - shift[1], v[2] - shift[2]])
-            .collect();
-        let b_in_a: Vec<[f32; 3]> = b
-            .iter()
-            .step_by(stride)
-            .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
-            .collect();
-        let d1 = sb
-            .points_inside(&a_in_b)
-            .into_iter()
-            .map(|x| x.1)
-            .fold(0.0, f32::max);
-        let d2 = sa
-            .points_inside(&b_in_a)
-            .into_iter()
-            .map(|x| x.1)
-            .fold(0.0, f32::max);
+        // b is at its local position + shift; both solids were built at their local positions.
+        let d1 = sb.max_depth(
+            a.iter()
+                .step_by(stride)
+                .map(|v| [v[0] - shift[0], v[1] - shift[1], v[2] - shift[2]]),
+        );
+        let d2 = sa.max_depth(
+            b.iter()
+                .step_by(stride)
+                .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]]),
+        );
         d1.max(d2)
-    }
-
-    fn sdf(&self, v: &[[f32; 3]]) -> Result<MeshSdf, SynthError> {
-        MeshSdf::new(&TriMesh::new(v.to_vec(), self.faces.clone()))
-            .map_err(|e| SynthError::Body(format!("body mesh is not closed: {e}")))
     }
 
     /// Moves `movers[k]` along `dirs[k]` (horizontal unit vectors) until no pair interpenetrates
@@ -651,7 +651,7 @@ impl Generator {
     fn place_people(
         &self,
         placed: &mut [Placed],
-        sdfs: &[MeshSdf],
+        sdfs: &[Solid],
         dirs: &[[f32; 2]],
         approach: bool,
     ) -> f32 {
@@ -857,10 +857,15 @@ impl Generator {
         };
         lap("pose");
         // Signed distances of each body at its local position (people are only translated).
-        let sdfs: Vec<MeshSdf> = if n > 1 {
+        let sdfs: Vec<Solid> = if n > 1 {
             placed
                 .iter()
-                .map(|p| self.sdf(&p.local))
+                .map(|p| {
+                    Ok::<_, SynthError>(Solid::new(TriMesh::new(
+                        p.local.clone(),
+                        self.faces.clone(),
+                    )))
+                })
                 .collect::<Result<_, _>>()?
         } else {
             Vec::new()
@@ -1039,7 +1044,7 @@ impl Generator {
     fn contacts(
         &self,
         bodies: &[&[[f32; 3]]],
-        sdfs: &[MeshSdf],
+        sdfs: &[Solid],
         offsets: &[[f32; 3]],
     ) -> (Vec<ContactPair>, Vec<Vec<bool>>, Vec<Vec<u32>>) {
         let n = bodies.len();
@@ -1057,31 +1062,41 @@ impl Generator {
         // touched by such a box are queried exactly.
         const CELL: f32 = 0.03;
         let cell = |p: [f32; 3]| p.map(|x| (x / CELL).floor() as i32);
-        let grids: Vec<std::collections::HashSet<[i32; 3]>> = bodies
-            .iter()
-            .map(|b| {
-                let mut g = std::collections::HashSet::new();
-                for t in &self.faces {
-                    let (lo, hi) = bounds(&t.map(|i| b[i as usize]));
-                    let lo = cell(lo.map(|x| x - CONTACT_DISTANCE));
-                    let hi = cell(hi.map(|x| x + CONTACT_DISTANCE));
-                    for i in lo[0]..=hi[0] {
-                        for j in lo[1]..=hi[1] {
-                            for k in lo[2]..=hi[2] {
-                                g.insert([i, j, k]);
-                            }
+        let boxes: Vec<([f32; 3], [f32; 3])> = bodies.iter().map(|b| bounds(b)).collect();
+        let mut grids: Vec<Option<std::collections::HashSet<[i32; 3]>>> = vec![None; n];
+        let grid_of = |b: &[[f32; 3]]| {
+            let mut g = std::collections::HashSet::new();
+            for t in &self.faces {
+                let (lo, hi) = bounds(&t.map(|i| b[i as usize]));
+                let lo = cell(lo.map(|x| x - CONTACT_DISTANCE));
+                let hi = cell(hi.map(|x| x + CONTACT_DISTANCE));
+                for i in lo[0]..=hi[0] {
+                    for j in lo[1]..=hi[1] {
+                        for k in lo[2]..=hi[2] {
+                            g.insert([i, j, k]);
                         }
                     }
                 }
-                g
-            })
-            .collect();
+            }
+            g
+        };
         for a in 0..n {
             for b in a + 1..n {
                 let mut set = std::collections::BTreeSet::new();
+                let (la, ha) = boxes[a];
+                let (lb, hb) = boxes[b];
+                if (0..3)
+                    .any(|k| la[k] > hb[k] + CONTACT_DISTANCE || lb[k] > ha[k] + CONTACT_DISTANCE)
+                {
+                    continue;
+                }
                 for (x, y, flip) in [(a, b, false), (b, a, true)] {
+                    if grids[y].is_none() {
+                        grids[y] = Some(grid_of(bodies[y]));
+                    }
+                    let grid = grids[y].as_ref().expect("just built");
                     let near: Vec<usize> = (0..bodies[x].len())
-                        .filter(|&v| grids[y].contains(&cell(bodies[x][v])))
+                        .filter(|&v| grid.contains(&cell(bodies[x][v])))
                         .collect();
                     let o = offsets[y];
                     let pts: Vec<[f32; 3]> = near
@@ -1091,7 +1106,7 @@ impl Generator {
                             [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
                         })
                         .collect();
-                    for (&v, c) in near.iter().zip(sdfs[y].closest_points(&pts)) {
+                    for (&v, c) in near.iter().zip(sdfs[y].sdf().closest_points(&pts)) {
                         if c.signed_distance < CONTACT_DISTANCE {
                             let rx = vreg[v] as u16;
                             let ry = freg[c.triangle as usize] as u16;
@@ -1122,6 +1137,68 @@ impl Garment {
     /// The first base vertex of each garment vertex's binding.
     pub fn base_of_vertices(&self) -> impl Iterator<Item = u32> + '_ {
         self.first_bases()
+    }
+}
+
+/// A closed body for inside tests, with a lazily filled grid of cells known to lie wholly
+/// outside it (the signed distance at the cell centre exceeds the half-diagonal), so that most
+/// points away from the body cost no distance query. People are only translated, so a body's
+/// grid stays valid in its local frame.
+struct Solid {
+    mesh: TriMesh,
+    sdf: std::cell::OnceCell<MeshSdf>,
+    lo: [f32; 3],
+    hi: [f32; 3],
+    outside: std::cell::RefCell<std::collections::HashMap<[i32; 3], bool>>,
+}
+
+const SOLID_CELL: f32 = 0.04;
+
+impl Solid {
+    /// The body's mesh must be closed (checked once by [`Generator::load`]); its signed
+    /// distance structure is built on first use only (people far apart need none).
+    fn new(mesh: TriMesh) -> Self {
+        let (lo, hi) = bounds(&mesh.positions);
+        Self {
+            mesh,
+            sdf: Default::default(),
+            lo,
+            hi,
+            outside: Default::default(),
+        }
+    }
+
+    fn sdf(&self) -> &MeshSdf {
+        self.sdf.get_or_init(|| {
+            MeshSdf::new(&self.mesh).expect("body meshes are closed: checked in Generator::load")
+        })
+    }
+
+    /// Deepest point inside the body (metres, 0 when none).
+    fn max_depth(&self, points: impl Iterator<Item = [f32; 3]>) -> f32 {
+        let half_diagonal = SOLID_CELL * 0.5 * 3f32.sqrt();
+        let mut cache = self.outside.borrow_mut();
+        let candidates: Vec<[f32; 3]> = points
+            .filter(|p| {
+                if (0..3).any(|k| p[k] < self.lo[k] || p[k] > self.hi[k]) {
+                    return false;
+                }
+                let c = p.map(|x| (x / SOLID_CELL).floor() as i32);
+                let outside = *cache.entry(c).or_insert_with(|| {
+                    let centre = c.map(|i| (i as f32 + 0.5) * SOLID_CELL);
+                    self.sdf().signed_distance(centre) > half_diagonal
+                });
+                !outside
+            })
+            .collect();
+        if candidates.is_empty() {
+            return 0.0;
+        }
+        self.sdf()
+            .points_inside(&candidates)
+            .into_iter()
+            .map(|x| x.1)
+            .fold(0.0, f32::max)
     }
 }
 
