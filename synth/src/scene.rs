@@ -562,10 +562,11 @@ impl Generator {
 
     fn params(&self, rng: &mut Rng, pose: &PoseSpec, yaw: f64) -> BodyParams {
         let mut p = self.model.neutral_params();
-        // Adult phenotypes: gender, age (adult range), muscle, weight, height, proportions.
+        // Adult phenotypes: gender, age (Anny anchors: 1/3 child, 2/3 young adult, 1 old),
+        // muscle, weight, height, proportions.
         p.shape = vec![
             rng.unit(),
-            rng.range(0.5, 0.85),
+            rng.range(0.67, 0.95),
             rng.range(0.2, 0.8),
             rng.range(0.2, 0.8),
             rng.range(0.25, 0.85),
