@@ -17,8 +17,8 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
+use troupe_graph::transport::{create_node, EdgeReceiver, EdgeSender, EdgeSpec, RunResources};
 use troupe_graph::QueuePolicy;
-use troupe_graph::transport::{EdgeReceiver, EdgeSender, EdgeSpec, RunResources, create_node};
 use troupe_schemas::MessageHeader;
 
 const SIZES: [(usize, &str, usize); 3] = [
@@ -46,8 +46,14 @@ enum Role {
 fn main() {
     if let Ok(role) = std::env::var("TROUPE_BENCH_CONSUMER") {
         let size: usize = std::env::var("TROUPE_BENCH_SIZE").unwrap().parse().unwrap();
-        let count: usize = std::env::var("TROUPE_BENCH_COUNT").unwrap().parse().unwrap();
-        let depth: usize = std::env::var("TROUPE_BENCH_DEPTH").unwrap().parse().unwrap();
+        let count: usize = std::env::var("TROUPE_BENCH_COUNT")
+            .unwrap()
+            .parse()
+            .unwrap();
+        let depth: usize = std::env::var("TROUPE_BENCH_DEPTH")
+            .unwrap()
+            .parse()
+            .unwrap();
         let addr = std::env::var("TROUPE_BENCH_ADDR").unwrap();
         let lat = match role.as_str() {
             "iceoryx" => consume_iceoryx(&addr, size, count, depth),
@@ -102,7 +108,8 @@ fn run_pair(role: Role, size: usize, count: usize, depth: usize) -> Vec<u64> {
         .stdout(Stdio::piped());
     let lat = match role {
         Role::Iceoryx => {
-            cmd.env("TROUPE_BENCH_CONSUMER", "iceoryx").env("TROUPE_BENCH_ADDR", &id);
+            cmd.env("TROUPE_BENCH_CONSUMER", "iceoryx")
+                .env("TROUPE_BENCH_ADDR", &id);
             let child = cmd.spawn().unwrap();
             produce_iceoryx(&id, size, count, depth);
             collect(child)
@@ -172,7 +179,9 @@ fn consume_iceoryx(id: &str, _size: usize, count: usize, depth: usize) -> Vec<u6
     let rx = EdgeReceiver::create(&node, &spec(depth)).unwrap();
     let mut lat = Vec::with_capacity(count);
     while lat.len() < count {
-        rx.listener().timed_wait(|_| {}, Duration::from_millis(100)).ok();
+        rx.listener()
+            .timed_wait(|_| {}, Duration::from_millis(100))
+            .ok();
         while let Some(s) = rx.receive().unwrap() {
             let t = now_ns();
             let sent = u64::from_le_bytes(s.payload()[..8].try_into().unwrap());

@@ -17,6 +17,11 @@ Usage:
       Run a graph until its sources end. --out defaults to `out`; --rerun defaults to `save`
       (one .rrd per stage under DIR/rerun/; open them with `rerun DIR/rerun/*.rrd`).
 
+  troupe synth --category C --count N --seed S --out DIR
+      Generate synthetic scenes of dressed, interacting people with ground truth (docs/synth.md).
+  troupe X ...
+      Runs the program `troupe-X ...` found beside `troupe` or on PATH.
+
 Exit status: 0 done, 1 a stage failed, 2 bad command line or graph, 130 interrupted.
 ";
 
@@ -78,17 +83,18 @@ fn parse(args: Vec<String>) -> Result<Args, String> {
 
 pub fn main() -> ExitCode {
     let raw: Vec<String> = std::env::args().skip(1).collect();
-    if raw.is_empty()
-        || raw
-            .iter()
-            .any(|a| a == "--help" || a == "-h" || a == "help")
-    {
+    let asks_help = |a: &String| a == "--help" || a == "-h" || a == "help";
+    let is_core = raw.first().is_some_and(|c| c == "check" || c == "run");
+    if raw.is_empty() || asks_help(&raw[0]) || (is_core && raw.iter().any(asks_help)) {
         eprint!("{USAGE}");
         return if raw.is_empty() {
             ExitCode::from(2)
         } else {
             ExitCode::SUCCESS
         };
+    }
+    if !is_core {
+        return run_extension(&raw[0]);
     }
     let args = match parse(raw) {
         Ok(a) => a,
@@ -162,7 +168,7 @@ pub fn main() -> ExitCode {
                 }
             }
         }
-        other => run_extension(other),
+        _ => unreachable!("only check and run are parsed"),
     }
 }
 

@@ -209,3 +209,29 @@ fn malformed_toml_and_unknown_keys() {
         "{err}"
     );
 }
+
+#[test]
+fn troupe_runs_extension_commands_such_as_synth() {
+    let dir = temp();
+    let out = dir.path().join("synth");
+    let r = run_troupe(&[
+        "synth",
+        "--category",
+        "single",
+        "--count",
+        "1",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", r.stderr);
+    assert!(out.join("single_00000/scene.json").exists());
+    let r = run_troupe(&["no-such-command"]);
+    assert_eq!(r.status.code(), Some(2));
+    assert!(
+        r.stderr.contains("unknown command `no-such-command`"),
+        "{}",
+        r.stderr
+    );
+}
