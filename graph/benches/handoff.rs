@@ -160,15 +160,22 @@ fn produce_iceoryx(id: &str, size: usize, count: usize, depth: usize) {
     let node = create_node("producer", &res.config().unwrap()).unwrap();
     let mut tx = EdgeSender::create(&node, &spec(depth), size).unwrap();
     let header = MessageHeader::default();
+    let mut send_ns = Vec::with_capacity(count);
     for i in 0..count {
+        let mut stamped = 0;
         tx.send_with(&header, size, &stop, |p| {
             fill(p, i as u8);
-            let t = now_ns().to_le_bytes();
-            for (d, s) in p.iter_mut().zip(t) {
+            stamped = now_ns();
+            for (d, s) in p.iter_mut().zip(stamped.to_le_bytes()) {
                 d.write(s);
             }
         })
         .unwrap();
+        send_ns.push(now_ns() - stamped);
+    }
+    if std::env::var_os("TROUPE_BENCH_VERBOSE").is_some() {
+        send_ns.sort_unstable();
+        eprintln!("  producer: stamp to send() returned, median {} ns", send_ns[count / 2]);
     }
     tx.flush(&stop, Duration::from_secs(30)).unwrap();
 }
