@@ -175,7 +175,10 @@ fn produce_iceoryx(id: &str, size: usize, count: usize, depth: usize) {
     }
     if std::env::var_os("TROUPE_BENCH_VERBOSE").is_some() {
         send_ns.sort_unstable();
-        eprintln!("  producer: stamp to send() returned, median {} ns", send_ns[count / 2]);
+        eprintln!(
+            "  producer: stamp to send() returned, median {} ns",
+            send_ns[count / 2]
+        );
     }
     tx.flush(&stop, Duration::from_secs(30)).unwrap();
 }

@@ -233,7 +233,10 @@ mod tests {
         let path = dir.join("notes.jpg");
         std::fs::write(&path, b"hello").unwrap();
         let e = decode_image(&path, &config(2048, 250.0)).unwrap_err();
-        assert!(e.to_string().starts_with(&format!("{}:", path.display())), "{e}");
+        assert!(
+            e.to_string().starts_with(&format!("{}:", path.display())),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }
