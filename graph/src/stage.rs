@@ -147,6 +147,32 @@ fn install_signal_handlers() {
     }
 }
 
+/// Config structs hold `f32`s, which serde turns into the nearest `f64` (0.3 becomes
+/// 0.30000001192092896). Numbers that are exactly an `f32` get that `f32`'s shortest decimal back, so
+/// `--describe` and the graph tools show the value the stage's author wrote.
+fn shortest_f32_decimals(value: serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match value {
+        Value::Number(n) if n.is_f64() => {
+            let x = n.as_f64().unwrap_or_default();
+            let single = x as f32;
+            if single as f64 == x && single.is_finite() {
+                let shortest: f64 = single.to_string().parse().unwrap_or(x);
+                serde_json::Number::from_f64(shortest).map_or(Value::Number(n), Value::Number)
+            } else {
+                Value::Number(n)
+            }
+        }
+        Value::Array(items) => Value::Array(items.into_iter().map(shortest_f32_decimals).collect()),
+        Value::Object(map) => Value::Object(
+            map.into_iter()
+                .map(|(k, v)| (k, shortest_f32_decimals(v)))
+                .collect(),
+        ),
+        other => other,
+    }
+}
+
 /// Runs a stage: answers `--describe`, or reads its [`Launch`], opens its ports and recording, and
 /// calls `body`. Errors are printed once, with their causes; the exit code is 1 on error, 0 when
 /// the stage ended or was asked to stop.
@@ -155,6 +181,7 @@ pub fn main(
     config_defaults: serde_json::Value,
     body: impl FnOnce(&mut Stage) -> anyhow::Result<()>,
 ) -> ExitCode {
+    let config_defaults = shortest_f32_decimals(config_defaults);
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.iter().any(|a| a == "--describe") {
         let d = spec.describe(&config_defaults);
@@ -596,4 +623,33 @@ fn run_id_number(run_id: &str) -> u64 {
             (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
         })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::shortest_f32_decimals;
+
+    #[test]
+    fn f32_config_values_keep_their_written_decimals() {
+        #[derive(serde::Serialize)]
+        struct Config {
+            threshold: f32,
+            scale: f64,
+            list: Vec<f32>,
+            count: u32,
+        }
+        let value = serde_json::to_value(Config {
+            threshold: 0.3,
+            scale: 0.1,
+            list: vec![1.7, 0.25],
+            count: 4,
+        })
+        .unwrap();
+        assert_eq!(value["threshold"].as_f64(), Some(0.30000001192092896));
+        let fixed = shortest_f32_decimals(value);
+        assert_eq!(
+            fixed.to_string(),
+            r#"{"count":4,"list":[1.7,0.25],"scale":0.1,"threshold":0.3}"#
+        );
+    }
 }
