@@ -209,6 +209,350 @@ pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteErro
     })
 }
 
+/// Why a mesh file could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The file could not be opened or read.
+    #[error("could not read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a PLY file this reader understands, or it is truncated or inconsistent.
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong (and what the reader expects).
+        message: String,
+    },
+}
+
+/// A PLY scalar type.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum PlyType {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl PlyType {
+    fn parse(name: &str) -> Option<Self> {
+        Some(match name {
+            "char" | "int8" => Self::I8,
+            "uchar" | "uint8" => Self::U8,
+            "short" | "int16" => Self::I16,
+            "ushort" | "uint16" => Self::U16,
+            "int" | "int32" => Self::I32,
+            "uint" | "uint32" => Self::U32,
+            "float" | "float32" => Self::F32,
+            "double" | "float64" => Self::F64,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            Self::I8 | Self::U8 => 1,
+            Self::I16 | Self::U16 => 2,
+            Self::I32 | Self::U32 | Self::F32 => 4,
+            Self::F64 => 8,
+        }
+    }
+
+    /// Reads one little-endian value (the caller checked the length).
+    fn read(self, b: &[u8]) -> f64 {
+        match self {
+            Self::I8 => b[0] as i8 as f64,
+            Self::U8 => b[0] as f64,
+            Self::I16 => i16::from_le_bytes([b[0], b[1]]) as f64,
+            Self::U16 => u16::from_le_bytes([b[0], b[1]]) as f64,
+            Self::I32 => i32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Self::U32 => u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Self::F32 => f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64,
+            Self::F64 => f64::from_le_bytes(b[..8].try_into().unwrap_or([0; 8])),
+        }
+    }
+}
+
+/// One property of a PLY element: a scalar, or a list (count type, item type).
+#[derive(Debug, Clone)]
+struct PlyProperty {
+    name: String,
+    scalar: PlyType,
+    list_count: Option<PlyType>,
+}
+
+#[derive(Debug, Clone)]
+struct PlyElement {
+    name: String,
+    count: usize,
+    properties: Vec<PlyProperty>,
+}
+
+/// Reads a PLY mesh: binary little-endian or ASCII, any scalar types. Vertex `x y z` are required;
+/// `red green blue [alpha]` become colours (alpha 255 when absent), a vertex `label` becomes
+/// [`TriMesh::labels`], faces come from `vertex_indices` (or `vertex_index`) lists (polygons
+/// are fanned into triangles) and a face `label` becomes [`TriMesh::face_labels`]. Other
+/// elements and properties are skipped. The mesh is validated before it is returned. Reads what
+/// [`write_ply`] and `troupe synth` write.
+pub fn read_ply(path: impl AsRef<Path>) -> Result<TriMesh, ReadError> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse_ply(&bytes).map_err(|message| ReadError::Format {
+        path: path.to_path_buf(),
+        message,
+    })
+}
+
+fn parse_ply(bytes: &[u8]) -> Result<TriMesh, String> {
+    const END: &[u8] = b"end_header";
+    let end = bytes
+        .windows(END.len())
+        .position(|w| w == END)
+        .ok_or("no end_header line: not a PLY file")?;
+    let mut body = end + END.len();
+    if bytes.get(body) == Some(&b'\r') {
+        body += 1;
+    }
+    if bytes.get(body) != Some(&b'\n') {
+        return Err("end_header is not followed by a new line".into());
+    }
+    body += 1;
+    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| "the header is not text")?;
+    let mut lines = header.lines().map(str::trim);
+    if lines.next() != Some("ply") {
+        return Err("the file does not start with \"ply\"".into());
+    }
+    let mut ascii = None;
+    let mut elements: Vec<PlyElement> = Vec::new();
+    for line in lines {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            [] | ["comment", ..] | ["obj_info", ..] => {}
+            ["format", f, _] => {
+                ascii = Some(match *f {
+                    "ascii" => true,
+                    "binary_little_endian" => false,
+                    _ => {
+                        return Err(format!(
+                            "format {f} is not supported (binary_little_endian or ascii)"
+                        ))
+                    }
+                })
+            }
+            ["element", name, count] => elements.push(PlyElement {
+                name: name.to_string(),
+                count: count
+                    .parse()
+                    .map_err(|_| format!("element {name}: bad count {count:?}"))?,
+                properties: Vec::new(),
+            }),
+            ["property", "list", c, t, name] => {
+                let e = elements.last_mut().ok_or("a property before any element")?;
+                e.properties.push(PlyProperty {
+                    name: name.to_string(),
+                    scalar: PlyType::parse(t).ok_or(format!("unknown type {t:?}"))?,
+                    list_count: Some(PlyType::parse(c).ok_or(format!("unknown type {c:?}"))?),
+                });
+            }
+            ["property", t, name] => {
+                let e = elements.last_mut().ok_or("a property before any element")?;
+                e.properties.push(PlyProperty {
+                    name: name.to_string(),
+                    scalar: PlyType::parse(t).ok_or(format!("unknown type {t:?}"))?,
+                    list_count: None,
+                });
+            }
+            _ => return Err(format!("unexpected header line {line:?}")),
+        }
+    }
+    let ascii = ascii.ok_or("no format line in the header")?;
+    let data = &bytes[body..];
+    let mut reader = PlyValues {
+        data,
+        at: 0,
+        ascii,
+        tokens: if ascii {
+            std::str::from_utf8(data)
+                .map_err(|_| "ASCII body is not text")?
+                .split_ascii_whitespace()
+                .collect()
+        } else {
+            Vec::new()
+        },
+    };
+    let mut positions = Vec::new();
+    let mut colors: Vec<[u8; 4]> = Vec::new();
+    let mut labels = Vec::new();
+    let mut triangles = Vec::new();
+    let mut face_labels = Vec::new();
+    let (mut has_color, mut has_label, mut has_face_label) = (false, false, false);
+    for e in &elements {
+        let index = |n: &str| e.properties.iter().position(|p| p.name == n);
+        match e.name.as_str() {
+            "vertex" => {
+                let xyz = [index("x"), index("y"), index("z")];
+                let [Some(x), Some(y), Some(z)] = xyz else {
+                    return Err("vertex element without x, y and z".into());
+                };
+                let rgba = [index("red"), index("green"), index("blue"), index("alpha")];
+                has_color = rgba[..3].iter().all(Option::is_some);
+                let label = index("label");
+                has_label = label.is_some();
+                positions.reserve(e.count);
+                let mut values = vec![0.0; e.properties.len()];
+                for v in 0..e.count {
+                    for (k, p) in e.properties.iter().enumerate() {
+                        if p.list_count.is_some() {
+                            reader
+                                .skip_list(p)
+                                .map_err(|m| format!("vertex {v}: {m}"))?;
+                        } else {
+                            values[k] = reader
+                                .value(p.scalar)
+                                .map_err(|m| format!("vertex {v}: {m}"))?;
+                        }
+                    }
+                    positions.push([values[x] as f32, values[y] as f32, values[z] as f32]);
+                    if has_color {
+                        let c =
+                            |i: Option<usize>| i.map_or(255, |i| values[i].clamp(0.0, 255.0) as u8);
+                        colors.push([c(rgba[0]), c(rgba[1]), c(rgba[2]), c(rgba[3])]);
+                    }
+                    if let Some(l) = label {
+                        labels.push(values[l] as u16);
+                    }
+                }
+            }
+            "face" => {
+                let list = index("vertex_indices")
+                    .or_else(|| index("vertex_index"))
+                    .ok_or("face element without a vertex_indices list")?;
+                let label = index("label");
+                has_face_label = label.is_some();
+                triangles.reserve(e.count);
+                let mut polygon = Vec::new();
+                for f in 0..e.count {
+                    let mut face_label = 0;
+                    let first = triangles.len();
+                    for (k, p) in e.properties.iter().enumerate() {
+                        if k == list {
+                            let count = p.list_count.ok_or("vertex_indices is not a list")?;
+                            let n =
+                                reader.value(count).map_err(|m| format!("face {f}: {m}"))? as usize;
+                            polygon.clear();
+                            for _ in 0..n {
+                                let i = reader
+                                    .value(p.scalar)
+                                    .map_err(|m| format!("face {f}: {m}"))?;
+                                if i < 0.0 {
+                                    return Err(format!("face {f}: negative vertex index"));
+                                }
+                                polygon.push(i as u32);
+                            }
+                            if n < 3 {
+                                return Err(format!("face {f} has {n} vertices"));
+                            }
+                            for j in 1..n - 1 {
+                                triangles.push([polygon[0], polygon[j], polygon[j + 1]]);
+                            }
+                        } else if p.list_count.is_some() {
+                            reader.skip_list(p).map_err(|m| format!("face {f}: {m}"))?;
+                        } else {
+                            let value = reader
+                                .value(p.scalar)
+                                .map_err(|m| format!("face {f}: {m}"))?;
+                            if Some(k) == label {
+                                face_label = value as u16;
+                            }
+                        }
+                    }
+                    if has_face_label {
+                        face_labels
+                            .extend(std::iter::repeat_n(face_label, triangles.len() - first));
+                    }
+                }
+            }
+            _ => {
+                for i in 0..e.count {
+                    for p in &e.properties {
+                        if p.list_count.is_some() {
+                            reader.skip_list(p)
+                        } else {
+                            reader.value(p.scalar).map(|_| ())
+                        }
+                        .map_err(|m| format!("{} {i}: {m}", e.name))?;
+                    }
+                }
+            }
+        }
+    }
+    if positions.is_empty() && !elements.iter().any(|e| e.name == "vertex") {
+        return Err("no vertex element".into());
+    }
+    let mut mesh = TriMesh::new(positions, triangles);
+    if has_color {
+        mesh.colors = Some(colors);
+    }
+    if has_label {
+        mesh.labels = Some(labels);
+    }
+    if has_face_label {
+        mesh.face_labels = Some(face_labels);
+    }
+    mesh.validate()
+        .map_err(|e| format!("the mesh is invalid: {e}"))?;
+    Ok(mesh)
+}
+
+/// Reads values from a PLY body, binary little-endian or ASCII.
+struct PlyValues<'a> {
+    data: &'a [u8],
+    at: usize,
+    ascii: bool,
+    tokens: Vec<&'a str>,
+}
+
+impl PlyValues<'_> {
+    fn value(&mut self, t: PlyType) -> Result<f64, String> {
+        if self.ascii {
+            let token = self.tokens.get(self.at).ok_or("the file ends early")?;
+            self.at += 1;
+            return token
+                .parse::<f64>()
+                .map_err(|_| format!("{token:?} is not a number"));
+        }
+        let n = t.size();
+        let b = self
+            .data
+            .get(self.at..self.at + n)
+            .ok_or("the file ends early (truncated?)")?;
+        self.at += n;
+        Ok(t.read(b))
+    }
+
+    fn skip_list(&mut self, p: &PlyProperty) -> Result<(), String> {
+        let count = p.list_count.ok_or("not a list")?;
+        let n = self.value(count)? as usize;
+        for _ in 0..n {
+            self.value(p.scalar)?;
+        }
+        Ok(())
+    }
+}
+
 /// Writes a binary glTF 2.0 file holding one mesh (named `"mesh"`) with POSITION, NORMAL
 /// (area-weighted vertex normals) and, when present, COLOR_0 (normalised RGBA8).
 pub fn write_glb(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteError> {
@@ -680,5 +1024,69 @@ mod tests {
     fn opencv_to_gltf_flips_y_and_z() {
         let p = gltf_from_opencv() * nalgebra::Point3::new(1.0, 2.0, 3.0);
         assert!((p - nalgebra::Point3::new(1.0, -2.0, -3.0)).norm() < 1e-6);
+    }
+
+    #[test]
+    fn ply_reader_reads_what_write_ply_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.ply");
+        let mesh = colored_sphere();
+        write_ply(&path, &mesh).unwrap();
+        let back = read_ply(&path).unwrap();
+        assert_eq!(back, mesh);
+        // Without colours and labels too.
+        let plain = TriMesh::icosphere(0.2, 2);
+        write_ply(&path, &plain).unwrap();
+        assert_eq!(read_ply(&path).unwrap(), plain);
+    }
+
+    #[test]
+    fn ply_reader_reads_ascii_quads_and_reports_bad_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("quad.ply");
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 4\nproperty double x\nproperty double y\n\
+             property double z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n\
+             element face 1\nproperty list uchar uint vertex_indices\nend_header\n\
+             0 0 0 255 0 0\n1 0 0 0 255 0\n1 1 0 0 0 255\n0 1 0 9 9 9\n4 0 1 2 3\n",
+        )
+        .unwrap();
+        let m = read_ply(&path).unwrap();
+        assert_eq!(m.triangles, vec![[0, 1, 2], [0, 2, 3]]);
+        assert_eq!(m.positions[2], [1.0, 1.0, 0.0]);
+        assert_eq!(m.colors.as_ref().unwrap()[1], [0, 255, 0, 255]);
+        // Truncated binary file: the error names the file and the problem.
+        let full = dir.path().join("full.ply");
+        write_ply(&full, &colored_sphere()).unwrap();
+        let bytes = std::fs::read(&full).unwrap();
+        let cut = dir.path().join("cut.ply");
+        std::fs::write(&cut, &bytes[..bytes.len() - 100]).unwrap();
+        let err = read_ply(&cut).unwrap_err().to_string();
+        assert!(
+            err.contains("cut.ply") && err.contains("ends early"),
+            "{err}"
+        );
+        // Not a PLY file; a missing file.
+        std::fs::write(&cut, "hello").unwrap();
+        let err = read_ply(&cut).unwrap_err().to_string();
+        assert!(
+            err.contains("cut.ply") && err.contains("not a PLY"),
+            "{err}"
+        );
+        let err = read_ply(dir.path().join("none.ply"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("none.ply"), "{err}");
+        // An index out of range fails validation.
+        std::fs::write(
+            &path,
+            "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+             property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n\
+             0 0 0\n1 0 0\n1 1 0\n3 0 1 7\n",
+        )
+        .unwrap();
+        let err = read_ply(&path).unwrap_err().to_string();
+        assert!(err.contains("invalid"), "{err}");
     }
 }
