@@ -4,6 +4,8 @@
 //! - [`scene`]: the deterministic scene generator (five categories), its rendering and its
 //!   ground truth.
 //! - [`output`]: [`output::write_scene`] writes the folder layout of `docs/synth.md`.
+//! - [`truth`]: [`truth::SceneTruth`] reads a scene folder back into the camera frame;
+//!   [`truth::region_contacts`] is the contact definition, for evaluating predictions.
 
 // Index loops over small fixed arrays (x, y, z; corners) read better than zipped iterators here.
 #![allow(clippy::needless_range_loop)]
@@ -12,6 +14,7 @@ pub mod garment;
 pub mod output;
 pub mod rng;
 pub mod scene;
+pub mod truth;
 
 use std::path::PathBuf;
 
