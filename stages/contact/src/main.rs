@@ -1,0 +1,91 @@
+//! `troupe-contact`: per frame and per pair of people, a contact probability, two 75-region
+//! segmentations and a 75x75 signature from the initial bodies' proximity and the part masks'
+//! adjacency; sends `Contacts`, optionally writes them as JSON, and logs them to Rerun.
+
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context as _;
+use troupe_contact::{log, person_inputs, ContactConfig, ContactEstimator, ContactsBuf, FrameJson};
+use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_schemas::{Meshes, People};
+
+const SPEC: StageSpec = StageSpec {
+    stage: "contact",
+    about: "per pair of people: contact probability, 75-region segmentations and 75x75 signature (non-learned baseline: 3D proximity of the initial bodies + 2D part-mask adjacency)",
+    inputs: &[
+        Port::optional("frames", "FRAM"),
+        Port::required("people", "PEOP"),
+        Port::required("meshes", "MESH"),
+    ],
+    outputs: &[Port::output("contacts", "CONT")],
+};
+
+/// Writes `value` to `path` through a temporary file and a rename.
+fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+        let dir = path.parent().context("JSON path without a folder")?;
+        std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+        let tmp = path.with_extension("json.tmp");
+        let text = serde_json::to_string_pretty(value)?;
+        std::fs::write(&tmp, text).with_context(|| format!("write {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("rename to {}", path.display()))?;
+        Ok(())
+}
+
+fn main() -> ExitCode {
+    let defaults = serde_json::to_value(ContactConfig::default()).unwrap_or_default();
+    stage::main(&SPEC, defaults, |stage| {
+        let config: ContactConfig = stage.ctx.config()?;
+        let estimator = ContactEstimator::new(config.clone())?;
+        let json_dir = stage.ctx.out_dir.join("contacts");
+        stage.for_each_frame(|ctx, joined| {
+            let people: People = joined.get("people")?;
+            let meshes: Meshes = joined.get("meshes")?;
+            let start = Instant::now();
+            let (inputs, missing) = person_inputs(&people, &meshes);
+            for id in &missing {
+                eprintln!(
+                    "warning: frame {}: person {id} has no labelled mesh; left out of the contacts",
+                    joined.key.frame_index
+                );
+            }
+            let size = (
+                people.info.mask_width as usize,
+                people.info.mask_height as usize,
+            );
+            let pairs = estimator
+                .estimate_all(&inputs, size)
+                .with_context(|| format!("frame {}", joined.key.frame_index))?;
+            let ms = start.elapsed().as_secs_f64() * 1e3;
+            let touching = pairs.iter().filter(|p| p.probability >= config.threshold).count();
+            let summary = format!(
+                "frame {}: {} people, {} pairs, {} in contact, {:.1} ms",
+                joined.key.frame_index,
+                inputs.len(),
+                pairs.len(),
+                touching,
+                ms
+            );
+            eprintln!("info: {summary}");
+            let buf = ContactsBuf::from_pairs(&pairs);
+            ctx.send("contacts", joined.key, joined.timestamp_ns(), &buf.view())?;
+            if config.write_json {
+                let name = if joined.key.stream_id == 0 {
+                    format!("frame_{:06}.json", joined.key.frame_index)
+                } else {
+                    format!("stream{}_frame_{:06}.json", joined.key.stream_id, joined.key.frame_index)
+                };
+                let path = json_dir.join(name);
+                write_json(
+                    &path,
+                    &FrameJson::new(joined.key.frame_index, config.threshold, &pairs),
+                )?;
+            }
+            if ctx.recorder.enabled() {
+                let logged = log::Logged::new(&inputs, &pairs, config.threshold, summary);
+                ctx.recorder.log_frame(joined.key, move |rec| logged.log(rec));
+            }
+            Ok(())
+        })
+    })
+}
