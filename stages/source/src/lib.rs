@@ -21,6 +21,11 @@ pub struct SourceConfig {
     pub on_error: OnError,
     /// The stream id stamped on every frame.
     pub stream_id: u32,
+    /// Optional file name, e.g. `"scene.json"`: each image's camera is read from the file of this
+    /// name beside it (JSON with `fx`, `fy`, `cx`, `cy` at the top level or under `camera`, as
+    /// `troupe synth` writes; `width` and `height`, when given, must match the image) instead of
+    /// `fov_deg`. A missing or malformed file is an error naming it.
+    pub intrinsics_file: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -39,6 +44,7 @@ impl Default for SourceConfig {
             max_megapixels: 250.0,
             on_error: OnError::Fail,
             stream_id: 0,
+            intrinsics_file: None,
         }
     }
 }
@@ -61,6 +67,72 @@ pub enum SourceError {
     },
     #[error("config: {0}")]
     Config(String),
+    #[error("{path}: {why} (the camera of {image}; `intrinsics_file` names this file)")]
+    Intrinsics {
+        path: PathBuf,
+        image: PathBuf,
+        why: String,
+    },
+}
+
+/// Reads the camera of `image` (of `width` x `height` pixels as stored) from the file `name`
+/// beside it (see [`SourceConfig::intrinsics_file`]).
+pub fn read_intrinsics(
+    image: &Path,
+    name: &str,
+    width: u32,
+    height: u32,
+) -> Result<PinholeCamera, SourceError> {
+    let path = image.parent().unwrap_or(Path::new("")).join(name);
+    let fail = |why: String| SourceError::Intrinsics {
+        path: path.clone(),
+        image: image.into(),
+        why,
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| fail(format!("cannot read: {e}")))?;
+    let json: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| fail(format!("not JSON: {e}")))?;
+    let table = if json.get("fx").is_some() {
+        &json
+    } else {
+        json.get("camera")
+            .ok_or_else(|| fail("no `fx` at the top level and no `camera` object".into()))?
+    };
+    let number = |key: &str| -> Result<f64, SourceError> {
+        table
+            .get(key)
+            .and_then(serde_json::Value::as_f64)
+            .ok_or_else(|| fail(format!("`{key}` is missing or not a number")))
+    };
+    let (fx, fy, cx, cy) = (number("fx")?, number("fy")?, number("cx")?, number("cy")?);
+    if !(fx > 0.0
+        && fy > 0.0
+        && fx.is_finite()
+        && fy.is_finite()
+        && cx.is_finite()
+        && cy.is_finite())
+    {
+        return Err(fail(format!(
+            "fx = {fx}, fy = {fy} must be positive, cx, cy finite"
+        )));
+    }
+    for (key, size) in [("width", width), ("height", height)] {
+        if let Some(v) = table.get(key) {
+            if v.as_u64() != Some(size as u64) {
+                return Err(fail(format!(
+                    "`{key}` = {v} but the image is {width}x{height}"
+                )));
+            }
+        }
+    }
+    Ok(PinholeCamera {
+        fx: fx as f32,
+        fy: fy as f32,
+        cx: cx as f32,
+        cy: cy as f32,
+        width,
+        height,
+    })
 }
 
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
@@ -169,7 +241,23 @@ pub fn decode_image(path: &Path, config: &SourceConfig) -> Result<Decoded, Sourc
         rgb = image::imageops::resize(&rgb, nw, nh, FilterType::Triangle);
     }
     let (w, h) = rgb.dimensions();
-    let mut info = FrameInfo::rgb8(w, h, PinholeCamera::from_fov(w, h, config.fov_deg));
+    let camera = match &config.intrinsics_file {
+        None => PinholeCamera::from_fov(w, h, config.fov_deg),
+        Some(name) => {
+            // The file describes the stored image; a downscaled frame scales its camera.
+            let c = read_intrinsics(path, name, width, height)?;
+            let (sx, sy) = (w as f32 / width as f32, h as f32 / height as f32);
+            PinholeCamera {
+                fx: c.fx * sx,
+                fy: c.fy * sy,
+                cx: c.cx * sx,
+                cy: c.cy * sy,
+                width: w,
+                height: h,
+            }
+        }
+    };
+    let mut info = FrameInfo::rgb8(w, h, camera);
     info.source_bit_depth = source_bit_depth;
     Ok(Decoded {
         info,
@@ -190,6 +278,13 @@ impl SourceConfig {
                 "`fov_deg` = {} is not a field of view; give degrees between 1 and 179 (default 60)",
                 self.fov_deg
             )));
+        }
+        if let Some(name) = &self.intrinsics_file {
+            if name.is_empty() || Path::new(name).is_absolute() {
+                return Err(SourceError::Config(format!(
+                    "`intrinsics_file` = {name:?} must be a file name found beside each image, e.g. \"scene.json\""
+                )));
+            }
         }
         Ok(())
     }
@@ -238,5 +333,55 @@ mod tests {
             "{e}"
         );
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn intrinsics_come_from_the_file_beside_the_image() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rgb.png");
+        image::RgbImage::new(64, 32).save(&path).unwrap();
+        let mut c = config(2048, 250.0);
+        c.intrinsics_file = Some("scene.json".into());
+        // Missing file: named.
+        let e = decode_image(&path, &c).unwrap_err().to_string();
+        assert!(e.contains("scene.json") && e.contains("cannot read"), "{e}");
+        // Under `camera`, as troupe synth writes it.
+        std::fs::write(
+            dir.path().join("scene.json"),
+            r#"{"camera": {"width": 64, "height": 32, "fx": 50.5, "fy": 51, "cx": 31.5, "cy": 16.25}}"#,
+        )
+        .unwrap();
+        let d = decode_image(&path, &c).unwrap();
+        let cam = d.info.camera;
+        assert_eq!((cam.fx, cam.fy, cam.cx, cam.cy), (50.5, 51.0, 31.5, 16.25));
+        // Downscaled: the camera scales with the image.
+        let mut small = c.clone();
+        small.max_side = 32;
+        let d = decode_image(&path, &small).unwrap();
+        assert_eq!(
+            (d.info.camera.fx, d.info.camera.cx, d.info.camera.width),
+            (25.25, 15.75, 32)
+        );
+        // At the top level; wrong size; malformed.
+        std::fs::write(
+            dir.path().join("k.json"),
+            r#"{"fx": 10, "fy": 10, "cx": 1, "cy": 2}"#,
+        )
+        .unwrap();
+        c.intrinsics_file = Some("k.json".into());
+        assert_eq!(decode_image(&path, &c).unwrap().info.camera.fx, 10.0);
+        std::fs::write(
+            dir.path().join("k.json"),
+            r#"{"fx": 10, "fy": 10, "cx": 1, "cy": 2, "width": 65}"#,
+        )
+        .unwrap();
+        let e = decode_image(&path, &c).unwrap_err().to_string();
+        assert!(e.contains("k.json") && e.contains("width"), "{e}");
+        std::fs::write(dir.path().join("k.json"), r#"{"camera": {"fx": "a"}}"#).unwrap();
+        let e = decode_image(&path, &c).unwrap_err().to_string();
+        assert!(e.contains("k.json") && e.contains("`fx`"), "{e}");
+        std::fs::write(dir.path().join("k.json"), "{").unwrap();
+        let e = decode_image(&path, &c).unwrap_err().to_string();
+        assert!(e.contains("k.json") && e.contains("not JSON"), "{e}");
     }
 }
