@@ -7,7 +7,7 @@
 //!   differences divided by [`ContactConfig::depth_discount`] because depth is the weak axis of a
 //!   single image;
 //! - **2D adjacency** in the part masks: how many pixels of region r of a have a pixel of region s of
-//!   b within [`ContactConfig::adjacency_px`] pixels.
+//!   b within [`ContactConfig::adjacency_px`] pixels, plus the same count from b's side.
 //!
 //! The signature entry is `sigmoid((d50 - d) / scale + w2 * (1 - exp(-n / n0)))` for region pairs
 //! closer than [`ContactConfig::max_distance_m`] and 0 beyond (an occlusion boundary is adjacent in
@@ -156,7 +156,8 @@ pub struct PairContact {
     /// Closest distance per region pair (metres after the depth discount; infinite beyond
     /// `max_distance_m`), row = region of a.
     pub distance: Vec<f32>,
-    /// Adjacent pixel counts per region pair (pixels of region r of a next to region s of b).
+    /// Adjacent pixel counts per region pair: pixels of region r of a with a pixel of region s of b
+    /// within the radius, plus pixels of s of b with a pixel of r of a.
     pub adjacency: Vec<u32>,
 }
 
@@ -166,7 +167,10 @@ impl fmt::Debug for PairContact {
             .field("person_a", &self.person_a)
             .field("person_b", &self.person_b)
             .field("probability", &self.probability)
-            .field("entries_over_half", &self.signature.iter().filter(|&&p| p >= 0.5).count())
+            .field(
+                "entries_over_half",
+                &self.signature.iter().filter(|&&p| p >= 0.5).count(),
+            )
             .finish()
     }
 }
@@ -390,7 +394,14 @@ impl Prepared {
 
 /// Closest distances per region pair (row = region of `a`), squared, and sets 0 where a vertex of `a`
 /// lies on the inside of its nearest vertex of `b` (within `max`).
-fn region_distances(a: &Prepared, b: &Prepared, grid: &Grid, max: f32, d2: &mut [f32], a_rows: bool) {
+fn region_distances(
+    a: &Prepared,
+    b: &Prepared,
+    grid: &Grid,
+    max: f32,
+    d2: &mut [f32],
+    a_rows: bool,
+) {
     let max2 = max * max;
     for (i, &p) in a.points.iter().enumerate() {
         let ra = a.regions[i] as usize;
@@ -511,6 +522,9 @@ impl ContactEstimator {
         b: &PersonInput,
         mask_size: (usize, usize),
     ) -> Result<PairContact, ContactError> {
+        let mask_len = (mask_size.0 * mask_size.1 > 0).then_some(mask_size.0 * mask_size.1);
+        check_person(a, mask_len)?;
+        check_person(b, mask_len)?;
         let pa = Prepared::new(a, &self.config);
         let pb = Prepared::new(b, &self.config);
         self.estimate_prepared(a, b, &pa, &pb, mask_size)
@@ -525,11 +539,10 @@ impl ContactEstimator {
         (width, height): (usize, usize),
     ) -> Result<PairContact, ContactError> {
         let c = &self.config;
-        let mask_len = (width * height > 0).then_some(width * height);
-        check_person(a, mask_len)?;
-        check_person(b, mask_len)?;
         let mut out = PairContact::none(a.person_id, b.person_id);
-        if pa.points.is_empty() || pb.points.is_empty() || box_gap(&pa.bounds, &pb.bounds) > c.max_distance_m
+        if pa.points.is_empty()
+            || pb.points.is_empty()
+            || box_gap(&pa.bounds, &pb.bounds) > c.max_distance_m
         {
             return Ok(out);
         }
@@ -546,7 +559,16 @@ impl ContactEstimator {
         let mut adjacency = vec![0u32; SIGNATURE_LEN];
         if let (Some(ma), Some(mb)) = (a.part_mask, b.part_mask) {
             if c.adjacency_weight > 0.0 {
-                adjacency_counts(ma, mb, width, height, c.adjacency_px as usize, &mut adjacency);
+                // both directions, so that the result does not depend on which person is a
+                let radius = c.adjacency_px as usize;
+                adjacency_counts(ma, mb, width, height, radius, &mut adjacency);
+                let mut reverse = vec![0u32; SIGNATURE_LEN];
+                adjacency_counts(mb, ma, width, height, radius, &mut reverse);
+                for r in 0..REGIONS {
+                    for s in 0..REGIONS {
+                        adjacency[r * REGIONS + s] += reverse[s * REGIONS + r];
+                    }
+                }
             }
         }
         for i in 0..SIGNATURE_LEN {
@@ -576,6 +598,10 @@ impl ContactEstimator {
         people: &[PersonInput],
         mask_size: (usize, usize),
     ) -> Result<Vec<PairContact>, ContactError> {
+        let mask_len = (mask_size.0 * mask_size.1 > 0).then_some(mask_size.0 * mask_size.1);
+        for p in people {
+            check_person(p, mask_len)?;
+        }
         let mut order: Vec<usize> = (0..people.len()).collect();
         order.sort_by_key(|&i| people[i].person_id);
         let prepared: Vec<Prepared> = order
@@ -609,7 +635,10 @@ impl ContactEstimator {
 
 /// The inputs of every person of a frame: each person of `people` that has a Body mesh (else any
 /// labelled mesh) in `meshes`; people without one are left out (the second value lists them).
-pub fn person_inputs<'a>(people: &People<'a>, meshes: &Meshes<'a>) -> (Vec<PersonInput<'a>>, Vec<u32>) {
+pub fn person_inputs<'a>(
+    people: &People<'a>,
+    meshes: &Meshes<'a>,
+) -> (Vec<PersonInput<'a>>, Vec<u32>) {
     let mask_len = people.info.mask_width as usize * people.info.mask_height as usize;
     let mut inputs = Vec::new();
     let mut missing = Vec::new();

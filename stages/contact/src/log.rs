@@ -23,7 +23,10 @@ pub fn signature_image(signature: &[f32], scale: usize) -> (Vec<u8>, usize) {
     let mut img = vec![0u8; side * side * 3];
     for y in 0..side {
         for x in 0..side {
-            let p = signature.get((y / scale) * REGIONS + x / scale).copied().unwrap_or(0.0);
+            let p = signature
+                .get((y / scale) * REGIONS + x / scale)
+                .copied()
+                .unwrap_or(0.0);
             img[(y * side + x) * 3..(y * side + x) * 3 + 3].copy_from_slice(&heat(p));
         }
     }
@@ -31,7 +34,10 @@ pub fn signature_image(signature: &[f32], scale: usize) -> (Vec<u8>, usize) {
 }
 
 /// Per-vertex colours of a body by its regions' contact probability.
-pub fn contact_colours(vertex_regions: &[u16], region_probability: &[f32; REGIONS]) -> Vec<[u8; 4]> {
+pub fn contact_colours(
+    vertex_regions: &[u16],
+    region_probability: &[f32; REGIONS],
+) -> Vec<[u8; 4]> {
     vertex_regions
         .iter()
         .map(|&r| {
@@ -79,7 +85,12 @@ pub struct Logged {
 }
 
 impl Logged {
-    pub fn new(people: &[PersonInput], pairs: &[PairContact], threshold: f32, text: String) -> Self {
+    pub fn new(
+        people: &[PersonInput],
+        pairs: &[PairContact],
+        threshold: f32,
+        text: String,
+    ) -> Self {
         let signatures = pairs
             .iter()
             .map(|p| {

@@ -23,13 +23,13 @@ const SPEC: StageSpec = StageSpec {
 
 /// Writes `value` to `path` through a temporary file and a rename.
 fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
-        let dir = path.parent().context("JSON path without a folder")?;
-        std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
-        let tmp = path.with_extension("json.tmp");
-        let text = serde_json::to_string_pretty(value)?;
-        std::fs::write(&tmp, text).with_context(|| format!("write {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("rename to {}", path.display()))?;
-        Ok(())
+    let dir = path.parent().context("JSON path without a folder")?;
+    std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+    let tmp = path.with_extension("json.tmp");
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(&tmp, text).with_context(|| format!("write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("rename to {}", path.display()))?;
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -57,7 +57,10 @@ fn main() -> ExitCode {
                 .estimate_all(&inputs, size)
                 .with_context(|| format!("frame {}", joined.key.frame_index))?;
             let ms = start.elapsed().as_secs_f64() * 1e3;
-            let touching = pairs.iter().filter(|p| p.probability >= config.threshold).count();
+            let touching = pairs
+                .iter()
+                .filter(|p| p.probability >= config.threshold)
+                .count();
             let summary = format!(
                 "frame {}: {} people, {} pairs, {} in contact, {:.1} ms",
                 joined.key.frame_index,
@@ -73,7 +76,10 @@ fn main() -> ExitCode {
                 let name = if joined.key.stream_id == 0 {
                     format!("frame_{:06}.json", joined.key.frame_index)
                 } else {
-                    format!("stream{}_frame_{:06}.json", joined.key.stream_id, joined.key.frame_index)
+                    format!(
+                        "stream{}_frame_{:06}.json",
+                        joined.key.stream_id, joined.key.frame_index
+                    )
                 };
                 let path = json_dir.join(name);
                 write_json(
@@ -83,7 +89,8 @@ fn main() -> ExitCode {
             }
             if ctx.recorder.enabled() {
                 let logged = log::Logged::new(&inputs, &pairs, config.threshold, summary);
-                ctx.recorder.log_frame(joined.key, move |rec| logged.log(rec));
+                ctx.recorder
+                    .log_frame(joined.key, move |rec| logged.log(rec));
             }
             Ok(())
         })

@@ -1,0 +1,137 @@
+//! The estimator on the truth bodies of generated close scenes (touching, by construction) and on the
+//! same bodies moved apart.
+
+mod common;
+
+use common::{close_scenes, TruthBodies};
+use troupe_contact::{ContactConfig, ContactEstimator, PersonInput, REGIONS};
+
+#[test]
+fn touching_truth_bodies_get_contact_in_the_truth_regions() {
+    let est = ContactEstimator::new(ContactConfig::default()).unwrap();
+    for index in 0..2 {
+        let dir = close_scenes().join(format!("close_{index:05}"));
+        let t = TruthBodies::load(&dir);
+        let truth = t.truth.signature(0, 1);
+        let truth_pairs: Vec<usize> = (0..REGIONS * REGIONS).filter(|&i| truth[i] > 0.5).collect();
+        assert!(
+            !truth_pairs.is_empty(),
+            "{}: a close scene has contacts",
+            dir.display()
+        );
+        let pairs = est
+            .estimate_all(&[t.input(0), t.input(1)], t.size())
+            .unwrap();
+        assert_eq!(pairs.len(), 1);
+        let p = &pairs[0];
+        assert_eq!((p.person_a, p.person_b), (0, 1));
+        assert!(
+            p.probability > 0.9,
+            "{index}: probability {}",
+            p.probability
+        );
+        // every truth region pair is found, and the prediction stays near them
+        for &i in &truth_pairs {
+            assert!(
+                p.signature[i] >= 0.5,
+                "{index}: truth pair {:?} has p = {} (distance {} m)",
+                [i / REGIONS, i % REGIONS],
+                p.signature[i],
+                p.distance[i]
+            );
+        }
+        let predicted = p.region_pairs(0.5);
+        assert!(
+            predicted.len() <= 4 * truth_pairs.len() + 4,
+            "{index}: {} predicted region pairs for {} true ones",
+            predicted.len(),
+            truth_pairs.len()
+        );
+        let [seg_a, seg_b] = t.truth.segmentation(0, 1);
+        for r in 0..REGIONS {
+            if seg_a[r] > 0.5 {
+                assert!(p.segmentation_a[r] >= 0.5, "{index}: region {r} of a");
+            }
+            if seg_b[r] > 0.5 {
+                assert!(p.segmentation_b[r] >= 0.5, "{index}: region {r} of b");
+            }
+        }
+    }
+}
+
+#[test]
+fn people_far_apart_get_a_low_probability_and_an_empty_signature() {
+    let est = ContactEstimator::new(ContactConfig::default()).unwrap();
+    let t = TruthBodies::load(&close_scenes().join("close_00000"));
+    // b moved 2 m to the side: no 3D proximity (its part mask, still next to a's, is 2D evidence only)
+    let moved: Vec<[f32; 3]> = t.positions[1]
+        .iter()
+        .map(|v| [v[0] + 2.0, v[1], v[2]])
+        .collect();
+    let b = PersonInput {
+        positions: &moved,
+        ..t.input(1)
+    };
+    let pairs = est.estimate_all(&[t.input(0), b], t.size()).unwrap();
+    let p = &pairs[0];
+    assert!(p.probability < 0.05, "probability {}", p.probability);
+    assert!(p.signature.iter().all(|&x| x < 0.05));
+    assert!(p.region_pairs(0.5).is_empty());
+    assert!(p
+        .segmentation_a
+        .iter()
+        .chain(&p.segmentation_b)
+        .all(|&x| x < 0.05));
+    // 20 cm apart in depth only: still no contact (beyond the distance scale)
+    let behind: Vec<[f32; 3]> = t.positions[1]
+        .iter()
+        .map(|v| [v[0], v[1], v[2] + 0.6])
+        .collect();
+    let b = PersonInput {
+        positions: &behind,
+        ..t.input(1)
+    };
+    let p = &est.estimate_all(&[t.input(0), b], t.size()).unwrap()[0];
+    assert!(
+        p.probability < 0.5,
+        "probability {} 60 cm behind",
+        p.probability
+    );
+}
+
+#[test]
+fn pairs_are_ordered_by_person_id_and_mismatched_inputs_are_errors() {
+    let est = ContactEstimator::new(ContactConfig::default()).unwrap();
+    let t = TruthBodies::load(&close_scenes().join("close_00001"));
+    let a = PersonInput {
+        person_id: 7,
+        ..t.input(0)
+    };
+    let b = PersonInput {
+        person_id: 3,
+        ..t.input(1)
+    };
+    let pairs = est.estimate_all(&[a, b], t.size()).unwrap();
+    assert_eq!((pairs[0].person_a, pairs[0].person_b), (3, 7));
+    // the signature is transposed with the order: region s of 3 (b's mesh) against region r of 7
+    let direct = est
+        .estimate_all(&[t.input(0), t.input(1)], t.size())
+        .unwrap();
+    for r in 0..REGIONS {
+        for s in 0..REGIONS {
+            assert_eq!(
+                pairs[0].signature[s * REGIONS + r],
+                direct[0].signature[r * REGIONS + s]
+            );
+        }
+    }
+    let short = PersonInput {
+        vertex_regions: &t.labels[..100],
+        ..t.input(1)
+    };
+    let e = est
+        .estimate_all(&[t.input(0), short], t.size())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("vertex region labels of person 1"), "{e}");
+}
