@@ -1,0 +1,228 @@
+//! `troupe-oracle`: per frame of a `troupe synth` scene, the ground truth as `People`, `Meshes` and
+//! `Contacts` (in place of `preprocess`), optionally with the bodies disturbed by noise; logs the
+//! masks, boxes, keypoints, depth, the meshes with their contact regions coloured and the contacts.
+
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use troupe_graph::recording::rerun;
+use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_oracle::{Oracle, OracleConfig, OracleFrame};
+use troupe_preprocess::log::COCO_SKELETON;
+use troupe_preprocess::person_color;
+use troupe_schemas::{Contacts, Frame, Meshes, People};
+
+const SPEC: StageSpec = StageSpec {
+    stage: "oracle",
+    about: "ground truth of troupe synth scenes (people, body or clothed meshes, contacts) in place of preprocess, optionally with noisy bodies",
+    inputs: &[Port::required("frames", "FRAM")],
+    outputs: &[
+        Port::output("people", "PEOP"),
+        Port::output("meshes", "MESH"),
+        Port::output("contacts", "CONT"),
+    ],
+};
+
+fn main() -> ExitCode {
+    let defaults = serde_json::to_value(OracleConfig::default()).unwrap_or_default();
+    stage::main(&SPEC, defaults, |stage| {
+        let config: OracleConfig = stage.ctx.config()?;
+        let root = std::env::current_dir().context("current folder")?;
+        let oracle = Oracle::load(config, &root)?;
+        stage.for_each_frame(|ctx, joined| {
+            let frame: Frame = joined.get("frames")?;
+            let (w, h) = (frame.info.width as usize, frame.info.height as usize);
+            let result = oracle.process(frame.name, frame.pixels, w, h)?;
+            let ts = joined.timestamp_ns();
+            let (info, buf) = result.people();
+            let people: People = buf.view(info);
+            ctx.send("people", joined.key, ts, &people)?;
+            let meshes = result.meshes(oracle.config.mesh);
+            let view: Meshes = meshes.view();
+            ctx.send("meshes", joined.key, ts, &view)?;
+            let (pairs, segmentation, signature) = result.contacts();
+            let contacts = Contacts {
+                pairs: &pairs,
+                segmentation: &segmentation,
+                signature: &signature,
+            };
+            ctx.send("contacts", joined.key, ts, &contacts)?;
+            let touching = pairs.iter().filter(|p| p.probability > 0.5).count();
+            eprintln!(
+                "info: frame {}: {} ({} people, {} of {} pairs in contact)",
+                joined.key.frame_index,
+                result.truth.dir.display(),
+                result.persons.len(),
+                touching,
+                pairs.len()
+            );
+            if ctx.recorder.enabled() {
+                let logged = Logged::new(&result);
+                ctx.recorder
+                    .log_frame(joined.key, move |rec| logged.log(rec));
+            }
+            Ok(())
+        })
+    })
+}
+
+struct LoggedPerson {
+    bbox: [f32; 4],
+    keypoints: [[f32; 3]; 17],
+    positions: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+    colours: Vec<[u8; 4]>,
+}
+
+/// An owned copy of what one frame logs.
+struct Logged {
+    width: u32,
+    height: u32,
+    mask_ids: Vec<u8>,
+    part_ids: Vec<u8>,
+    depth_mm: Option<Vec<u16>>,
+    persons: Vec<LoggedPerson>,
+    text: String,
+}
+
+impl Logged {
+    fn new(r: &OracleFrame) -> Self {
+        let n = r.width * r.height;
+        let mut mask_ids = vec![0u8; n];
+        let mut part_ids = vec![0u8; n];
+        for (i, p) in r.persons.iter().enumerate() {
+            for (j, (&m, &part)) in p.mask.iter().zip(&p.part_mask).enumerate() {
+                if m > 0 {
+                    mask_ids[j] = (i + 1) as u8;
+                    part_ids[j] = part;
+                }
+            }
+        }
+        let names = &r.truth.region_names;
+        let name = |x: u16| names.get(x as usize).cloned().unwrap_or(x.to_string());
+        let mut text = format!(
+            "{} ({}, {} people)",
+            r.truth.dir.display(),
+            r.truth.category,
+            r.persons.len()
+        );
+        for c in &r.truth.contacts {
+            let regions: Vec<String> = c
+                .regions
+                .iter()
+                .map(|&[a, b]| format!("{}-{}", name(a), name(b)))
+                .collect();
+            text += &format!(
+                "\ncontact {} - {}: {}",
+                c.people[0],
+                c.people[1],
+                regions.join(", ")
+            );
+        }
+        let persons = r
+            .persons
+            .iter()
+            .enumerate()
+            .map(|(i, p)| LoggedPerson {
+                bbox: p.bbox,
+                keypoints: p.keypoints_2d,
+                positions: p.mesh.positions.clone(),
+                triangles: p.mesh.triangles.clone(),
+                colours: r.contact_colours(i),
+            })
+            .collect();
+        Self {
+            width: r.width as u32,
+            height: r.height as u32,
+            mask_ids,
+            part_ids,
+            depth_mm: r.depth_mm.clone(),
+            persons,
+            text,
+        }
+    }
+
+    /// Logs to `rec` (errors of single entries are ignored: logging never stops the stage).
+    fn log(self, rec: &rerun::RecordingStream) {
+        rec.log_static("world", &rerun::ViewCoordinates::RDF()).ok();
+        let image = "world/camera/image";
+        let size = [self.width, self.height];
+        let seg = |ids: Vec<u8>| {
+            rerun::SegmentationImage::new(
+                ids,
+                rerun::datatypes::ImageFormat::segmentation(
+                    size,
+                    rerun::datatypes::ChannelDatatype::U8,
+                ),
+            )
+            .with_opacity(0.5)
+        };
+        rec.log(format!("{image}/masks"), &seg(self.mask_ids)).ok();
+        rec.log(format!("{image}/part_masks"), &seg(self.part_ids))
+            .ok();
+        if let Some(depth) = self.depth_mm {
+            let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_le_bytes()).collect();
+            rec.log(
+                "world/camera/depth",
+                &rerun::DepthImage::from_gray16(bytes, size).with_meter(1000.0),
+            )
+            .ok();
+        }
+        for (i, p) in self.persons.into_iter().enumerate() {
+            let c = person_color(i);
+            let colour = rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]);
+            let base = format!("{image}/people/{i}");
+            rec.log(
+                format!("{base}/box"),
+                &rerun::Boxes2D::from_mins_and_sizes(
+                    [[p.bbox[0], p.bbox[1]]],
+                    [[p.bbox[2] - p.bbox[0], p.bbox[3] - p.bbox[1]]],
+                )
+                .with_colors([colour])
+                .with_labels([format!("person {i} (truth)")]),
+            )
+            .ok();
+            let seen: Vec<[f32; 2]> = p
+                .keypoints
+                .iter()
+                .filter(|k| k[2] > 0.0)
+                .map(|k| [k[0], k[1]])
+                .collect();
+            rec.log(
+                format!("{base}/keypoints"),
+                &rerun::Points2D::new(seen)
+                    .with_colors([colour])
+                    .with_radii([3.0]),
+            )
+            .ok();
+            let strips: Vec<Vec<[f32; 2]>> = COCO_SKELETON
+                .iter()
+                .filter(|(a, b)| p.keypoints[*a][2] > 0.0 && p.keypoints[*b][2] > 0.0)
+                .map(|&(a, b)| {
+                    vec![
+                        [p.keypoints[a][0], p.keypoints[a][1]],
+                        [p.keypoints[b][0], p.keypoints[b][1]],
+                    ]
+                })
+                .collect();
+            rec.log(
+                format!("{base}/skeleton"),
+                &rerun::LineStrips2D::new(strips).with_colors([colour]),
+            )
+            .ok();
+            let colours: Vec<rerun::Color> = p
+                .colours
+                .iter()
+                .map(|c| rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]))
+                .collect();
+            rec.log(
+                format!("world/people/{i}/mesh"),
+                &rerun::Mesh3D::new(p.positions)
+                    .with_triangle_indices(p.triangles)
+                    .with_vertex_colors(colours),
+            )
+            .ok();
+        }
+        rec.log("oracle/log", &rerun::TextLog::new(self.text)).ok();
+    }
+}
