@@ -126,6 +126,59 @@ pub struct SceneJson {
     pub scene_file: Option<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub overlay_file: Option<String>,
+    /// From the Contacts message, when the graph connects one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub contacts: Option<Vec<ContactEntry>>,
+}
+
+/// One pair of people of a Contacts message in `scene.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ContactEntry {
+    /// `[person_a, person_b]` (person ids).
+    pub people: [u32; 2],
+    /// Probability that the two touch.
+    pub probability: f32,
+    /// Per person (a, then b), the regions (0-based) whose segmentation exceeds 0.5.
+    pub regions: [Vec<u16>; 2],
+    /// Region pairs whose signature entry exceeds 0.5, with that probability.
+    pub region_pairs: Vec<RegionPair>,
+}
+
+/// A region pair of a [`ContactEntry`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RegionPair {
+    /// `[region of a, region of b]`.
+    pub regions: [u16; 2],
+    pub probability: f32,
+}
+
+/// The pairs of a Contacts message as `scene.json` entries.
+pub fn contact_entries(c: &troupe_schemas::Contacts<'_>) -> Vec<ContactEntry> {
+    use troupe_schemas::REGION_COUNT as R;
+    c.pairs
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let seg = &c.segmentation[i * 2 * R..(i + 1) * 2 * R];
+            let above = |s: &[f32]| -> Vec<u16> {
+                (0..R).filter(|&r| s[r] > 0.5).map(|r| r as u16).collect()
+            };
+            let sig = c.signature_of(i);
+            let region_pairs = (0..R * R)
+                .filter(|&k| sig[k] > 0.5)
+                .map(|k| RegionPair {
+                    regions: [(k / R) as u16, (k % R) as u16],
+                    probability: sig[k],
+                })
+                .collect();
+            ContactEntry {
+                people: [p.person_a, p.person_b],
+                probability: p.probability,
+                regions: [above(&seg[..R]), above(&seg[R..])],
+                region_pairs,
+            }
+        })
+        .collect()
 }
 
 pub const COORDINATE_FRAME: &str = "metres; camera frame turned to glTF axes: x right, y up, z towards the viewer (a half turn about x of OpenCV's x right, y down, z forward)";
@@ -215,4 +268,53 @@ pub fn render_overlay(
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .map_err(|e| e.to_string())?;
     Ok(png)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use troupe_schemas::{Contacts, PairRecord, REGION_COUNT as R};
+
+    #[test]
+    fn contact_entries_keep_what_exceeds_one_half() {
+        let pairs = [
+            PairRecord {
+                person_a: 0,
+                person_b: 2,
+                probability: 0.9,
+                reserved: 0,
+            },
+            PairRecord {
+                person_a: 1,
+                person_b: 2,
+                probability: 0.1,
+                reserved: 0,
+            },
+        ];
+        let mut segmentation = vec![0.0; 2 * 2 * R];
+        segmentation[3] = 0.8; // pair 0, person a, region 3
+        segmentation[R + 7] = 0.6; // pair 0, person b, region 7
+        segmentation[R + 8] = 0.5; // not above one half
+        let mut signature = vec![0.0; 2 * R * R];
+        signature[3 * R + 7] = 0.75;
+        signature[3 * R + 8] = 0.2;
+        let c = Contacts {
+            pairs: &pairs,
+            segmentation: &segmentation,
+            signature: &signature,
+        };
+        let e = contact_entries(&c);
+        assert_eq!(e.len(), 2);
+        assert_eq!(e[0].people, [0, 2]);
+        assert_eq!(e[0].probability, 0.9);
+        assert_eq!(e[0].regions, [vec![3], vec![7]]);
+        assert_eq!(
+            e[0].region_pairs,
+            vec![RegionPair {
+                regions: [3, 7],
+                probability: 0.75
+            }]
+        );
+        assert!(e[1].regions[0].is_empty() && e[1].region_pairs.is_empty());
+    }
 }

@@ -4,14 +4,14 @@
 use std::process::ExitCode;
 
 use troupe_export::{
-    frame_dir_name, render_overlay, to_file_mesh, write_frame, BodyEntry, ExportConfig,
-    PersonEntry, SceneJson, COORDINATE_FRAME,
+    contact_entries, frame_dir_name, render_overlay, to_file_mesh, write_frame, BodyEntry,
+    ExportConfig, PersonEntry, SceneJson, COORDINATE_FRAME,
 };
 use troupe_geometry::io::write_bytes_atomically;
 use troupe_geometry::TriMesh;
 use troupe_graph::recording::rerun;
 use troupe_graph::stage::{self, Port, StageSpec};
-use troupe_schemas::{Frame, Meshes, People};
+use troupe_schemas::{Contacts, Frame, Meshes, People};
 
 const SPEC: StageSpec = StageSpec {
     stage: "export",
@@ -20,6 +20,7 @@ const SPEC: StageSpec = StageSpec {
         Port::required("frames", "FRAM"),
         Port::optional("meshes", "MESH"),
         Port::optional("people", "PEOP"),
+        Port::optional("contacts", "CONT"),
     ],
     outputs: &[],
 };
@@ -51,7 +52,12 @@ fn main() -> ExitCode {
                 people: Vec::new(),
                 scene_file: None,
                 overlay_file: None,
+                contacts: None,
             };
+            if joined.has("contacts") {
+                let contacts: Contacts = joined.get("contacts")?;
+                scene.contacts = Some(contact_entries(&contacts));
+            }
             let mut file_meshes = Vec::new();
             for m in meshes.iter().flat_map(|m| m.iter()) {
                 let body = people.as_ref().and_then(|p| {
