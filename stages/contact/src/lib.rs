@@ -92,6 +92,13 @@ pub enum ContactError {
 }
 
 impl ContactConfig {
+    /// How far the 3D search looks: `max_distance_m`, or less where the probability would be below
+    /// 0.001 anyway (`contact_distance_m + (adjacency_weight + 7) * distance_scale_m`).
+    pub fn search_distance_m(&self) -> f32 {
+        self.max_distance_m
+            .min(self.contact_distance_m + (self.adjacency_weight + 7.0) * self.distance_scale_m)
+    }
+
     /// Checks the values.
     pub fn validate(&self) -> Result<(), ContactError> {
         let positive = [
@@ -154,7 +161,7 @@ pub struct PairContact {
     /// `75 x 75`, row = region of a, column = region of b.
     pub signature: Vec<f32>,
     /// Closest distance per region pair (metres after the depth discount; infinite beyond
-    /// `max_distance_m`), row = region of a.
+    /// [`ContactConfig::search_distance_m`]), row = region of a.
     pub distance: Vec<f32>,
     /// Adjacent pixel counts per region pair: pixels of region r of a with a pixel of region s of b
     /// within the radius, plus pixels of s of b with a pixel of r of a.
@@ -392,19 +399,19 @@ impl Prepared {
     }
 }
 
-/// Closest distances per region pair (row = region of `a`), squared, and sets 0 where a vertex of `a`
-/// lies on the inside of its nearest vertex of `b` (within `max`).
-fn region_distances(
-    a: &Prepared,
-    b: &Prepared,
-    grid: &Grid,
-    max: f32,
-    d2: &mut [f32],
-    a_rows: bool,
-) {
+/// Closest squared distances per region pair (row = region of `a`) below `max`, in one pass over
+/// the vertices of `a` against `b`'s grid; a region pair's distance is 0 where a vertex of either body
+/// lies on the inside (against the normal) of its nearest vertex of the other within `max`.
+fn region_distances(a: &Prepared, b: &Prepared, grid: &Grid, max: f32, d2: &mut [f32]) {
     let max2 = max * max;
+    let mut best_b = vec![max2; b.points.len()];
+    let mut near_b = vec![u32::MAX; b.points.len()];
+    let inside = |p: [f32; 3], q: [f32; 3], n: [f32; 3]| {
+        (p[0] - q[0]) * n[0] + (p[1] - q[1]) * n[1] + (p[2] - q[2]) * n[2] < 0.0
+    };
     for (i, &p) in a.points.iter().enumerate() {
         let ra = a.regions[i] as usize;
+        let row = &mut d2[ra * REGIONS..(ra + 1) * REGIONS];
         let mut best = max2;
         let mut nearest = u32::MAX;
         grid.for_near(p, |j| {
@@ -412,33 +419,31 @@ fn region_distances(
             let e = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
             if e < max2 {
                 let rb = b.regions[j as usize] as usize;
-                let idx = if a_rows {
-                    ra * REGIONS + rb
-                } else {
-                    rb * REGIONS + ra
-                };
-                if e < d2[idx] {
-                    d2[idx] = e;
+                if e < row[rb] {
+                    row[rb] = e;
                 }
                 if e < best {
                     best = e;
                     nearest = j;
                 }
+                if e < best_b[j as usize] {
+                    best_b[j as usize] = e;
+                    near_b[j as usize] = i as u32;
+                }
             }
         });
         if nearest != u32::MAX {
             let j = nearest as usize;
-            let q = b.points[j];
-            let n = b.normals[j];
-            let dot = (p[0] - q[0]) * n[0] + (p[1] - q[1]) * n[1] + (p[2] - q[2]) * n[2];
-            if dot < 0.0 {
-                let rb = b.regions[j] as usize;
-                let idx = if a_rows {
-                    ra * REGIONS + rb
-                } else {
-                    rb * REGIONS + ra
-                };
-                d2[idx] = 0.0;
+            if inside(p, b.points[j], b.normals[j]) {
+                row[b.regions[j] as usize] = 0.0;
+            }
+        }
+    }
+    for (j, &i) in near_b.iter().enumerate() {
+        if i != u32::MAX {
+            let i = i as usize;
+            if inside(b.points[j], a.points[i], a.normals[i]) {
+                d2[a.regions[i] as usize * REGIONS + b.regions[j] as usize] = 0.0;
             }
         }
     }
@@ -547,14 +552,12 @@ impl ContactEstimator {
             return Ok(out);
         }
         // 3D: closest distances per region pair over the boxes' overlap (grown by the gate)
-        let max = c.max_distance_m;
+        let max = c.search_distance_m();
         let lo = [0, 1, 2].map(|d| pa.bounds.0[d].max(pb.bounds.0[d]) - max);
         let hi = [0, 1, 2].map(|d| pa.bounds.1[d].min(pb.bounds.1[d]) + max);
         let mut d2 = vec![f32::INFINITY; SIGNATURE_LEN];
         let grid_b = Grid::new(&pb.points, lo, hi, max);
-        region_distances(pa, pb, &grid_b, max, &mut d2, true);
-        let grid_a = Grid::new(&pa.points, lo, hi, max);
-        region_distances(pb, pa, &grid_a, max, &mut d2, false);
+        region_distances(pa, pb, &grid_b, max, &mut d2);
         // 2D: adjacency of the two part masks
         let mut adjacency = vec![0u32; SIGNATURE_LEN];
         if let (Some(ma), Some(mb)) = (a.part_mask, b.part_mask) {

@@ -1,0 +1,130 @@
+//! `troupe run` of source -> preprocess -> contact (real processes, real models) on a generated close
+//! scene and on `examples/basketball1.png`; the stage's JSON output is checked. Needs the stage
+//! binaries built beside this crate's (`cargo build --bins -p troupe-graph -p troupe-source
+//! -p troupe-preprocess -p troupe-contact`).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::{close_scenes, repo};
+use troupe_contact::FrameJson;
+
+fn bin(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_BIN_EXE_troupe-contact"))
+        .parent()
+        .expect("binary folder")
+        .join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the stages first with `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-contact`",
+        p.display()
+    );
+    p
+}
+
+/// Runs the graph on `image` with `fov_deg`; returns frame 0's contacts and the launcher's stderr.
+fn run(image: &Path, fov_deg: f32, out: &Path) -> (FrameJson, String) {
+    for b in ["troupe-source", "troupe-preprocess", "troupe-contact"] {
+        bin(b);
+    }
+    let graph = out.join("contact.toml");
+    let text = format!(
+        r#"name = "contact-test"
+
+[[stage]]
+id = "source"
+exec = "troupe-source"
+config = {{ paths = [{image:?}], fov_deg = {fov_deg} }}
+
+[[stage]]
+id = "preprocess"
+exec = "troupe-preprocess"
+inputs.frames = "source.frames"
+
+[[stage]]
+id = "contact"
+exec = "troupe-contact"
+inputs.frames = "source.frames"
+inputs.people = "preprocess.people"
+inputs.meshes = "preprocess.meshes"
+"#
+    );
+    std::fs::write(&graph, text).unwrap();
+    let o = Command::new(bin("troupe"))
+        .current_dir(repo())
+        .args([
+            "run",
+            graph.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--rerun",
+            "save",
+        ])
+        .output()
+        .expect("start troupe");
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{stderr}");
+    let p = out.join("contacts/frame_000000.json");
+    let json =
+        std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}\n{stderr}", p.display()));
+    (serde_json::from_str(&json).expect("contacts JSON"), stderr)
+}
+
+fn check_shape(c: &FrameJson, people: usize) {
+    assert_eq!(c.format, "troupe-contacts/1");
+    assert_eq!(c.pairs.len(), people * (people - 1) / 2, "{:?}", c.pairs);
+    for p in &c.pairs {
+        assert!(p.person_a < p.person_b);
+        assert!((0.0..=1.0).contains(&p.probability));
+        assert!(p.regions.iter().all(|r| r[0] < 75 && r[1] < 75));
+        // segmentations are the row and column maxima of the signature
+        for r in &p.regions {
+            assert!(p.segmentation_a.contains(&r[0]) && p.segmentation_b.contains(&r[1]));
+        }
+        assert_eq!(p.probability >= c.threshold, !p.regions.is_empty());
+    }
+}
+
+fn people_in(stderr: &str) -> usize {
+    // "info: frame 0: N people, ..." from the contact stage
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("[contact]") && l.contains("people,"))
+        .unwrap_or_else(|| panic!("no contact summary in\n{stderr}"));
+    let after = line.split("frame 0: ").nth(1).expect("summary");
+    after
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .expect("people count")
+}
+
+#[test]
+fn graph_on_a_close_synthetic_scene_emits_contacts_and_a_recording() {
+    let scene = close_scenes().join("close_00000");
+    let truth = troupe_synth::truth::SceneTruth::load(&scene).unwrap();
+    let c = truth.camera;
+    let fov = 2.0
+        * (0.5 * c.width.max(c.height) as f32 / c.fx)
+            .atan()
+            .to_degrees();
+    let out = tempfile::tempdir().unwrap();
+    let (json, stderr) = run(&scene.join("rgb.png"), fov, out.path());
+    let n = people_in(&stderr);
+    assert!(n >= 1, "{stderr}");
+    check_shape(&json, n);
+    let rrd = out.path().join("rerun/contact.rrd");
+    let len = std::fs::metadata(&rrd).map(|m| m.len()).unwrap_or(0);
+    assert!(len > 10_000, "{} is {len} bytes", rrd.display());
+}
+
+#[test]
+fn graph_on_basketball1_emits_one_pair() {
+    let out = tempfile::tempdir().unwrap();
+    let (json, stderr) = run(&repo().join("examples/basketball1.png"), 60.0, out.path());
+    assert_eq!(people_in(&stderr), 2, "{stderr}");
+    check_shape(&json, 2);
+}
