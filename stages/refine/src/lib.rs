@@ -1,1 +1,20 @@
-//! Being built.
+//! Troupe's refinement (the paper's "Contact Map-based Refinement"): for each group of people
+//! predicted to touch, minimise
+//! `L_opt = lambda_c L_contact + lambda_p L_penet + lambda_g L_gmm + lambda_r L_reg`
+//! over their pose, shape and translation, after a first phase that moves the translations
+//! alone by L_contact. See the crate README for the definitions, choices and measurements.
+
+pub mod config;
+pub mod objective;
+mod par;
+pub mod solve;
+
+pub use config::{RefineConfig, SignatureWeighting};
+pub use objective::{
+    Objective, ObjectiveError, PairSignature, PoseEnergy, SignatureEntry, Terms, Topology, Weights,
+    REGION_COUNT,
+};
+pub use solve::{
+    refine_group, GroupResult, IterationRecord, Phase, PhaseOptions, SolveOptions, Timings,
+    DEEP_M,
+};

@@ -1,0 +1,109 @@
+//! Benchmark and perturbation experiment: refinement of two 12,272-vertex people of synthetic close
+//! scenes, disturbed into each other (truth signature). Run in release from anywhere:
+//!
+//! ```text
+//! cargo run --release -p troupe-refine --example bench_refine -- [--scenes N] [--seed S]
+//!     [--towards M] [--noise RAD] [--set key=value ...]
+//! ```
+//! `--set` takes the refine stage's config keys (`weights.contact=50`, `joint.iterations=10`, ...).
+//! Prints per scene: penetration share (> 5 mm) before -> after, the worst truth region-pair gap,
+//! L_opt and each term before -> after, iterations, and the time per phase, iteration and term.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use troupe_body::BodyModel;
+use troupe_refine::{refine_group, Objective, RefineConfig, Topology};
+use troupe_synth::scene::Category;
+
+fn main() -> anyhow::Result<()> {
+    let mut scenes = 6u64;
+    let mut seed = 7u64;
+    let mut towards = 0.06;
+    let mut noise = 0.05;
+    let mut config = serde_json::to_value(RefineConfig::default())?;
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let mut value = || args.next().ok_or_else(|| anyhow::anyhow!("{a} needs a value"));
+        match a.as_str() {
+            "--scenes" => scenes = value()?.parse()?,
+            "--seed" => seed = value()?.parse()?,
+            "--towards" => towards = value()?.parse()?,
+            "--noise" => noise = value()?.parse()?,
+            "--set" => {
+                let kv = value()?;
+                let (k, v) = kv
+                    .split_once('=')
+                    .ok_or_else(|| anyhow::anyhow!("--set {kv}: expected key=value"))?;
+                let mut node = &mut config;
+                for part in k.split('.') {
+                    node = node
+                        .get_mut(part)
+                        .ok_or_else(|| anyhow::anyhow!("--set {k}: no such config key"))?;
+                }
+                *node = serde_json::from_str(v).unwrap_or(serde_json::Value::String(v.into()));
+            }
+            other => anyhow::bail!("unknown argument {other}"),
+        }
+    }
+    let config: RefineConfig = serde_json::from_value(config)?;
+    let model = BodyModel::load(common::notoes_path())?;
+    let topology = Topology::new(&model);
+    let generator = common::generator();
+    let dir = tempfile::tempdir()?;
+    println!(
+        "refine bench: {scenes} close scenes (seed {seed}), disturbed {:.0} cm towards each other, pose noise {noise} rad",
+        towards * 100.0
+    );
+    let mut totals = Vec::new();
+    for index in 0..scenes {
+        let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
+        let initial = common::disturbed(&truth, towards, noise, index + 1);
+        let objective = Objective::new(
+            &model,
+            &topology,
+            None,
+            initial.clone(),
+            vec![common::truth_signature(&truth, 0, 1)],
+            config.weights,
+        );
+        let r = refine_group(&objective, &config.solve())?;
+        let share_before = common::deep_share(&model, &initial, 0.005);
+        let share_after = common::deep_share(&model, &r.params, 0.005);
+        let gap_truth = common::worst_truth_gap(&model, &truth, &initial);
+        let gap_before = common::worst_truth_gap(&model, &truth, &initial);
+        let gap_after = common::worst_truth_gap(&model, &truth, &r.params);
+        let _ = gap_truth;
+        let t = &r.timings;
+        let n1 = r
+            .iterations
+            .iter()
+            .filter(|i| i.phase == troupe_refine::Phase::Translation)
+            .count();
+        let n2 = r.iterations.len() - n1;
+        println!(
+            "scene {index} ({} pairs): deep share {:.4} -> {:.4}, worst gap {:.1} -> {:.1} cm, L_opt {:.1} -> {:.1} (contact {:.3} -> {:.3}, penet {:.4} -> {:.4}, reg {:.5} -> {:.5}){}",
+            objective.pairs[0].entries.len(),
+            share_before, share_after, gap_before * 100.0, gap_after * 100.0,
+            r.l_opt_before, r.l_opt_after, r.before.contact, r.after.contact,
+            r.before.penetration, r.after.penetration, r.before.regularisation, r.after.regularisation,
+            if r.kept_initial { " KEPT INITIAL" } else { "" }
+        );
+        println!(
+            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
+            t.total_ms, t.translation_ms, t.joint_ms,
+            if n2 > 0 { t.joint_ms / n2 as f64 } else { 0.0 },
+            t.posing_ms, t.contact_ms, t.penetration_ms, t.derivatives_ms, t.solve_ms, t.evaluations
+        );
+        totals.push(t.total_ms);
+    }
+    totals.sort_by(|a, b| a.total_cmp(b));
+    if !totals.is_empty() {
+        println!(
+            "total ms: median {:.0}, max {:.0} (goal: under 1000 ms for two 12k-vertex people)",
+            totals[totals.len() / 2],
+            totals[totals.len() - 1]
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,78 @@
+//! The stage's configuration (the `config` table of the refine stage in a graph file).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::objective::Weights;
+use crate::solve::{PhaseOptions, SolveOptions};
+
+/// How signature entries weight L_contact's region pairs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SignatureWeighting {
+    /// C(r1, r2) = 1 where the predicted probability is at least `signature_threshold`, else 0
+    /// (the paper's binary signature).
+    Threshold,
+    /// C(r1, r2) = the predicted probability where it is at least `signature_threshold`.
+    Probability,
+}
+
+/// Everything the refine stage can be told. Paths are relative to the folder the run starts in
+/// (the repository root).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RefineConfig {
+    /// Body model of the refinement and of the emitted meshes (the 12,272-vertex `notoes`).
+    pub body_model: PathBuf,
+    /// GMM pose prior (`troupe_body::prior::PosePrior`); L_gmm is 0 when the file is missing
+    /// (a warning says so).
+    pub prior: PathBuf,
+    /// The paper's lambda_c, lambda_p, lambda_g, lambda_r.
+    pub weights: Weights,
+    /// A pair is refined when its contact probability is at least this (else left as it is).
+    pub pair_threshold: f32,
+    /// Signature entries below this probability are 0.
+    pub signature_threshold: f32,
+    /// Binary signature (the paper) or weighting by the probability.
+    pub signature_weighting: SignatureWeighting,
+    /// Phase 1: translations alone by L_contact (the paper's first equation).
+    pub translation: PhaseOptions,
+    /// Phase 2: pose, shape and translation by L_opt.
+    pub joint: PhaseOptions,
+    /// Smallest distance (metres) of the reweighted L1 terms in the optimiser's model (the
+    /// objective itself stays exact).
+    pub distance_floor_m: f64,
+    /// Initial Levenberg-Marquardt damping.
+    pub initial_damping: f64,
+}
+
+impl RefineConfig {
+    /// The optimiser's options.
+    pub fn solve(&self) -> SolveOptions {
+        SolveOptions {
+            translation: self.translation,
+            joint: self.joint,
+            distance_floor_m: self.distance_floor_m,
+            initial_damping: self.initial_damping,
+        }
+    }
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        let d = SolveOptions::default();
+        Self {
+            body_model: "models/body/anny_notoes.safetensors".into(),
+            prior: "models/prior/pose_gmm.safetensors".into(),
+            weights: Weights::default(),
+            pair_threshold: 0.5,
+            signature_threshold: 0.5,
+            signature_weighting: SignatureWeighting::Threshold,
+            translation: d.translation,
+            joint: d.joint,
+            distance_floor_m: d.distance_floor_m,
+            initial_damping: d.initial_damping,
+        }
+    }
+}

@@ -1,0 +1,772 @@
+//! The terms of the paper's L_opt and their derivatives through the body model.
+//!
+//! * `L_contact = sum_(r1, r2) C(r1, r2) D(r1, r2)`, `D(r1, r2) = sum_(f1 in r1) min_(f2 in r2)
+//!   |c(f1) - c(f2)| + sum_(f2 in r2) min_(f1 in r1) |c(f1) - c(f2)|`, `c(f)` the centre (mean of the
+//!   three corners) of face `f`, for each pair of people with a signature.
+//! * `L_penet = sum_(v of a inside b) depth_b(v) + sum_(v of b inside a) depth_a(v)`, the depth being
+//!   the distance to the closest point of the other surface (parry3d's inside test through
+//!   [`MeshSdf`], the distance itself recomputed in f64 on the closest triangle).
+//! * `L_gmm = PosePrior::energy(body pose)` (through [`PoseEnergy`]).
+//! * `L_reg = |theta - theta_init|^2 + |beta - beta_init|^2`, theta = global rotation and the 23 body
+//!   bones (SMPL's 72 pose values), beta = the 6 phenotypes.
+
+use serde::{Deserialize, Serialize};
+use troupe_body::{BodyModel, BodyParams, ParamsError, RestBody, SHAPE_COUNT};
+use parry3d::math::Vector as ParryVector;
+use parry3d::query::PointQueryWithLocation;
+use parry3d::shape::{TriMesh as ParryMesh, TriMeshFlags};
+use std::collections::HashMap;
+use std::sync::Mutex;
+
+use crate::par::par_map;
+
+/// Number of contact regions of the body model.
+pub const REGION_COUNT: usize = 75;
+
+/// The weights of L_opt (the paper's lambda_c, lambda_p, lambda_g, lambda_r).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Weights {
+    /// lambda_c, weight of L_contact (metres summed over face centres).
+    pub contact: f64,
+    /// lambda_p, weight of L_penet (metres summed over penetrating vertices).
+    pub penetration: f64,
+    /// lambda_g, weight of L_gmm (the pose prior's negative log-likelihood).
+    pub prior: f64,
+    /// lambda_r, weight of L_reg (squared radians and squared phenotype units).
+    pub regularisation: f64,
+}
+
+impl Default for Weights {
+    /// The paper's weights: 500, 10, 0.001, 100.
+    fn default() -> Self {
+        Self {
+            contact: 500.0,
+            penetration: 10.0,
+            prior: 0.001,
+            regularisation: 100.0,
+        }
+    }
+}
+
+/// The unweighted terms of L_opt.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Terms {
+    pub contact: f64,
+    pub penetration: f64,
+    pub prior: f64,
+    pub regularisation: f64,
+}
+
+impl Terms {
+    /// L_opt = sum of the weighted terms.
+    pub fn total(&self, w: &Weights) -> f64 {
+        w.contact * self.contact
+            + w.penetration * self.penetration
+            + w.prior * self.prior
+            + w.regularisation * self.regularisation
+    }
+}
+
+/// One non-zero entry of a contact signature: region of person a, region of person b, weight C.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SignatureEntry {
+    pub region_a: u8,
+    pub region_b: u8,
+    pub weight: f64,
+}
+
+/// The contact signature of two people of a group (indices into the group's people).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairSignature {
+    pub a: usize,
+    pub b: usize,
+    pub entries: Vec<SignatureEntry>,
+}
+
+/// A pose prior over the 69 body-pose values (23 bones x 3, `BodyParams::body_pose` flattened).
+/// Implemented for `troupe_body::prior::PosePrior`; tests may bring their own.
+pub trait PoseEnergy: Send + Sync {
+    /// Number of pose values (69).
+    fn dim(&self) -> usize;
+    /// Energy and gradient.
+    fn energy(&self, pose: &[f64]) -> (f64, Vec<f64>);
+    /// Residuals r and their Jacobian (dim x dim, row-major) with 0.5 |r|^2 = energy + const,
+    /// for a Gauss-Newton Hessian; `None` when the prior has no residual form.
+    fn residuals(&self, pose: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
+        let _ = pose;
+        None
+    }
+}
+
+/// Why an evaluation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ObjectiveError {
+    #[error("body model: {0}")]
+    Params(#[from] ParamsError),
+    #[error("parry3d rejected person {person}'s body mesh: {message}")]
+    Mesh { person: usize, message: String },
+}
+
+/// One posed person of a group.
+pub(crate) struct BodyState {
+    pub params: BodyParams,
+    rest: RestBody,
+    pub vertices: Vec<[f64; 3]>,
+    pub centres: Vec<[f64; 3]>,
+    lo: [f64; 3],
+    hi: [f64; 3],
+}
+
+/// `params.shape` clamped to [0, 1] (the body model clamps too, with a zero derivative outside).
+pub(crate) fn clamp_shape(params: &mut BodyParams) {
+    for s in &mut params.shape {
+        *s = s.clamp(0.0, 1.0);
+    }
+}
+
+impl BodyState {
+    /// Poses `params`, reusing `previous`'s rest body when the shape did not change.
+    pub fn new(
+        model: &BodyModel,
+        mut params: BodyParams,
+        previous: Option<&BodyState>,
+    ) -> Result<Self, ObjectiveError> {
+        clamp_shape(&mut params);
+        let rest = match previous {
+            Some(p) if p.params.shape == params.shape => p.rest.clone(),
+            _ => model.rest(&params.shape)?,
+        };
+        let posed = model.pose_rest(&rest, &params)?;
+        let centres = model.face_centres(&posed.vertices);
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for v in &posed.vertices {
+            for d in 0..3 {
+                lo[d] = lo[d].min(v[d]);
+                hi[d] = hi[d].max(v[d]);
+            }
+        }
+        Ok(Self {
+            params,
+            rest,
+            vertices: posed.vertices,
+            centres,
+            lo,
+            hi,
+        })
+    }
+
+    fn overlaps(&self, other: &BodyState) -> bool {
+        (0..3).all(|d| self.lo[d] <= other.hi[d] && other.lo[d] <= self.hi[d])
+    }
+}
+
+/// A face centre of one person matched to its closest face centre of the other (one summand of D).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Correspondence {
+    /// Person and face of the summand's face (the one summed over).
+    pub person: usize,
+    pub face: u32,
+    /// Person and face of its closest face centre in the other region.
+    pub other: usize,
+    pub other_face: u32,
+    /// C(r1, r2).
+    pub weight: f64,
+    /// c(face) - c(other_face).
+    pub delta: [f64; 3],
+    pub distance: f64,
+}
+
+/// A vertex of one person inside another's body.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Inside {
+    pub person: usize,
+    pub vertex: u32,
+    pub other: usize,
+    pub triangle: u32,
+    /// Barycentric coordinates of the closest point on `triangle`.
+    pub bary: [f64; 3],
+    /// Unit vector from the closest point to the vertex (d depth / d vertex).
+    pub direction: [f64; 3],
+    pub depth: f64,
+}
+
+/// Which terms an evaluation computes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct TermMask {
+    pub contact: bool,
+    pub penetration: bool,
+    pub prior: bool,
+    pub regularisation: bool,
+}
+
+impl TermMask {
+    pub const ALL: TermMask = TermMask {
+        contact: true,
+        penetration: true,
+        prior: true,
+        regularisation: true,
+    };
+    pub const CONTACT: TermMask = TermMask {
+        contact: true,
+        penetration: false,
+        prior: false,
+        regularisation: false,
+    };
+}
+
+/// The value of the objective at one point, with the correspondences it found.
+pub(crate) struct Evaluation {
+    pub terms: Terms,
+    pub correspondences: Vec<Correspondence>,
+    pub inside: Vec<Inside>,
+    pub contact_ms: f64,
+    pub penetration_ms: f64,
+}
+
+/// Adjacency of the body model's faces, for the angle-weighted pseudo-normals that decide inside
+/// and outside (exact for a closed, outward-wound mesh).
+pub struct Topology {
+    vertex_faces: Vec<Vec<u32>>,
+    edge_faces: HashMap<(u32, u32), [u32; 2]>,
+}
+
+impl Topology {
+    pub fn new(model: &BodyModel) -> Self {
+        let mut vertex_faces = vec![Vec::new(); model.vertex_count()];
+        let mut edge_faces: HashMap<(u32, u32), [u32; 2]> = HashMap::new();
+        for (f, t) in model.faces().iter().enumerate() {
+            for k in 0..3 {
+                vertex_faces[t[k] as usize].push(f as u32);
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                let key = (a.min(b), a.max(b));
+                edge_faces
+                    .entry(key)
+                    .and_modify(|e| e[1] = f as u32)
+                    .or_insert([f as u32, f as u32]);
+            }
+        }
+        Self {
+            vertex_faces,
+            edge_faces,
+        }
+    }
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn unit_normal(faces: &[[u32; 3]], vertices: &[[f64; 3]], f: u32) -> [f64; 3] {
+    let t = faces[f as usize];
+    let [a, b, c] = t.map(|k| vertices[k as usize]);
+    let n = cross(sub(b, a), sub(c, a));
+    let l = norm(n);
+    if l > 0.0 {
+        n.map(|x| x / l)
+    } else {
+        [0.0; 3]
+    }
+}
+
+impl Topology {
+    /// Pseudo-normal of the feature of face `f` that barycentric coordinates `bary` lie on: the
+    /// face normal inside the face, the sum of both faces' normals on an edge, the angle-weighted
+    /// normal at a vertex.
+    fn pseudo_normal(
+        &self,
+        faces: &[[u32; 3]],
+        vertices: &[[f64; 3]],
+        f: u32,
+        bary: [f64; 3],
+    ) -> [f64; 3] {
+        let t = faces[f as usize];
+        let zeros = bary.iter().filter(|&&b| b == 0.0).count();
+        match zeros {
+            0 => unit_normal(faces, vertices, f),
+            1 => {
+                let k = (0..3).find(|&k| bary[k] == 0.0).unwrap_or(0);
+                let (a, b) = (t[(k + 1) % 3], t[(k + 2) % 3]);
+                let [f1, f2] = self
+                    .edge_faces
+                    .get(&(a.min(b), a.max(b)))
+                    .copied()
+                    .unwrap_or([f, f]);
+                let n1 = unit_normal(faces, vertices, f1);
+                let n2 = unit_normal(faces, vertices, f2);
+                [n1[0] + n2[0], n1[1] + n2[1], n1[2] + n2[2]]
+            }
+            _ => {
+                let k = (0..3).find(|&k| bary[k] != 0.0).unwrap_or(0);
+                let v = t[k];
+                let mut n = [0.0; 3];
+                for &g in &self.vertex_faces[v as usize] {
+                    let tg = faces[g as usize];
+                    let i = (0..3).find(|&i| tg[i] == v).unwrap_or(0);
+                    let p = vertices[v as usize];
+                    let e1 = sub(vertices[tg[(i + 1) % 3] as usize], p);
+                    let e2 = sub(vertices[tg[(i + 2) % 3] as usize], p);
+                    let (l1, l2) = (norm(e1), norm(e2));
+                    if l1 == 0.0 || l2 == 0.0 {
+                        continue;
+                    }
+                    let angle = (dot(e1, e2) / (l1 * l2)).clamp(-1.0, 1.0).acos();
+                    let fn_ = unit_normal(faces, vertices, g);
+                    for d in 0..3 {
+                        n[d] += angle * fn_[d];
+                    }
+                }
+                n
+            }
+        }
+    }
+}
+
+/// The objective of one group: the people's model, initial parameters, signatures and weights.
+pub struct Objective<'a> {
+    pub model: &'a BodyModel,
+    pub prior: Option<&'a dyn PoseEnergy>,
+    pub initial: Vec<BodyParams>,
+    pub pairs: Vec<PairSignature>,
+    pub weights: Weights,
+    topology: &'a Topology,
+    /// One parry3d mesh per person, refitted to each evaluated pose (a refit costs a
+    /// thirtieth of a rebuild).
+    meshes: Mutex<Vec<Option<ParryMesh>>>,
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+/// Closest point of triangle (a, b, c) to p as barycentric coordinates (Ericson, Real-Time
+/// Collision Detection, 5.1.5), in f64.
+pub(crate) fn closest_barycentric(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> [f64; 3] {
+    let ab = sub(b, a);
+    let ac = sub(c, a);
+    let ap = sub(p, a);
+    let d1 = dot(ab, ap);
+    let d2 = dot(ac, ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return [1.0, 0.0, 0.0];
+    }
+    let bp = sub(p, b);
+    let d3 = dot(ab, bp);
+    let d4 = dot(ac, bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return [0.0, 1.0, 0.0];
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return [1.0 - v, v, 0.0];
+    }
+    let cp = sub(p, c);
+    let d5 = dot(ab, cp);
+    let d6 = dot(ac, cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return [0.0, 0.0, 1.0];
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return [1.0 - w, 0.0, w];
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return [0.0, 1.0 - w, w];
+    }
+    let denom = 1.0 / (va + vb + vc);
+    let v = vb * denom;
+    let w = vc * denom;
+    [1.0 - v - w, v, w]
+}
+
+/// Pose values (global rotation then body pose) and shape of `p`, the variables of L_reg.
+fn reg_values(p: &BodyParams) -> Vec<f64> {
+    let mut v = Vec::with_capacity(3 + 3 * p.body_pose.len() + SHAPE_COUNT);
+    v.extend_from_slice(&p.global_rotation);
+    for r in &p.body_pose {
+        v.extend_from_slice(r);
+    }
+    v.extend_from_slice(&p.shape);
+    v
+}
+
+/// Body pose flattened (the prior's input).
+pub(crate) fn pose_values(p: &BodyParams) -> Vec<f64> {
+    p.body_pose.iter().flatten().copied().collect()
+}
+
+impl<'a> Objective<'a> {
+    /// The objective of a group: `initial` parameters (also L_reg's reference), the signatures of
+    /// its pairs (indices into `initial`), weights, and the model's topology
+    /// ([`Topology::new`], built once per model).
+    pub fn new(
+        model: &'a BodyModel,
+        topology: &'a Topology,
+        prior: Option<&'a dyn PoseEnergy>,
+        initial: Vec<BodyParams>,
+        pairs: Vec<PairSignature>,
+        weights: Weights,
+    ) -> Self {
+        let n = initial.len();
+        Self {
+            model,
+            prior,
+            initial,
+            pairs,
+            weights,
+            topology,
+            meshes: Mutex::new((0..n).map(|_| None).collect()),
+        }
+    }
+
+    /// Poses every person.
+    pub(crate) fn states(
+        &self,
+        params: &[BodyParams],
+        previous: Option<&[BodyState]>,
+    ) -> Result<Vec<BodyState>, ObjectiveError> {
+        params
+            .iter()
+            .enumerate()
+            .map(|(i, p)| BodyState::new(self.model, p.clone(), previous.map(|s| &s[i])))
+            .collect()
+    }
+
+    /// L_contact's summands for every pair and signature entry.
+    fn contact(&self, states: &[BodyState]) -> Vec<Correspondence> {
+        let regions = self.model.regions();
+        let mut jobs = Vec::new();
+        for pair in &self.pairs {
+            for e in &pair.entries {
+                jobs.push((pair.a, pair.b, e.region_a as usize, e.region_b as usize, e.weight));
+                jobs.push((pair.b, pair.a, e.region_b as usize, e.region_a as usize, e.weight));
+            }
+        }
+        let parts = par_map(&jobs, 2, |&(p, q, rp, rq, weight)| {
+            let fp = &regions[rp].faces;
+            let fq = &regions[rq].faces;
+            let cq: Vec<[f64; 3]> = fq
+                .iter()
+                .map(|&f| states[q].centres[f as usize])
+                .collect();
+            let mut out = Vec::with_capacity(fp.len());
+            for &f in fp {
+                let c = states[p].centres[f as usize];
+                let mut best = f64::INFINITY;
+                let mut best_j = 0;
+                for (j, o) in cq.iter().enumerate() {
+                    let dx = c[0] - o[0];
+                    let dy = c[1] - o[1];
+                    let dz = c[2] - o[2];
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    if d2 < best {
+                        best = d2;
+                        best_j = j;
+                    }
+                }
+                if best.is_finite() {
+                    let delta = sub(c, cq[best_j]);
+                    out.push(Correspondence {
+                        person: p,
+                        face: f,
+                        other: q,
+                        other_face: fq[best_j],
+                        weight,
+                        delta,
+                        distance: best.sqrt(),
+                    });
+                }
+            }
+            out
+        });
+        parts.into_iter().flatten().collect()
+    }
+
+    /// Vertices of each person of a pair inside the other, both ways.
+    fn penetration(&self, states: &[BodyState]) -> Result<Vec<Inside>, ObjectiveError> {
+        let mut ordered = Vec::new();
+        for pair in &self.pairs {
+            if states[pair.a].overlaps(&states[pair.b]) {
+                ordered.push((pair.a, pair.b));
+                ordered.push((pair.b, pair.a));
+            }
+        }
+        let mut meshes = self
+            .meshes
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut refitted = vec![false; states.len()];
+        for &(_, j) in &ordered {
+            if refitted[j] {
+                continue;
+            }
+            refitted[j] = true;
+            let points: Vec<ParryVector> = states[j]
+                .vertices
+                .iter()
+                .map(|v| ParryVector::new(v[0] as f32, v[1] as f32, v[2] as f32))
+                .collect();
+            match &mut meshes[j] {
+                Some(m) => m.set_vertices(&points),
+                slot => {
+                    let m = ParryMesh::with_flags(
+                        points,
+                        self.model.faces().to_vec(),
+                        TriMeshFlags::empty(),
+                    )
+                    .map_err(|e| ObjectiveError::Mesh {
+                        person: j,
+                        message: format!("{e:?}"),
+                    })?;
+                    *slot = Some(m);
+                }
+            }
+        }
+        let faces = self.model.faces();
+        let mut out = Vec::new();
+        for (i, j) in ordered {
+            let (si, sj) = (&states[i], &states[j]);
+            let Some(mesh) = meshes[j].as_ref() else {
+                continue;
+            };
+            let candidates: Vec<u32> = (0..si.vertices.len() as u32)
+                .filter(|&v| {
+                    let p = si.vertices[v as usize];
+                    (0..3).all(|d| p[d] >= sj.lo[d] && p[d] <= sj.hi[d])
+                })
+                .collect();
+            let found = par_map(&candidates, 256, |&v| {
+                let p = si.vertices[v as usize];
+                let q = ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32);
+                let (_, (triangle, _)) = mesh.project_local_point_and_get_location(q, false);
+                let t = faces[triangle as usize];
+                let corners = t.map(|k| sj.vertices[k as usize]);
+                let bary = closest_barycentric(p, corners[0], corners[1], corners[2]);
+                let mut c = [0.0; 3];
+                for k in 0..3 {
+                    for d in 0..3 {
+                        c[d] += bary[k] * corners[k][d];
+                    }
+                }
+                let delta = sub(p, c);
+                let depth = norm(delta);
+                let n = self
+                    .topology
+                    .pseudo_normal(faces, &sj.vertices, triangle, bary);
+                if depth <= 0.0 || dot(delta, n) >= 0.0 {
+                    return None;
+                }
+                Some(Inside {
+                    person: i,
+                    vertex: v,
+                    other: j,
+                    triangle,
+                    bary,
+                    direction: delta.map(|x| x / depth),
+                    depth,
+                })
+            });
+            out.extend(found.into_iter().flatten());
+        }
+        Ok(out)
+    }
+
+    /// Evaluates the terms in `mask` (the others are 0).
+    pub(crate) fn evaluate(
+        &self,
+        states: &mut [BodyState],
+        mask: TermMask,
+    ) -> Result<Evaluation, ObjectiveError> {
+        let mut terms = Terms::default();
+        let t = std::time::Instant::now();
+        let correspondences = if mask.contact {
+            self.contact(states)
+        } else {
+            Vec::new()
+        };
+        terms.contact = correspondences
+            .iter()
+            .map(|c| c.weight * c.distance)
+            .sum();
+        let contact_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = std::time::Instant::now();
+        let inside = if mask.penetration {
+            self.penetration(states)?
+        } else {
+            Vec::new()
+        };
+        terms.penetration = inside.iter().map(|v| v.depth).sum();
+        let penetration_ms = t.elapsed().as_secs_f64() * 1e3;
+        if mask.prior {
+            if let Some(prior) = self.prior {
+                terms.prior = states
+                    .iter()
+                    .map(|s| prior.energy(&pose_values(&s.params)).0)
+                    .sum();
+            }
+        }
+        if mask.regularisation {
+            terms.regularisation = states
+                .iter()
+                .zip(&self.initial)
+                .map(|(s, p0)| {
+                    let a = reg_values(&s.params);
+                    let b = reg_values(p0);
+                    a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()
+                })
+                .sum();
+        }
+        Ok(Evaluation {
+            terms,
+            correspondences,
+            inside,
+            contact_ms,
+            penetration_ms,
+        })
+    }
+
+    /// Gradient of the weighted objective (terms in `mask`) and a Gauss-Newton-type majoriser
+    /// Hessian per person (81 x 81, row-major): block-diagonal over people, from
+    /// `|J_a dx_a - J_b dx_b|^2 <= 2 |J_a dx_a|^2 + 2 |J_b dx_b|^2` and
+    /// `|sum_k b_k J_k dx|^2 <= sum_k b_k |J_k dx|^2` (convex weights), with the L1 terms
+    /// reweighted as `|d| <= |d0| / 2 + |d|^2 / (2 |d0|)` (|d0| floored at `floor`).
+    pub(crate) fn derivatives(
+        &self,
+        states: &[BodyState],
+        eval: &Evaluation,
+        mask: TermMask,
+        floor: f64,
+        columns: &[usize],
+    ) -> Result<Vec<(Vec<f64>, Vec<f64>)>, ObjectiveError> {
+        let n = states.len();
+        let nv = self.model.vertex_count();
+        let faces = self.model.faces();
+        let w = &self.weights;
+        let mut force = vec![vec![[0.0f64; 3]; nv]; n];
+        let mut curvature = vec![vec![0.0f64; nv]; n];
+        let mut touched = vec![vec![false; nv]; n];
+        let mut add = |p: usize, v: u32, f: [f64; 3], s: f64| {
+            let v = v as usize;
+            for d in 0..3 {
+                force[p][v][d] += f[d];
+            }
+            curvature[p][v] += s;
+            touched[p][v] = true;
+        };
+        if mask.contact {
+            for c in &eval.correspondences {
+                if c.distance <= 0.0 {
+                    continue;
+                }
+                let u = c.delta.map(|x| w.contact * c.weight * x / c.distance / 3.0);
+                let s = 2.0 * w.contact * c.weight / c.distance.max(floor) / 3.0;
+                for &k in &faces[c.face as usize] {
+                    add(c.person, k, u, s);
+                }
+                let neg = u.map(|x| -x);
+                for &k in &faces[c.other_face as usize] {
+                    add(c.other, k, neg, s);
+                }
+            }
+        }
+        if mask.penetration {
+            for v in &eval.inside {
+                let f = v.direction.map(|x| w.penetration * x);
+                let s = 2.0 * w.penetration / v.depth.max(floor);
+                add(v.person, v.vertex, f, s);
+                let tri = faces[v.triangle as usize];
+                for k in 0..3 {
+                    if v.bary[k] > 0.0 {
+                        add(v.other, tri[k], f.map(|x| -x * v.bary[k]), s * v.bary[k]);
+                    }
+                }
+            }
+        }
+        let cols = self.model.parameter_count();
+        let m = columns.len();
+        let mut out = Vec::with_capacity(n);
+        for p in 0..n {
+            let list: Vec<u32> = (0..nv as u32).filter(|&v| touched[p][v as usize]).collect();
+            let mut g = vec![0.0; m];
+            let mut h = vec![0.0; m * m];
+            if !list.is_empty() {
+                let jac = self.model.vertex_jacobian(&states[p].params, Some(&list))?;
+                // Rows sqrt(s_v) J_v restricted to `columns`, then A^T A.
+                let mut a = nalgebra::DMatrix::<f64>::zeros(3 * list.len(), m);
+                for (i, &v) in list.iter().enumerate() {
+                    let block = jac.jacobian.point(i);
+                    let f = force[p][v as usize];
+                    let s = curvature[p][v as usize].sqrt();
+                    for d in 0..3 {
+                        let row = &block[d * cols..(d + 1) * cols];
+                        for (k, &c) in columns.iter().enumerate() {
+                            g[k] += row[c] * f[d];
+                            a[(3 * i + d, k)] = s * row[c];
+                        }
+                    }
+                }
+                let ata = a.transpose() * &a;
+                for r in 0..m {
+                    for c in 0..m {
+                        h[r * m + c] = ata[(r, c)];
+                    }
+                }
+            }
+            // L_reg and L_gmm act on the pose and shape columns directly.
+            let values = reg_values(&states[p].params);
+            let initial = reg_values(&self.initial[p]);
+            let shape_end = self.model.shape_column() + SHAPE_COUNT;
+            let prior = if mask.prior {
+                self.prior.map(|prior| {
+                    let pose = pose_values(&states[p].params);
+                    (prior.energy(&pose).1, prior.residuals(&pose))
+                })
+            } else {
+                None
+            };
+            for (k, &c) in columns.iter().enumerate() {
+                if mask.regularisation && c < shape_end {
+                    g[k] += w.regularisation * 2.0 * (values[c] - initial[c]);
+                    h[k * m + k] += w.regularisation * 2.0;
+                }
+                if let Some((grad, residuals)) = &prior {
+                    if (3..3 + grad.len()).contains(&c) {
+                        g[k] += w.prior * grad[c - 3];
+                        if let Some((r, jr)) = residuals {
+                            let dim = r.len();
+                            for (k2, &c2) in columns.iter().enumerate() {
+                                if (3..3 + dim).contains(&c2) {
+                                    let (i1, i2) = (c - 3, c2 - 3);
+                                    let mut s = 0.0;
+                                    for row in 0..dim {
+                                        s += jr[row * dim + i1] * jr[row * dim + i2];
+                                    }
+                                    h[k * m + k2] += w.prior * s;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            out.push((g, h));
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,356 @@
+//! The two-phase minimisation of one group: translation by L_contact, then everything by L_opt,
+//! with Levenberg-Marquardt steps that are accepted only when they lower the phase's exact
+//! objective.
+
+use std::time::Instant;
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+use troupe_body::BodyParams;
+
+use crate::objective::{BodyState, Evaluation, Objective, ObjectiveError, TermMask, Terms};
+
+/// Iteration limit and stopping tolerance of one phase.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PhaseOptions {
+    /// Most Levenberg-Marquardt iterations (accepted steps); 0 skips the phase.
+    pub iterations: usize,
+    /// Stop when an accepted step lowers the phase's objective by less than this fraction of it.
+    pub tolerance: f64,
+    /// Stop when the damping has to grow above this (no step lowers the objective).
+    pub max_damping: f64,
+}
+
+impl Default for PhaseOptions {
+    fn default() -> Self {
+        Self {
+            iterations: 20,
+            tolerance: 1e-3,
+            max_damping: 1e6,
+        }
+    }
+}
+
+/// Everything the optimiser needs besides the objective.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolveOptions {
+    /// Phase 1: both people's translations by L_contact alone (the paper's first equation).
+    pub translation: PhaseOptions,
+    /// Phase 2: pose, shape and translation of everyone in the group by L_opt.
+    pub joint: PhaseOptions,
+    /// Smallest distance (metres) used when the L1 terms are reweighted into the Gauss-Newton
+    /// model (`|d| <= |d0|/2 + |d|^2/(2 |d0|)`); the objective itself stays the exact L1 sum.
+    pub distance_floor_m: f64,
+    /// Initial Levenberg-Marquardt damping (relative to the model Hessian's diagonal).
+    pub initial_damping: f64,
+}
+
+impl Default for SolveOptions {
+    fn default() -> Self {
+        Self {
+            translation: PhaseOptions::default(),
+            joint: PhaseOptions::default(),
+            distance_floor_m: 0.005,
+            initial_damping: 1e-3,
+        }
+    }
+}
+
+/// Which phase an iteration belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Translation only, by L_contact.
+    Translation,
+    /// Everything, by L_opt.
+    Joint,
+}
+
+/// One accepted (or final, rejected) iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct IterationRecord {
+    pub phase: Phase,
+    /// Iteration within the phase, from 1.
+    pub iteration: usize,
+    /// The terms after the iteration (phase 1 evaluates only L_contact: the others are 0 there).
+    pub terms: Terms,
+    /// The phase's objective after the iteration (lambda_c L_contact in phase 1, L_opt in phase 2).
+    pub objective: f64,
+    /// Damping of the accepted step.
+    pub damping: f64,
+    /// Trial steps rejected before this one was accepted.
+    pub rejected: usize,
+    /// Milliseconds this iteration took.
+    pub ms: f64,
+}
+
+/// Where the time went, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Timings {
+    pub total_ms: f64,
+    pub translation_ms: f64,
+    pub joint_ms: f64,
+    /// Posing the bodies (shape, skinning, face centres).
+    pub posing_ms: f64,
+    /// L_contact: closest face centres.
+    pub contact_ms: f64,
+    /// L_penet: signed-distance structures and closest points.
+    pub penetration_ms: f64,
+    /// Vertex Jacobians, gradients and model Hessians.
+    pub derivatives_ms: f64,
+    /// Solving the damped systems.
+    pub solve_ms: f64,
+    /// Objective evaluations (initial and trial points).
+    pub evaluations: usize,
+}
+
+/// The result of refining one group.
+#[derive(Debug, Clone)]
+pub struct GroupResult {
+    /// Refined parameters, in the group's order.
+    pub params: Vec<BodyParams>,
+    /// L_opt's terms before and after.
+    pub before: Terms,
+    pub after: Terms,
+    /// L_opt before and after (after <= before).
+    pub l_opt_before: f64,
+    pub l_opt_after: f64,
+    /// Share of the group's vertices more than 5 mm inside another person of the group.
+    pub deep_share_before: f64,
+    pub deep_share_after: f64,
+    /// Every accepted iteration of both phases.
+    pub iterations: Vec<IterationRecord>,
+    /// True when the optimised result had a higher L_opt than the input (possible only when phase 1,
+    /// which minimises L_contact alone, raised L_penet more than phase 2 could win back), so the
+    /// input was kept.
+    pub kept_initial: bool,
+    pub timings: Timings,
+}
+
+/// Depth above which a vertex counts in the penetration share (metres).
+pub const DEEP_M: f64 = 0.005;
+
+fn deep_share(eval: &Evaluation, people: usize, vertices: usize) -> f64 {
+    let mut deep = vec![false; people * vertices];
+    for v in &eval.inside {
+        if v.depth > DEEP_M {
+            deep[v.person * vertices + v.vertex as usize] = true;
+        }
+    }
+    deep.iter().filter(|&&d| d).count() as f64 / (people * vertices).max(1) as f64
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+struct Run<'a, 'o> {
+    objective: &'a Objective<'o>,
+    options: &'a SolveOptions,
+    timings: Timings,
+}
+
+impl Run<'_, '_> {
+    fn states(
+        &mut self,
+        params: &[BodyParams],
+        previous: Option<&[BodyState]>,
+    ) -> Result<Vec<BodyState>, ObjectiveError> {
+        let t = Instant::now();
+        let s = self.objective.states(params, previous);
+        self.timings.posing_ms += ms(t);
+        s
+    }
+
+    fn evaluate(
+        &mut self,
+        states: &mut [BodyState],
+        mask: TermMask,
+    ) -> Result<Evaluation, ObjectiveError> {
+        self.timings.evaluations += 1;
+        let e = self.objective.evaluate(states, mask)?;
+        self.timings.contact_ms += e.contact_ms;
+        self.timings.penetration_ms += e.penetration_ms;
+        Ok(e)
+    }
+
+    fn value(&self, terms: &Terms, mask: TermMask) -> f64 {
+        let w = &self.objective.weights;
+        if mask == TermMask::ALL {
+            terms.total(w)
+        } else {
+            w.contact * terms.contact
+        }
+    }
+
+    /// Minimises the phase objective over `columns` of every person's parameters.
+    #[allow(clippy::too_many_arguments)]
+    fn phase(
+        &mut self,
+        phase: Phase,
+        opts: PhaseOptions,
+        mask: TermMask,
+        columns: &[usize],
+        params: &mut Vec<BodyParams>,
+        states: &mut Vec<BodyState>,
+        eval: &mut Evaluation,
+        log: &mut Vec<IterationRecord>,
+    ) -> Result<(), ObjectiveError> {
+        let mut current = self.value(&eval.terms, mask);
+        let mut damping = self.options.initial_damping;
+        let m = columns.len();
+        for iteration in 1..=opts.iterations {
+            let start = Instant::now();
+            let t = Instant::now();
+            let derivatives = self.objective.derivatives(
+                states,
+                eval,
+                mask,
+                self.options.distance_floor_m,
+                columns,
+            )?;
+            self.timings.derivatives_ms += ms(t);
+            let mut rejected = 0;
+            let accepted = loop {
+                if damping > opts.max_damping {
+                    break None;
+                }
+                let t = Instant::now();
+                let mut trial = params.clone();
+                for (p, (g, h)) in derivatives.iter().enumerate() {
+                    let mut a = DMatrix::from_row_slice(m, m, h);
+                    for k in 0..m {
+                        a[(k, k)] += damping * (h[k * m + k] + 1.0);
+                    }
+                    let b = -DVector::from_column_slice(g);
+                    let dx = match a.clone().cholesky() {
+                        Some(c) => c.solve(&b),
+                        None => a.lu().solve(&b).unwrap_or_else(|| DVector::zeros(m)),
+                    };
+                    let mut x = trial[p].to_vector();
+                    for (k, &c) in columns.iter().enumerate() {
+                        x[c] += dx[k];
+                    }
+                    let bones = trial[p].body_pose.len();
+                    let shapes = trial[p].shape.len();
+                    trial[p] = BodyParams::from_vector(&x, bones, shapes)?;
+                }
+                self.timings.solve_ms += ms(t);
+                let mut trial_states = self.states(&trial, Some(states))?;
+                let trial_eval = self.evaluate(&mut trial_states, mask)?;
+                let value = self.value(&trial_eval.terms, mask);
+                if value < current {
+                    // The states clamp the shape: keep their parameters.
+                    *params = trial_states.iter().map(|s| s.params.clone()).collect();
+                    *states = trial_states;
+                    *eval = trial_eval;
+                    break Some(value);
+                }
+                rejected += 1;
+                damping *= 4.0;
+            };
+            let Some(value) = accepted else {
+                break;
+            };
+            log.push(IterationRecord {
+                phase,
+                iteration,
+                terms: eval.terms,
+                objective: value,
+                damping,
+                rejected,
+                ms: ms(start),
+            });
+            let gain = current - value;
+            current = value;
+            damping = (damping / 3.0).max(1e-9);
+            if gain <= opts.tolerance * current.abs() {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Refines one group: phase 1 moves the translations by L_contact, phase 2 everything by L_opt.
+/// The result's L_opt is never above the input's.
+pub fn refine_group(
+    objective: &Objective,
+    options: &SolveOptions,
+) -> Result<GroupResult, ObjectiveError> {
+    let start = Instant::now();
+    let mut run = Run {
+        objective,
+        options,
+        timings: Timings::default(),
+    };
+    let people = objective.initial.len();
+    let vertices = objective.model.vertex_count();
+    let mut params = objective.initial.clone();
+    let mut states = run.states(&params, None)?;
+    let initial_eval = run.evaluate(&mut states, TermMask::ALL)?;
+    let before = initial_eval.terms;
+    let l_opt_before = before.total(&objective.weights);
+    let deep_share_before = deep_share(&initial_eval, people, vertices);
+    let mut log = Vec::new();
+
+    let t = Instant::now();
+    let tc = objective.model.translation_column();
+    let mut eval = initial_eval;
+    if options.translation.iterations > 0 && !objective.pairs.is_empty() {
+        run.phase(
+            Phase::Translation,
+            options.translation,
+            TermMask::CONTACT,
+            &[tc, tc + 1, tc + 2],
+            &mut params,
+            &mut states,
+            &mut eval,
+            &mut log,
+        )?;
+        eval = run.evaluate(&mut states, TermMask::ALL)?;
+    }
+    run.timings.translation_ms = ms(t);
+
+    let t = Instant::now();
+    let all: Vec<usize> = (0..objective.model.parameter_count()).collect();
+    if options.joint.iterations > 0 {
+        run.phase(
+            Phase::Joint,
+            options.joint,
+            TermMask::ALL,
+            &all,
+            &mut params,
+            &mut states,
+            &mut eval,
+            &mut log,
+        )?;
+    }
+    run.timings.joint_ms = ms(t);
+
+    let mut after = eval.terms;
+    let mut l_opt_after = after.total(&objective.weights);
+    let mut deep_share_after = deep_share(&eval, people, vertices);
+    let kept_initial = !(l_opt_after <= l_opt_before);
+    if kept_initial {
+        params = objective.initial.clone();
+        after = before;
+        l_opt_after = l_opt_before;
+        deep_share_after = deep_share_before;
+    }
+    run.timings.total_ms = ms(start);
+    Ok(GroupResult {
+        params,
+        before,
+        after,
+        l_opt_before,
+        l_opt_after,
+        deep_share_before,
+        deep_share_after,
+        iterations: log,
+        kept_initial,
+        timings: run.timings,
+    })
+}
