@@ -1,1 +1,1314 @@
-//! Being built.
+//! `troupe eval`: runs a graph over a data set of `troupe synth` scenes (or plain images) and scores
+//! every export stage of the graph against the ground truth, in the paper's form (docs/eval.md).
+//!
+//! - [`Dataset::open`] lists the scenes (folders with `scene.json` and `rgb.png`) or the images.
+//! - [`GraphPlan::new`] finds the graph's `troupe-source` and `troupe-export` stages;
+//!   [`run_graph`] runs it once over every scene with `troupe run ... --set ...`.
+//! - [`evaluate_export`] reads one export stage's files back (glTF axes undone), matches predicted
+//!   to ground-truth people and computes the figures per scene; [`summarise`] aggregates them per
+//!   category; [`tables`] prints them; [`write_outputs`] writes `eval.json` and `eval.csv`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use troupe_body::BodyModel;
+use troupe_geometry::metrics::{self, BinaryScores, Penetration, SamplingOptions};
+use troupe_geometry::TriMesh;
+use troupe_synth::truth::{region_contacts, signature_of, ContactTruth, SceneTruth, REGIONS};
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// Bad command line.
+    #[error("{0}")]
+    Usage(String),
+    /// The data set folder is missing or has nothing to evaluate.
+    #[error("{path}: {why}")]
+    Dataset {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong and what is expected.
+        why: String,
+    },
+    /// The graph file is unusable for evaluation.
+    #[error("{path}: {why}")]
+    Graph {
+        /// The graph file.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// `troupe run` failed.
+    #[error("running {graph} failed ({status}); its output ends with:\n{tail}")]
+    Run {
+        /// The graph file.
+        graph: PathBuf,
+        /// Exit status.
+        status: String,
+        /// The last lines of its output.
+        tail: String,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {why}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        why: String,
+    },
+    /// Ground truth could not be read.
+    #[error("{0}")]
+    Truth(#[from] troupe_synth::SynthError),
+    /// A metric failed.
+    #[error("{scene}: {why}")]
+    Metric {
+        /// The scene.
+        scene: String,
+        /// What failed.
+        why: String,
+    },
+}
+
+fn file_error(path: &Path) -> impl Fn(String) -> EvalError + '_ {
+    move |why| EvalError::File {
+        path: path.to_path_buf(),
+        why,
+    }
+}
+
+// ------------------------------------------------------------------------------------------ data set
+
+/// One item of a data set.
+#[derive(Debug, Clone)]
+pub struct Item {
+    /// The image the graph reads.
+    pub image: PathBuf,
+    /// Name for tables (the scene folder's or image's name).
+    pub name: String,
+    /// `troupe synth` scene folder, when the item has ground truth.
+    pub scene: Option<PathBuf>,
+}
+
+/// The scenes or images to evaluate.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub dir: PathBuf,
+    pub items: Vec<Item>,
+    /// Whether the items are synth scenes with ground truth.
+    pub has_truth: bool,
+}
+
+impl Dataset {
+    /// Lists `dir`: its sub-folders holding `scene.json` and `rgb.png` (in name order), else its
+    /// PNG and JPEG images.
+    pub fn open(dir: &Path) -> Result<Self, EvalError> {
+        let fail = |why: String| EvalError::Dataset {
+            path: dir.to_path_buf(),
+            why,
+        };
+        let entries = std::fs::read_dir(dir).map_err(|e| {
+            fail(format!(
+                "cannot read the data set folder: {e} (make one with `troupe synth --category all --count 10 --seed 1 --out DIR`)"
+            ))
+        })?;
+        let mut paths: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+        paths.sort();
+        let scenes: Vec<Item> = paths
+            .iter()
+            .filter(|p| p.join("scene.json").is_file() && p.join("rgb.png").is_file())
+            .map(|p| Item {
+                image: p.join("rgb.png"),
+                name: p
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                scene: Some(p.clone()),
+            })
+            .collect();
+        if !scenes.is_empty() {
+            return Ok(Self {
+                dir: dir.to_path_buf(),
+                items: scenes,
+                has_truth: true,
+            });
+        }
+        let images: Vec<Item> = paths
+            .iter()
+            .filter(|p| {
+                p.is_file()
+                    && p.extension().is_some_and(|x| {
+                        matches!(
+                            x.to_string_lossy().to_lowercase().as_str(),
+                            "png" | "jpg" | "jpeg"
+                        )
+                    })
+            })
+            .map(|p| Item {
+                image: p.clone(),
+                name: p
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                scene: None,
+            })
+            .collect();
+        if images.is_empty() {
+            return Err(fail(
+                "no scene folders (with scene.json and rgb.png) and no PNG/JPEG images in it: nothing to evaluate; make scenes with `troupe synth --category all --count 10 --seed 1 --out DIR`".into(),
+            ));
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            items: images,
+            has_truth: false,
+        })
+    }
+}
+
+// -------------------------------------------------------------------------------------------- graph
+
+/// The stages of a graph that evaluation drives.
+#[derive(Debug, Clone)]
+pub struct GraphPlan {
+    pub file: PathBuf,
+    /// The `troupe-source` stage's id.
+    pub source: String,
+    /// The `troupe-export` stages' ids, in graph order.
+    pub exports: Vec<String>,
+}
+
+fn exec_name(p: &Path) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+impl GraphPlan {
+    /// Loads and checks `file` (as `troupe check` does) and finds its source and export stages.
+    pub fn new(file: &Path) -> Result<Self, EvalError> {
+        let fail = |why: String| EvalError::Graph {
+            path: file.to_path_buf(),
+            why,
+        };
+        if !file.is_file() {
+            return Err(fail("no such graph file".into()));
+        }
+        let graph = troupe_graph::load_graph(file, &[]).map_err(|e| {
+            fail(format!(
+                "the graph does not check:\n{e}\n(build the stages first: `cargo build --bins`)"
+            ))
+        })?;
+        let sources: Vec<String> = graph
+            .stages
+            .iter()
+            .filter(|s| exec_name(&s.exec) == "troupe-source")
+            .map(|s| s.id.clone())
+            .collect();
+        let exports: Vec<String> = graph
+            .stages
+            .iter()
+            .filter(|s| exec_name(&s.exec) == "troupe-export")
+            .map(|s| s.id.clone())
+            .collect();
+        if sources.len() != 1 {
+            return Err(fail(format!(
+                "evaluation needs exactly one `troupe-source` stage (its `paths` are set to the data set); found {}",
+                sources.len()
+            )));
+        }
+        if exports.is_empty() {
+            return Err(fail(
+                "no `troupe-export` stage: nothing to evaluate (export the meshes to evaluate)"
+                    .into(),
+            ));
+        }
+        Ok(Self {
+            file: file.to_path_buf(),
+            source: sources[0].clone(),
+            exports,
+        })
+    }
+}
+
+/// A TOML basic string.
+fn toml_string(s: &str) -> String {
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+/// Folder (under the run's output folder) of export stage `id`'s frames.
+pub fn export_dir(run_dir: &Path, id: &str) -> PathBuf {
+    run_dir.join("exports").join(id)
+}
+
+/// The `troupe` launcher: beside this executable, else on `PATH`.
+pub fn troupe_executable() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join("troupe")))
+        .filter(|p| p.is_file())
+        .unwrap_or_else(|| PathBuf::from("troupe"))
+}
+
+/// Runs the graph once over every item: the source reads the items' images (and, for synth
+/// scenes, each camera from its `scene.json`); every export stage writes into its own folder
+/// [`export_dir`]. `extra` are more `--set` overrides; `rerun` is `troupe run`'s `--rerun`.
+pub fn run_graph(
+    plan: &GraphPlan,
+    dataset: &Dataset,
+    run_dir: &Path,
+    extra: &[String],
+    rerun: &str,
+) -> Result<(), EvalError> {
+    let paths: Vec<String> = dataset
+        .items
+        .iter()
+        .map(|i| toml_string(&i.image.to_string_lossy()))
+        .collect();
+    let mut sets = vec![format!("{}.paths=[{}]", plan.source, paths.join(", "))];
+    if dataset.has_truth {
+        sets.push(format!("{}.intrinsics_file=\"scene.json\"", plan.source));
+    }
+    for id in &plan.exports {
+        sets.push(format!(
+            "{id}.dir={}",
+            toml_string(&format!("exports/{id}"))
+        ));
+        // The evaluation reads PLY; OBJ and per-person GLB would only cost time.
+        sets.push(format!("{id}.obj=false"));
+        sets.push(format!("{id}.glb=false"));
+    }
+    sets.extend(extra.iter().cloned());
+    let mut cmd = Command::new(troupe_executable());
+    cmd.arg("run")
+        .arg(&plan.file)
+        .arg("--out")
+        .arg(run_dir)
+        .arg("--rerun")
+        .arg(rerun)
+        .arg("--quiet");
+    for s in &sets {
+        cmd.arg("--set").arg(s);
+    }
+    let output = cmd.output().map_err(|e| EvalError::Run {
+        graph: plan.file.clone(),
+        status: format!("cannot start {}: {e}", troupe_executable().display()),
+        tail: String::new(),
+    })?;
+    let log = String::from_utf8_lossy(&output.stderr).into_owned()
+        + &String::from_utf8_lossy(&output.stdout);
+    std::fs::create_dir_all(run_dir).ok();
+    std::fs::write(run_dir.join("run.log"), &log).ok();
+    if !output.status.success() {
+        let lines: Vec<&str> = log.lines().collect();
+        let tail = lines[lines.len().saturating_sub(25)..].join("\n");
+        return Err(EvalError::Run {
+            graph: plan.file.clone(),
+            status: output.status.to_string(),
+            tail,
+        });
+    }
+    Ok(())
+}
+
+// --------------------------------------------------------------------------------- exported frames
+
+/// One person of an export stage's frame, read back into the camera frame.
+#[derive(Debug, Clone)]
+pub struct PredictedPerson {
+    pub person_id: u32,
+    /// `"body"` or `"clothed"`.
+    pub kind: String,
+    /// Camera frame (OpenCV axes), metres.
+    pub mesh: TriMesh,
+    /// Root joint (camera frame) from the People message, when exported.
+    pub root: Option<[f32; 3]>,
+}
+
+/// A pair of an exported Contacts message.
+#[derive(Debug, Clone, serde::Deserialize)]
+pub struct PredictedContact {
+    pub people: [u32; 2],
+    pub probability: f32,
+    pub regions: [Vec<u16>; 2],
+    pub region_pairs: Vec<PredictedRegionPair>,
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+pub struct PredictedRegionPair {
+    pub regions: [u16; 2],
+    pub probability: f32,
+}
+
+/// One exported frame.
+#[derive(Debug, Clone)]
+pub struct PredictedFrame {
+    pub source: String,
+    pub people: Vec<PredictedPerson>,
+    /// `None` when the graph exports no contacts.
+    pub contacts: Option<Vec<PredictedContact>>,
+}
+
+#[derive(serde::Deserialize)]
+struct ExportScene {
+    source: String,
+    people: Vec<ExportPerson>,
+    #[serde(default)]
+    contacts: Option<Vec<PredictedContact>>,
+}
+
+#[derive(serde::Deserialize)]
+struct ExportPerson {
+    person_id: u32,
+    mesh_kind: String,
+    #[serde(default)]
+    body: Option<ExportBody>,
+    files: Vec<String>,
+}
+
+#[derive(serde::Deserialize)]
+struct ExportBody {
+    translation_m: [f32; 3],
+}
+
+/// Reads every frame folder of an export stage, keyed by the frame's source image path.
+pub fn read_export(dir: &Path) -> Result<BTreeMap<String, PredictedFrame>, EvalError> {
+    let mut out = BTreeMap::new();
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(out);
+    };
+    let to_camera = troupe_geometry::io::gltf_from_opencv().inverse();
+    let mut dirs: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+    dirs.sort();
+    for d in dirs {
+        let file = d.join("scene.json");
+        if !file.is_file() {
+            continue;
+        }
+        let text = std::fs::read_to_string(&file).map_err(|e| file_error(&file)(e.to_string()))?;
+        let scene: ExportScene = serde_json::from_str(&text)
+            .map_err(|e| file_error(&file)(format!("not an export scene.json: {e}")))?;
+        let mut people = Vec::new();
+        for p in scene.people {
+            let ply = p
+                .files
+                .iter()
+                .find(|f| f.ends_with(".ply"))
+                .ok_or_else(|| {
+                    file_error(&file)(format!(
+                        "person {} has no PLY file (the export stage must keep `ply = true`)",
+                        p.person_id
+                    ))
+                })?;
+            let mesh = troupe_geometry::io::read_ply(d.join(ply))
+                .map_err(|e| file_error(&d.join(ply))(e.to_string()))?
+                .transformed(&to_camera);
+            people.push(PredictedPerson {
+                person_id: p.person_id,
+                kind: p.mesh_kind,
+                mesh,
+                root: p.body.map(|b| b.translation_m),
+            });
+        }
+        out.insert(
+            scene.source.clone(),
+            PredictedFrame {
+                source: scene.source,
+                people,
+                contacts: scene.contacts,
+            },
+        );
+    }
+    Ok(out)
+}
+
+// ------------------------------------------------------------------------------------------ scores
+
+/// Contact scores of one pair of ground-truth people.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PairScores {
+    /// Ground-truth people.
+    pub people: [usize; 2],
+    /// Whether the pair touches in the ground truth.
+    pub in_contact: bool,
+    /// Whether the prediction says it touches.
+    pub predicted_contact: bool,
+    pub signature: Scores,
+    /// Over both people's 75 regions (a's, then b's).
+    pub segmentation: Scores,
+}
+
+/// IoU, precision, recall, F1.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct Scores {
+    pub iou: f64,
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+}
+
+impl From<BinaryScores> for Scores {
+    fn from(b: BinaryScores) -> Self {
+        Self {
+            iou: b.iou,
+            precision: b.precision,
+            recall: b.recall,
+            f1: b.f1,
+        }
+    }
+}
+
+/// A matched person's figures.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PersonScores {
+    pub truth: usize,
+    pub predicted_id: u32,
+    pub kind: String,
+    /// Distance between the projected roots that matched them (pixels).
+    pub match_px: f64,
+    pub chamfer_cm: f64,
+    pub p2s_cm: f64,
+    pub s2p_cm: f64,
+    pub root_error_cm: f64,
+}
+
+/// Penetration of one person (share in %, depths in cm).
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct PenetrationScores {
+    pub share_pct: f64,
+    pub mean_depth_cm: f64,
+    pub max_depth_cm: f64,
+}
+
+impl From<Penetration> for PenetrationScores {
+    fn from(p: Penetration) -> Self {
+        Self {
+            share_pct: 100.0 * p.share_inside,
+            mean_depth_cm: p.mean_depth_cm,
+            max_depth_cm: p.max_depth_cm,
+        }
+    }
+}
+
+/// One scene's (or image's) figures for one export stage.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SceneScores {
+    pub name: String,
+    pub category: String,
+    /// Whether the export has a frame for this item at all.
+    pub exported: bool,
+    pub truth_people: usize,
+    pub predicted_people: usize,
+    pub matched: Vec<PersonScores>,
+    /// Ground-truth people without a prediction.
+    pub missed: Vec<usize>,
+    /// Predicted people (ids) without a ground-truth person.
+    pub extra: Vec<u32>,
+    /// Of the predicted people (closed meshes, 2+ people); empty otherwise.
+    pub penetration: Vec<PenetrationScores>,
+    /// Of the ground-truth bodies, for reference.
+    pub truth_penetration: Vec<PenetrationScores>,
+    /// Pairs of people (both matched) whose depth order is right, and all such pairs.
+    pub depth_order_correct: usize,
+    pub depth_order_pairs: usize,
+    /// From the predicted meshes' geometric contacts (the truth's definition).
+    pub contacts_geometric: Vec<PairScores>,
+    /// From the exported Contacts message, when the graph exports one.
+    pub contacts_predicted: Option<Vec<PairScores>>,
+}
+
+/// Best assignment of predicted to ground-truth people by the smallest total image distance of
+/// the projected roots (brute force over injective assignments). Returns (truth, predicted,
+/// distance) triples.
+pub fn match_people(truth: &[[f32; 2]], predicted: &[[f32; 2]]) -> Vec<(usize, usize, f64)> {
+    let dist = |t: usize, p: usize| -> f64 {
+        let (a, b) = (truth[t], predicted[p]);
+        (((a[0] - b[0]) as f64).powi(2) + ((a[1] - b[1]) as f64).powi(2)).sqrt()
+    };
+    let k = truth.len().min(predicted.len());
+    let mut best: Option<(f64, Vec<(usize, usize)>)> = None;
+    // Choose which k ground-truth people are matched (all when truth is the smaller side) and
+    // try every ordering of k distinct predicted people.
+    fn rec(
+        t: usize,
+        nt: usize,
+        need: usize,
+        used: &mut Vec<bool>,
+        cur: &mut Vec<(usize, usize)>,
+        cost: f64,
+        dist: &dyn Fn(usize, usize) -> f64,
+        best: &mut Option<(f64, Vec<(usize, usize)>)>,
+    ) {
+        if cur.len() == need {
+            if best.as_ref().is_none_or(|b| cost < b.0) {
+                *best = Some((cost, cur.clone()));
+            }
+            return;
+        }
+        if t == nt || nt - t < need - cur.len() {
+            return;
+        }
+        if let Some(b) = best.as_ref() {
+            if cost >= b.0 {
+                return;
+            }
+        }
+        for p in 0..used.len() {
+            if !used[p] {
+                used[p] = true;
+                cur.push((t, p));
+                rec(t + 1, nt, need, used, cur, cost + dist(t, p), dist, best);
+                cur.pop();
+                used[p] = false;
+            }
+        }
+        // Leave ground-truth person t unmatched.
+        rec(t + 1, nt, need, used, cur, cost, dist, best);
+    }
+    let mut used = vec![false; predicted.len()];
+    rec(
+        0,
+        truth.len(),
+        k,
+        &mut used,
+        &mut Vec::new(),
+        0.0,
+        &dist,
+        &mut best,
+    );
+    let mut out: Vec<(usize, usize, f64)> = best
+        .map(|(_, v)| v.into_iter().map(|(t, p)| (t, p, dist(t, p))).collect())
+        .unwrap_or_default();
+    out.sort_by_key(|m| (m.0, m.1));
+    out
+}
+
+fn mean_point(points: &[[f32; 3]]) -> [f32; 3] {
+    let mut s = [0.0f64; 3];
+    for p in points {
+        for k in 0..3 {
+            s[k] += p[k] as f64;
+        }
+    }
+    let n = points.len().max(1) as f64;
+    s.map(|x| (x / n) as f32)
+}
+
+fn flags(values: &[f32]) -> Vec<bool> {
+    values.iter().map(|&v| v > 0.5).collect()
+}
+
+/// Contact scores of every ground-truth pair from a predicted contact list already in
+/// ground-truth indices (`predicted` pairs a < b).
+fn pair_scores(
+    truth: &[ContactTruth],
+    predicted: &[ContactTruth],
+    n: usize,
+    scene: &str,
+) -> Result<Vec<PairScores>, EvalError> {
+    let metric = |e: metrics::MetricsError| EvalError::Metric {
+        scene: scene.to_string(),
+        why: e.to_string(),
+    };
+    let mut out = Vec::new();
+    for a in 0..n {
+        for b in a + 1..n {
+            let gt = signature_of(truth, a, b);
+            let pr = signature_of(predicted, a, b);
+            let seg = |s: &[f32]| -> Vec<bool> {
+                let mut v = vec![false; 2 * REGIONS];
+                for ra in 0..REGIONS {
+                    for rb in 0..REGIONS {
+                        if s[ra * REGIONS + rb] > 0.5 {
+                            v[ra] = true;
+                            v[REGIONS + rb] = true;
+                        }
+                    }
+                }
+                v
+            };
+            out.push(PairScores {
+                people: [a, b],
+                in_contact: gt.iter().any(|&v| v > 0.5),
+                predicted_contact: pr.iter().any(|&v| v > 0.5),
+                signature: metrics::contact_signature_scores(&flags(&pr), &flags(&gt))
+                    .map_err(metric)?
+                    .into(),
+                segmentation: metrics::binary_scores(&seg(&pr), &seg(&gt))
+                    .map_err(metric)?
+                    .into(),
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// How to score.
+#[derive(Debug, Clone, Copy)]
+pub struct EvalOptions {
+    pub samples: usize,
+    pub seed: u64,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            samples: metrics::DEFAULT_SAMPLES,
+            seed: 0,
+        }
+    }
+}
+
+/// Attaches the body model's face regions to a mesh of its topology (so that geometric contacts
+/// use the generator's face regions).
+fn with_body_faces(mut mesh: TriMesh, model: &BodyModel) -> TriMesh {
+    if mesh.face_labels.is_none()
+        && mesh.positions.len() == model.vertex_count()
+        && mesh.triangles.as_slice() == model.faces()
+    {
+        mesh.face_labels = Some(model.face_regions().iter().map(|&r| r as u16).collect());
+    }
+    mesh
+}
+
+fn penetration_of(meshes: &[&TriMesh], scene: &str) -> Result<Vec<PenetrationScores>, EvalError> {
+    if meshes.len() < 2 || !meshes.iter().all(|m| m.is_closed()) {
+        return Ok(Vec::new());
+    }
+    Ok(metrics::penetration(meshes)
+        .map_err(|e| EvalError::Metric {
+            scene: scene.to_string(),
+            why: format!("penetration: {e}"),
+        })?
+        .into_iter()
+        .map(Into::into)
+        .collect())
+}
+
+/// Scores one item against one export stage's frame (`None`: the export wrote no frame for it).
+pub fn evaluate_item(
+    item: &Item,
+    frame: Option<&PredictedFrame>,
+    model: &BodyModel,
+    options: &EvalOptions,
+) -> Result<SceneScores, EvalError> {
+    let name = item.name.clone();
+    let empty = Vec::new();
+    let predicted = frame.map_or(&empty, |f| &f.people);
+    let pred_meshes: Vec<TriMesh> = predicted
+        .iter()
+        .map(|p| with_body_faces(p.mesh.clone(), model))
+        .collect();
+    let pred_refs: Vec<&TriMesh> = pred_meshes.iter().collect();
+    let penetration = penetration_of(&pred_refs, &name)?;
+    let Some(scene_dir) = &item.scene else {
+        return Ok(SceneScores {
+            name,
+            category: "images".into(),
+            exported: frame.is_some(),
+            truth_people: 0,
+            predicted_people: predicted.len(),
+            matched: Vec::new(),
+            missed: Vec::new(),
+            extra: predicted.iter().map(|p| p.person_id).collect(),
+            penetration,
+            truth_penetration: Vec::new(),
+            depth_order_correct: 0,
+            depth_order_pairs: 0,
+            contacts_geometric: Vec::new(),
+            contacts_predicted: None,
+        });
+    };
+    let truth = SceneTruth::load(scene_dir)?;
+    let cam = truth.camera;
+    let n = truth.people.len();
+    let truth_roots: Vec<[f32; 3]> = truth
+        .people
+        .iter()
+        .map(|p| p.params_camera.translation.map(|x| x as f32))
+        .collect();
+    let pred_roots: Vec<[f32; 3]> = predicted
+        .iter()
+        .map(|p| p.root.unwrap_or_else(|| mean_point(&p.mesh.positions)))
+        .collect();
+    let project = |p: &[f32; 3]| cam.project([p[0], p[1], p[2].max(1e-3)]);
+    let matches = match_people(
+        &truth_roots.iter().map(project).collect::<Vec<_>>(),
+        &pred_roots.iter().map(project).collect::<Vec<_>>(),
+    );
+    let sampling = SamplingOptions {
+        samples: options.samples,
+        seed: options.seed,
+    };
+    let metric = |what: &str, e: String| EvalError::Metric {
+        scene: name.clone(),
+        why: format!("{what}: {e}"),
+    };
+    let mut truth_bodies = Vec::with_capacity(n);
+    for k in 0..n {
+        truth_bodies.push(truth.body_mesh_camera(k, Some(model))?);
+    }
+    let mut matched = Vec::new();
+    for &(t, p, px) in &matches {
+        let kind = predicted[p].kind.clone();
+        let gt = if kind == "clothed" {
+            truth.clothed_mesh_camera(t)?
+        } else {
+            truth_bodies[t].clone()
+        };
+        let c = metrics::chamfer_cm(&pred_meshes[p], &gt, &sampling)
+            .map_err(|e| metric(&format!("person {t}"), e.to_string()))?;
+        let root = metrics::root_position_errors_cm(&[pred_roots[p]], &[truth_roots[t]])
+            .map_err(|e| metric("root", e.to_string()))?[0];
+        matched.push(PersonScores {
+            truth: t,
+            predicted_id: predicted[p].person_id,
+            kind,
+            match_px: px,
+            chamfer_cm: c.chamfer_cm,
+            p2s_cm: c.p2s_cm,
+            s2p_cm: c.s2p_cm,
+            root_error_cm: root,
+        });
+    }
+    let missed: Vec<usize> = (0..n)
+        .filter(|t| !matches.iter().any(|m| m.0 == *t))
+        .collect();
+    let extra: Vec<u32> = (0..predicted.len())
+        .filter(|p| !matches.iter().any(|m| m.1 == *p))
+        .map(|p| predicted[p].person_id)
+        .collect();
+    // Depth order between matched people (root depth), as metrics::depth_order_accuracy counts.
+    let (mut correct, mut pairs) = (0, 0);
+    for i in 0..matches.len() {
+        for j in i + 1..matches.len() {
+            let (ti, pi) = (matches[i].0, matches[i].1);
+            let (tj, pj) = (matches[j].0, matches[j].1);
+            let g = truth_roots[ti][2] - truth_roots[tj][2];
+            if g == 0.0 || !g.is_finite() {
+                continue;
+            }
+            pairs += 1;
+            if (pred_roots[pi][2] - pred_roots[pj][2]) * g > 0.0 {
+                correct += 1;
+            }
+        }
+    }
+    let truth_refs: Vec<&TriMesh> = truth_bodies.iter().collect();
+    let truth_penetration = penetration_of(&truth_refs, &name)?;
+    // Geometric contacts of the predicted meshes, in ground-truth indices.
+    let to_truth = |p: usize| matches.iter().find(|m| m.1 == p).map(|m| m.0);
+    let remap = |c: Vec<ContactTruth>| -> Vec<ContactTruth> {
+        c.into_iter()
+            .filter_map(|c| {
+                let (a, b) = (to_truth(c.people[0])?, to_truth(c.people[1])?);
+                Some(if a < b {
+                    ContactTruth {
+                        people: [a, b],
+                        regions: c.regions,
+                    }
+                } else {
+                    ContactTruth {
+                        people: [b, a],
+                        regions: c.regions.into_iter().map(|[x, y]| [y, x]).collect(),
+                    }
+                })
+            })
+            .collect()
+    };
+    let geometric = if pred_meshes.len() >= 2 && pred_meshes.iter().all(|m| m.labels.is_some()) {
+        region_contacts(&pred_refs, truth.contact_distance_m)
+            .map_err(|e| metric("contacts", e.to_string()))?
+    } else {
+        Vec::new()
+    };
+    let contacts_geometric = pair_scores(&truth.contacts, &remap(geometric), n, &name)?;
+    let contacts_predicted = match frame.and_then(|f| f.contacts.as_ref()) {
+        None => None,
+        Some(list) => {
+            let index_of = |id: u32| predicted.iter().position(|p| p.person_id == id);
+            let mut found = Vec::new();
+            for c in list.iter().filter(|c| c.probability > 0.5) {
+                let (Some(a), Some(b)) = (index_of(c.people[0]), index_of(c.people[1])) else {
+                    continue;
+                };
+                let regions: Vec<[u16; 2]> = c
+                    .region_pairs
+                    .iter()
+                    .filter(|r| r.probability > 0.5)
+                    .map(|r| r.regions)
+                    .collect();
+                found.push(ContactTruth {
+                    people: [a, b],
+                    regions,
+                });
+            }
+            Some(pair_scores(&truth.contacts, &remap(found), n, &name)?)
+        }
+    };
+    Ok(SceneScores {
+        name,
+        category: truth.category.clone(),
+        exported: frame.is_some(),
+        truth_people: n,
+        predicted_people: predicted.len(),
+        matched,
+        missed,
+        extra,
+        penetration,
+        truth_penetration,
+        depth_order_correct: correct,
+        depth_order_pairs: pairs,
+        contacts_geometric,
+        contacts_predicted,
+    })
+}
+
+/// Scores every item of `dataset` against export stage frames `frames` (keyed by image path),
+/// on up to `workers` threads; results in item order.
+pub fn evaluate_export(
+    dataset: &Dataset,
+    frames: &BTreeMap<String, PredictedFrame>,
+    model: &BodyModel,
+    options: &EvalOptions,
+    workers: usize,
+) -> Result<Vec<SceneScores>, EvalError> {
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<Result<SceneScores, EvalError>>>> =
+        dataset.items.iter().map(|_| Default::default()).collect();
+    std::thread::scope(|s| {
+        for _ in 0..workers.max(1) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(item) = dataset.items.get(i) else {
+                    return;
+                };
+                let frame = frames.get(item.image.to_string_lossy().as_ref());
+                let r = evaluate_item(item, frame, model, options);
+                if let Ok(mut slot) = results[i].lock() {
+                    *slot = Some(r);
+                }
+            });
+        }
+    });
+    results
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .ok()
+                .flatten()
+                .unwrap_or_else(|| Err(EvalError::Usage("an evaluation thread failed".into())))
+        })
+        .collect()
+}
+
+// ------------------------------------------------------------------------------------- aggregation
+
+/// Means of contact scores over pairs.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct ContactSummary {
+    /// Ground-truth pairs in contact (the scores are their means).
+    pub pairs_in_contact: usize,
+    pub signature: Scores,
+    pub segmentation: Scores,
+    /// Ground-truth pairs not in contact, and how many of them the prediction says touch.
+    pub pairs_without_contact: usize,
+    pub false_contacts: usize,
+}
+
+fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -> ContactSummary {
+    let mut s = ContactSummary::default();
+    let add = |acc: &mut Scores, x: &Scores| {
+        acc.iou += x.iou;
+        acc.precision += x.precision;
+        acc.recall += x.recall;
+        acc.f1 += x.f1;
+    };
+    for p in pairs {
+        if p.in_contact {
+            s.pairs_in_contact += 1;
+            add(&mut s.signature, &p.signature);
+            add(&mut s.segmentation, &p.segmentation);
+        } else {
+            s.pairs_without_contact += 1;
+            s.false_contacts += p.predicted_contact as usize;
+        }
+    }
+    let n = s.pairs_in_contact.max(1) as f64;
+    for x in [&mut s.signature, &mut s.segmentation] {
+        x.iou /= n;
+        x.precision /= n;
+        x.recall /= n;
+        x.f1 /= n;
+    }
+    s
+}
+
+/// One row of a table: the figures of a category (or of everything).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Summary {
+    pub category: String,
+    pub scenes: usize,
+    /// Items the export wrote no frame for.
+    pub not_exported: usize,
+    pub truth_people: usize,
+    pub predicted_people: usize,
+    pub matched: usize,
+    pub missed: usize,
+    pub extra: usize,
+    /// Means over matched people (cm); `None` without any.
+    pub chamfer_cm: Option<f64>,
+    pub p2s_cm: Option<f64>,
+    pub root_error_cm: Option<f64>,
+    /// Penetration of the predicted people in scenes with 2+ people: mean share of vertices
+    /// inside another person (%), mean depth of those vertices (cm, over people with any), max.
+    pub penetration_pct: Option<f64>,
+    pub penetration_mean_cm: Option<f64>,
+    pub penetration_max_cm: Option<f64>,
+    /// The same of the ground-truth bodies.
+    pub truth_penetration_pct: Option<f64>,
+    pub truth_penetration_max_cm: Option<f64>,
+    /// Depth order accuracy between matched people (%), and the pairs it counts.
+    pub depth_order_pct: Option<f64>,
+    pub depth_order_pairs: usize,
+    pub contacts_geometric: Option<ContactSummary>,
+    pub contacts_predicted: Option<ContactSummary>,
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
+    let persons: Vec<&PersonScores> = scenes.iter().flat_map(|s| &s.matched).collect();
+    let pen: Vec<&PenetrationScores> = scenes.iter().flat_map(|s| &s.penetration).collect();
+    let tpen: Vec<&PenetrationScores> = scenes.iter().flat_map(|s| &s.truth_penetration).collect();
+    let pen_depths: Vec<f64> = pen
+        .iter()
+        .filter(|p| p.share_pct > 0.0)
+        .map(|p| p.mean_depth_cm)
+        .collect();
+    let max = |v: &[&PenetrationScores]| {
+        (!v.is_empty()).then(|| v.iter().map(|p| p.max_depth_cm).fold(0.0, f64::max))
+    };
+    let correct: usize = scenes.iter().map(|s| s.depth_order_correct).sum();
+    let pairs: usize = scenes.iter().map(|s| s.depth_order_pairs).sum();
+    let geometric: Vec<&PairScores> = scenes.iter().flat_map(|s| &s.contacts_geometric).collect();
+    let any_predicted = scenes.iter().any(|s| s.contacts_predicted.is_some());
+    let predicted: Vec<&PairScores> = scenes
+        .iter()
+        .flat_map(|s| s.contacts_predicted.iter().flatten())
+        .collect();
+    Summary {
+        category: category.to_string(),
+        scenes: scenes.len(),
+        not_exported: scenes.iter().filter(|s| !s.exported).count(),
+        truth_people: scenes.iter().map(|s| s.truth_people).sum(),
+        predicted_people: scenes.iter().map(|s| s.predicted_people).sum(),
+        matched: persons.len(),
+        missed: scenes.iter().map(|s| s.missed.len()).sum(),
+        extra: scenes.iter().map(|s| s.extra.len()).sum(),
+        chamfer_cm: mean(&persons.iter().map(|p| p.chamfer_cm).collect::<Vec<_>>()),
+        p2s_cm: mean(&persons.iter().map(|p| p.p2s_cm).collect::<Vec<_>>()),
+        root_error_cm: mean(&persons.iter().map(|p| p.root_error_cm).collect::<Vec<_>>()),
+        penetration_pct: mean(&pen.iter().map(|p| p.share_pct).collect::<Vec<_>>()),
+        penetration_mean_cm: if pen.is_empty() {
+            None
+        } else {
+            Some(mean(&pen_depths).unwrap_or(0.0))
+        },
+        penetration_max_cm: max(&pen),
+        truth_penetration_pct: mean(&tpen.iter().map(|p| p.share_pct).collect::<Vec<_>>()),
+        truth_penetration_max_cm: max(&tpen),
+        depth_order_pct: (pairs > 0).then(|| 100.0 * correct as f64 / pairs as f64),
+        depth_order_pairs: pairs,
+        contacts_geometric: (!geometric.is_empty()).then(|| contact_summary(geometric.into_iter())),
+        contacts_predicted: (any_predicted && !predicted.is_empty())
+            .then(|| contact_summary(predicted.into_iter())),
+    }
+}
+
+/// The paper's category order.
+const CATEGORY_ORDER: [&str; 6] = [
+    "single",
+    "occluded",
+    "interacting",
+    "close",
+    "three",
+    "images",
+];
+
+/// Rows per category (in the paper's order, then any other), then `all`.
+pub fn summarise(scenes: &[SceneScores]) -> Vec<Summary> {
+    let mut cats: Vec<String> = Vec::new();
+    for c in CATEGORY_ORDER {
+        if scenes.iter().any(|s| s.category == c) {
+            cats.push(c.to_string());
+        }
+    }
+    for s in scenes {
+        if !cats.contains(&s.category) {
+            cats.push(s.category.clone());
+        }
+    }
+    let mut rows: Vec<Summary> = cats
+        .iter()
+        .map(|c| {
+            let v: Vec<&SceneScores> = scenes.iter().filter(|s| &s.category == c).collect();
+            summary_of(c, &v)
+        })
+        .collect();
+    if cats.len() > 1 {
+        rows.push(summary_of("all", &scenes.iter().collect::<Vec<_>>()));
+    }
+    rows
+}
+
+// ------------------------------------------------------------------------------------------ output
+
+fn cell(v: Option<f64>, decimals: usize, csv: bool) -> String {
+    // The CSV keeps more digits than the printed table.
+    let decimals = if csv { decimals.max(6) } else { decimals };
+    v.map_or(if csv { String::new() } else { "-".into() }, |x| {
+        format!("{x:.decimals$}")
+    })
+}
+
+/// The columns of a table and the CSV, with their headers.
+fn columns(has_truth: bool, predicted_contacts: bool) -> Vec<&'static str> {
+    let mut c = vec!["category", "scenes", "people", "found", "missed", "extra"];
+    if has_truth {
+        c.extend(["CD cm", "P2S cm"]);
+    }
+    c.extend(["pen %", "pen mean cm", "pen max cm"]);
+    if has_truth {
+        c.extend(["GT pen %", "sig IoU", "seg IoU", "false contacts"]);
+        if predicted_contacts {
+            c.extend(["pred sig IoU", "pred seg IoU", "pred false contacts"]);
+        }
+        c.extend(["root err cm", "depth order %"]);
+    }
+    c
+}
+
+fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec<String> {
+    let cell = |v: Option<f64>, d: usize| cell(v, d, csv);
+    let mut r = vec![
+        s.category.clone(),
+        s.scenes.to_string(),
+        if has_truth {
+            s.truth_people.to_string()
+        } else {
+            "-".into()
+        },
+        if has_truth {
+            s.matched.to_string()
+        } else {
+            s.predicted_people.to_string()
+        },
+        if has_truth {
+            s.missed.to_string()
+        } else {
+            "-".into()
+        },
+        if has_truth {
+            s.extra.to_string()
+        } else {
+            "-".into()
+        },
+    ];
+    if has_truth {
+        r.push(cell(s.chamfer_cm, 3));
+        r.push(cell(s.p2s_cm, 3));
+    }
+    r.push(cell(s.penetration_pct, 2));
+    r.push(cell(s.penetration_mean_cm, 2));
+    r.push(cell(s.penetration_max_cm, 2));
+    if has_truth {
+        r.push(cell(s.truth_penetration_pct, 2));
+        let contact = |c: &Option<ContactSummary>| -> [String; 3] {
+            match c {
+                Some(c) => [
+                    if c.pairs_in_contact > 0 {
+                        format!("{:.3}", c.signature.iou)
+                    } else {
+                        "-".into()
+                    },
+                    if c.pairs_in_contact > 0 {
+                        format!("{:.3}", c.segmentation.iou)
+                    } else {
+                        "-".into()
+                    },
+                    format!("{}/{}", c.false_contacts, c.pairs_without_contact),
+                ],
+                None => ["-".into(), "-".into(), "-".into()],
+            }
+        };
+        r.extend(contact(&s.contacts_geometric));
+        if predicted_contacts {
+            r.extend(contact(&s.contacts_predicted));
+        }
+        r.push(cell(s.root_error_cm, 2));
+        r.push(cell(s.depth_order_pct, 1));
+    }
+    r
+}
+
+/// The results of one export stage.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ExportResults {
+    /// The export stage's id.
+    pub export: String,
+    pub summaries: Vec<Summary>,
+    pub scenes: Vec<SceneScores>,
+}
+
+impl ExportResults {
+    fn predicted_contacts(&self) -> bool {
+        self.scenes.iter().any(|s| s.contacts_predicted.is_some())
+    }
+}
+
+/// The printed tables: one per export stage, a row per category.
+pub fn tables(results: &[ExportResults], has_truth: bool) -> String {
+    let mut out = String::new();
+    for r in results {
+        let pc = r.predicted_contacts();
+        let head = columns(has_truth, pc);
+        let rows: Vec<Vec<String>> = r
+            .summaries
+            .iter()
+            .map(|s| row(s, has_truth, pc, false))
+            .collect();
+        let widths: Vec<usize> = (0..head.len())
+            .map(|i| {
+                rows.iter()
+                    .map(|r| r[i].len())
+                    .chain([head[i].len()])
+                    .max()
+                    .unwrap_or(0)
+            })
+            .collect();
+        out += &format!("export `{}`:\n", r.export);
+        let line = |cells: Vec<String>| -> String {
+            cells
+                .iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    if i == 0 {
+                        format!("{c:<w$}", w = widths[i])
+                    } else {
+                        format!("{c:>w$}", w = widths[i])
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join("  ")
+                + "\n"
+        };
+        out += &line(head.iter().map(|s| s.to_string()).collect());
+        out += &line(widths.iter().map(|w| "-".repeat(*w)).collect());
+        for r in rows {
+            out += &line(r);
+        }
+        out += "\n";
+    }
+    out
+}
+
+/// Everything `eval.json` holds.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Report {
+    pub format: &'static str,
+    pub graph: String,
+    pub dataset: String,
+    pub samples: usize,
+    pub has_truth: bool,
+    pub exports: Vec<ExportResults>,
+}
+
+/// Writes `eval.json` (everything, per scene too) and `eval.csv` (the table rows, one per export
+/// stage and category) into `out`.
+pub fn write_outputs(out: &Path, report: &Report) -> Result<(), EvalError> {
+    std::fs::create_dir_all(out).map_err(|e| file_error(out)(e.to_string()))?;
+    let json = serde_json::to_string_pretty(report).map_err(|e| file_error(out)(e.to_string()))?;
+    let path = out.join("eval.json");
+    troupe_geometry::io::write_bytes_atomically(&path, (json + "\n").as_bytes())
+        .map_err(|e| file_error(&path)(e.to_string()))?;
+    let pc = report.exports.iter().any(|r| r.predicted_contacts());
+    let mut csv = String::from("export,");
+    csv += &columns(report.has_truth, pc).join(",");
+    csv += "\n";
+    for r in &report.exports {
+        for s in &r.summaries {
+            csv += &format!(
+                "{},{}\n",
+                r.export,
+                row(s, report.has_truth, pc, true).join(",")
+            );
+        }
+    }
+    let path = out.join("eval.csv");
+    troupe_geometry::io::write_bytes_atomically(&path, csv.as_bytes())
+        .map_err(|e| file_error(&path)(e.to_string()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matching_finds_the_cheapest_assignment_and_leaves_extras() {
+        let truth = [[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]];
+        let pred = [[195.0, 0.0], [3.0, 4.0]];
+        let m = match_people(&truth, &pred);
+        assert_eq!(m.len(), 2);
+        assert_eq!((m[0].0, m[0].1), (0, 1));
+        assert!((m[0].2 - 5.0).abs() < 1e-9);
+        assert_eq!((m[1].0, m[1].1), (2, 0));
+        // More predictions than truth.
+        let m = match_people(&[[50.0, 0.0]], &[[0.0, 0.0], [49.0, 0.0], [100.0, 0.0]]);
+        assert_eq!(m.len(), 1);
+        assert_eq!((m[0].0, m[0].1), (0, 1));
+        assert!(match_people(&[], &[[1.0, 1.0]]).is_empty());
+    }
+
+    #[test]
+    fn toml_strings_are_escaped() {
+        assert_eq!(toml_string("a\"b\\c"), "\"a\\\"b\\\\c\"");
+    }
+
+    #[test]
+    fn pair_scores_of_equal_and_disjoint_contacts() {
+        let truth = vec![ContactTruth {
+            people: [0, 1],
+            regions: vec![[1, 2], [3, 4]],
+        }];
+        let s = pair_scores(&truth, &truth, 3, "x").unwrap();
+        assert_eq!(s.len(), 3);
+        assert!(s[0].in_contact && s[0].predicted_contact);
+        assert_eq!(s[0].signature.iou, 1.0);
+        assert_eq!(s[0].segmentation.iou, 1.0);
+        assert!(!s[1].in_contact && !s[1].predicted_contact);
+        let other = vec![ContactTruth {
+            people: [0, 1],
+            regions: vec![[1, 2], [5, 6]],
+        }];
+        let s = pair_scores(&truth, &other, 2, "x").unwrap();
+        assert!((s[0].signature.iou - 1.0 / 3.0).abs() < 1e-12);
+        // segmentation: truth {1, 3 | 2, 4}, prediction {1, 5 | 2, 6}: 2 of 6.
+        assert!((s[0].segmentation.iou - 2.0 / 6.0).abs() < 1e-12);
+        let sum = contact_summary(s.iter());
+        assert_eq!(sum.pairs_in_contact, 1);
+    }
+}
