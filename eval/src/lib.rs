@@ -525,6 +525,9 @@ pub struct SceneScores {
     pub contacts_geometric: Vec<PairScores>,
     /// From the exported Contacts message, when the graph exports one.
     pub contacts_predicted: Option<Vec<PairScores>>,
+    /// Whether the truth's contacts recomputed in the camera frame (what the scores use) equal
+    /// `scene.json`'s (computed in the world frame; ties at region borders may differ).
+    pub truth_contacts_as_written: bool,
 }
 
 /// Best assignment of predicted to ground-truth people by the smallest total image distance of
@@ -727,6 +730,7 @@ pub fn evaluate_item(
             depth_order_pairs: 0,
             contacts_geometric: Vec::new(),
             contacts_predicted: None,
+            truth_contacts_as_written: true,
         });
     };
     let truth = SceneTruth::load(scene_dir)?;
@@ -832,7 +836,11 @@ pub fn evaluate_item(
     } else {
         Vec::new()
     };
-    let contacts_geometric = pair_scores(&truth.contacts, &remap(geometric), n, &name)?;
+    // The truth's contacts recomputed on its bodies in the camera frame, where the predictions
+    // are (see SceneTruth::camera_frame_contacts).
+    let truth_contacts = region_contacts(&truth_refs, truth.contact_distance_m)
+        .map_err(|e| metric("contacts", e.to_string()))?;
+    let contacts_geometric = pair_scores(&truth_contacts, &remap(geometric), n, &name)?;
     let contacts_predicted = match frame.and_then(|f| f.contacts.as_ref()) {
         None => None,
         Some(list) => {
@@ -853,7 +861,7 @@ pub fn evaluate_item(
                     regions,
                 });
             }
-            Some(pair_scores(&truth.contacts, &remap(found), n, &name)?)
+            Some(pair_scores(&truth_contacts, &remap(found), n, &name)?)
         }
     };
     Ok(SceneScores {
@@ -871,6 +879,7 @@ pub fn evaluate_item(
         depth_order_pairs: pairs,
         contacts_geometric,
         contacts_predicted,
+        truth_contacts_as_written: truth_contacts == truth.contacts,
     })
 }
 
@@ -983,6 +992,9 @@ pub struct Summary {
     pub depth_order_pairs: usize,
     pub contacts_geometric: Option<ContactSummary>,
     pub contacts_predicted: Option<ContactSummary>,
+    /// Scenes whose camera-frame truth contacts differ from `scene.json`'s (ties at region
+    /// borders, see [`SceneScores::truth_contacts_as_written`]).
+    pub truth_contacts_differ_from_file: usize,
 }
 
 fn mean(v: &[f64]) -> Option<f64> {
@@ -1035,6 +1047,10 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
         contacts_geometric: (!geometric.is_empty()).then(|| contact_summary(geometric.into_iter())),
         contacts_predicted: (any_predicted && !predicted.is_empty())
             .then(|| contact_summary(predicted.into_iter())),
+        truth_contacts_differ_from_file: scenes
+            .iter()
+            .filter(|s| !s.truth_contacts_as_written)
+            .count(),
     }
 }
 

@@ -269,6 +269,25 @@ impl SceneTruth {
         Ok(mesh)
     }
 
+    /// The contacts recomputed by [`region_contacts`] on the bodies moved into the camera frame
+    /// (face regions from `model`), the frame every prediction is scored in. They equal
+    /// [`SceneTruth::contacts`] (computed in the world frame) except where a vertex's closest
+    /// point lies on an edge or corner shared by triangles of two regions: which of them the
+    /// distance query reports depends on float rounding, so the region there can differ.
+    pub fn camera_frame_contacts(
+        &self,
+        model: &BodyModel,
+    ) -> Result<Vec<ContactTruth>, SynthError> {
+        let meshes = (0..self.people.len())
+            .map(|k| self.body_mesh_camera(k, Some(model)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let refs: Vec<&TriMesh> = meshes.iter().collect();
+        region_contacts(&refs, self.contact_distance_m).map_err(|e| SynthError::Asset {
+            path: self.dir.clone(),
+            what: e.to_string(),
+        })
+    }
+
     /// Reads person `k`'s clothed mesh moved into the camera frame.
     pub fn clothed_mesh_camera(&self, k: usize) -> Result<TriMesh, SynthError> {
         self.read_camera(&self.people[k].clothed_ply)

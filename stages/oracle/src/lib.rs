@@ -8,8 +8,9 @@
 //!   projected from the posed body (Anny's first 17 keypoints, as `preprocess` fits them), masks
 //!   from `instance.png`, part masks from `parts.png` and `instance.png`, keypoint heatmaps and
 //!   crops made as `preprocess` makes them;
-//! - `Meshes`: each person's posed 12k body labelled by region (`mesh = "body"`) or the clothed
-//!   ground-truth mesh (`mesh = "clothed"`), in the camera frame;
+//! - `Meshes`: each person's 12k body labelled by region (`mesh = "body"`: the scene's
+//!   `person<k>_body.ply` moved into the camera frame, or the disturbed parameters posed when there
+//!   is noise) or the clothed ground-truth mesh (`mesh = "clothed"`), in the camera frame;
 //! - `Contacts`: every pair of people with probability 1 (in contact) or 0, and the ground-truth
 //!   segmentation and 75 x 75 signature (never disturbed).
 
@@ -23,7 +24,9 @@ use troupe_schemas::{
     MeshKind, MeshesBuf, PairRecord, PeopleInfo, PersonRecord, PinholeCamera, REGION_COUNT,
 };
 use troupe_synth::rng::Rng;
-use troupe_synth::truth::{SceneTruth, REGIONS};
+use troupe_synth::truth::{
+    region_contacts, segmentation_of, signature_of, ContactTruth, SceneTruth, REGIONS,
+};
 
 /// Colour of the vertices of contact regions in the logged meshes.
 pub const CONTACT_COLOR: [u8; 4] = [255, 230, 0, 255];
@@ -165,7 +168,7 @@ pub struct OraclePerson {
     pub keypoints_2d: [[f32; 3]; 17],
     /// The mesh sent (camera frame): vertex labels are regions.
     pub mesh: TriMesh,
-    /// Regions of this person in contact with anyone (ground truth).
+    /// Regions of this person in contact with anyone (ground truth, camera frame).
     pub contact_regions: Vec<u16>,
     /// Frame-sized mask (0 or 255) and part mask (region + 1).
     pub mask: Vec<u8>,
@@ -179,6 +182,9 @@ pub struct OraclePerson {
 #[derive(Debug, Clone)]
 pub struct OracleFrame {
     pub truth: SceneTruth,
+    /// The ground-truth contacts in the camera frame ([`SceneTruth::camera_frame_contacts`]: the
+    /// same definition and frame `troupe eval` scores with), never disturbed.
+    pub contacts: Vec<ContactTruth>,
     pub camera: PinholeCamera,
     pub width: usize,
     pub height: usize,
@@ -328,7 +334,17 @@ impl Oracle {
                 .model
                 .pose(&params)
                 .map_err(|e| pose_error(e.to_string()))?;
+            let noiseless =
+                self.config.pose_noise_rad == 0.0 && self.config.translation_noise_m == 0.0;
             let mesh = match self.config.mesh {
+                // Without noise, the written truth itself (re-posing it agrees to < 0.1 mm, but a
+                // vertex that close to the 1.3 cm contact threshold could change sides).
+                MeshChoice::Body if noiseless => truth
+                    .body_mesh_camera(k, Some(&self.model))
+                    .map_err(|e| OracleError::File {
+                        path: person.body_ply.clone(),
+                        why: e.to_string(),
+                    })?,
                 MeshChoice::Body => troupe_synth::truth::body_mesh(&self.model, &posed.vertices),
                 MeshChoice::Clothed => {
                     truth
@@ -414,14 +430,41 @@ impl Oracle {
                 crop: heatmaps::rgb_crop(rgb, &crop),
                 keypoints_2d,
                 mesh,
-                contact_regions: truth.contact_regions.get(k).cloned().unwrap_or_default(),
+                contact_regions: Vec::new(),
                 mask,
                 part_mask,
                 height_m,
             });
         }
+        // Contacts of the undisturbed bodies in the camera frame.
+        let noiseless = self.config.pose_noise_rad == 0.0 && self.config.translation_noise_m == 0.0;
+        let contacts = if noiseless && self.config.mesh == MeshChoice::Body {
+            let refs: Vec<&TriMesh> = persons.iter().map(|p| &p.mesh).collect();
+            region_contacts(&refs, truth.contact_distance_m).map_err(|e| OracleError::File {
+                path: scene_json.clone(),
+                why: format!("contacts: {e}"),
+            })?
+        } else {
+            truth
+                .camera_frame_contacts(&self.model)
+                .map_err(|e| OracleError::File {
+                    path: scene_json.clone(),
+                    why: format!("contacts: {e}"),
+                })?
+        };
+        for (k, p) in persons.iter_mut().enumerate() {
+            let mut regions: Vec<u16> = contacts
+                .iter()
+                .filter_map(|c| c.people.iter().position(|&x| x == k).map(|side| (c, side)))
+                .flat_map(|(c, side)| c.regions.iter().map(move |r| r[side]))
+                .collect();
+            regions.sort_unstable();
+            regions.dedup();
+            p.contact_regions = regions;
+        }
         Ok(OracleFrame {
             truth,
+            contacts,
             camera,
             width,
             height,
@@ -518,7 +561,7 @@ impl OracleFrame {
         let (mut pairs, mut seg, mut sig) = (Vec::new(), Vec::new(), Vec::new());
         for a in 0..n {
             for b in a + 1..n {
-                let s = self.truth.signature(a, b);
+                let s = signature_of(&self.contacts, a, b);
                 let touching = s.iter().any(|&v| v > 0.0);
                 pairs.push(PairRecord {
                     person_a: a as u32,
@@ -526,7 +569,7 @@ impl OracleFrame {
                     probability: if touching { 1.0 } else { 0.0 },
                     reserved: 0,
                 });
-                let [sa, sb] = self.truth.segmentation(a, b);
+                let [sa, sb] = segmentation_of(&self.contacts, a, b);
                 seg.extend(sa);
                 seg.extend(sb);
                 sig.extend(s);

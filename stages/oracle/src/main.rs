@@ -106,7 +106,7 @@ impl Logged {
             r.truth.category,
             r.persons.len()
         );
-        for c in &r.truth.contacts {
+        for c in &r.contacts {
             let regions: Vec<String> = c
                 .regions
                 .iter()

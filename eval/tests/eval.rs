@@ -1,0 +1,337 @@
+//! `troupe eval` as a user runs it (real processes): ground truth fed back through the oracle graph
+//! must score perfectly; noise must show; broken graphs and empty data sets give clear errors.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use troupe_synth::output::write_scene;
+use troupe_synth::scene::{Category, Generator, SynthOptions};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A workspace binary; fails with the fix when it has not been built.
+fn binary(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_BIN_EXE_troupe-eval"))
+        .parent()
+        .expect("binary folder")
+        .join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the stages first with `cargo build --workspace --bins`",
+        p.display()
+    );
+    p
+}
+
+fn eval(args: &[&str]) -> Output {
+    for b in ["troupe", "troupe-source", "troupe-oracle", "troupe-export"] {
+        binary(b);
+    }
+    Command::new(binary("troupe-eval"))
+        .args(args)
+        .current_dir(root())
+        .output()
+        .expect("start troupe-eval")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "status {}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// `count` scenes of every category at `size` pixels.
+fn dataset(dir: &Path, count: u64, size: u32) {
+    let g = Generator::load(
+        &root().join("models/body/anny_notoes.safetensors"),
+        &root().join("assets/makehuman"),
+    )
+    .expect("load the generator");
+    let options = SynthOptions {
+        width: size,
+        height: size,
+    };
+    for c in Category::ALL {
+        for i in 0..count {
+            let scene = g.generate(c, 21, i, &options).expect("generate");
+            write_scene(&g, &scene, &dir.join(format!("{}_{i:05}", c.name())), 21, i)
+                .expect("write");
+        }
+    }
+}
+
+fn report(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("eval.json")).expect("eval.json");
+    serde_json::from_str(&text).expect("eval.json is JSON")
+}
+
+fn f(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+#[test]
+fn ground_truth_fed_back_scores_perfectly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    dataset(&data, 10, 128);
+    let out = tmp.path().join("eval");
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    for c in ["single", "occluded", "interacting", "close", "three", "all"] {
+        assert!(stdout.contains(c), "{stdout}");
+    }
+    let r = report(&out);
+    let exports = r["exports"].as_array().unwrap();
+    assert_eq!(exports.len(), 1);
+    assert_eq!(exports[0]["export"], "export");
+    let rows = exports[0]["summaries"].as_array().unwrap();
+    assert_eq!(rows.len(), 6, "five categories and all");
+    for s in rows {
+        let cat = s["category"].as_str().unwrap();
+        let people = s["truth_people"].as_u64().unwrap();
+        let scenes = s["scenes"].as_u64().unwrap();
+        assert_eq!(scenes, if cat == "all" { 50 } else { 10 });
+        assert_eq!(s["matched"].as_u64().unwrap(), people, "{cat}");
+        assert_eq!(s["missed"], 0, "{cat}");
+        assert_eq!(s["extra"], 0, "{cat}");
+        // The same bodies: only float32 rounding of the vertices remains.
+        assert!(f(s, "chamfer_cm") < 1e-3, "{cat}: {s}");
+        assert!(f(s, "p2s_cm") < 1e-3, "{cat}: {s}");
+        assert!(f(s, "root_error_cm") < 1e-3, "{cat}: {s}");
+        if matches!(cat, "interacting" | "close" | "three" | "all") {
+            assert_eq!(f(s, "depth_order_pct"), 100.0, "{cat}");
+            assert!(s["depth_order_pairs"].as_u64().unwrap() >= 10, "{cat}");
+            // Penetration of the prediction is the truth's.
+            let (p, t) = (f(s, "penetration_pct"), f(s, "truth_penetration_pct"));
+            assert!((p - t).abs() < 0.01, "{cat}: {p} vs {t}");
+            assert!(f(s, "penetration_max_cm") <= f(s, "truth_penetration_max_cm") + 0.01);
+            // Contacts, geometric (from the meshes) and exported (the oracle's Contacts).
+            for key in ["contacts_geometric", "contacts_predicted"] {
+                let c = &s[key];
+                assert_eq!(c["false_contacts"], 0, "{cat} {key}");
+                if c["pairs_in_contact"].as_u64().unwrap() > 0 {
+                    assert_eq!(f(&c["signature"], "iou"), 1.0, "{cat} {key}: {c}");
+                    assert_eq!(f(&c["segmentation"], "iou"), 1.0, "{cat} {key}: {c}");
+                    assert_eq!(f(&c["signature"], "f1"), 1.0, "{cat} {key}: {c}");
+                }
+            }
+        } else {
+            assert!(
+                s["depth_order_pct"].is_null(),
+                "{cat}: one person has no order"
+            );
+        }
+        if cat == "close" {
+            assert_eq!(
+                s["contacts_geometric"]["pairs_in_contact"], 10,
+                "every close scene touches"
+            );
+        }
+    }
+    // The CSV has the header and a row per category and all.
+    let csv = std::fs::read_to_string(out.join("eval.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 7, "{csv}");
+    assert!(csv.starts_with("export,category,scenes,people"), "{csv}");
+}
+
+#[test]
+fn clothed_meshes_and_pose_noise() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    dataset(&data, 1, 128);
+    // Clothed ground truth fed back is compared with the clothed truth.
+    let out = tmp.path().join("clothed");
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--samples",
+        "2000",
+        "--set",
+        "oracle.mesh=\"clothed\"",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let r = report(&out);
+    assert_eq!(r["samples"], 2000);
+    let all = r["exports"][0]["summaries"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
+    assert_eq!(all["category"], "all");
+    assert_eq!(all["matched"], 9);
+    assert!(f(&all, "chamfer_cm") < 1e-3, "{all}");
+    let scenes = r["exports"][0]["scenes"].as_array().unwrap();
+    assert!(scenes
+        .iter()
+        .flat_map(|s| s["matched"].as_array().unwrap())
+        .all(|p| p["kind"] == "clothed"));
+    // Disturbed bodies: the surfaces move by centimetres, the exported contacts stay the truth's.
+    let out = tmp.path().join("noisy");
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--samples",
+        "2000",
+        "--set",
+        "oracle.pose_noise_rad=0.1",
+        "--set",
+        "oracle.translation_noise_m=0.05",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let r = report(&out);
+    let rows = r["exports"][0]["summaries"].as_array().unwrap();
+    let all = rows.last().unwrap();
+    assert!(f(all, "chamfer_cm") > 1.0, "{all}");
+    assert!(f(all, "root_error_cm") > 1.0, "{all}");
+    let close = rows.iter().find(|s| s["category"] == "close").unwrap();
+    assert_eq!(
+        f(&close["contacts_predicted"]["signature"], "iou"),
+        1.0,
+        "{close}"
+    );
+    // The same seed gives the same noise.
+    let again = tmp.path().join("noisy2");
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+        "--samples",
+        "2000",
+        "--set",
+        "oracle.pose_noise_rad=0.1",
+        "--set",
+        "oracle.translation_noise_m=0.05",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(
+        f(
+            report(&again)["exports"][0]["summaries"]
+                .as_array()
+                .unwrap()
+                .last()
+                .unwrap(),
+            "chamfer_cm"
+        ),
+        f(all, "chamfer_cm")
+    );
+}
+
+#[test]
+fn broken_graphs_and_empty_datasets_are_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = tmp.path().join("out");
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        empty.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("empty") && e.contains("nothing to evaluate"),
+        "{e}"
+    );
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        tmp.path().join("missing").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("missing") && e.contains("cannot read"), "{e}");
+    // A data set to try graphs on.
+    let data = tmp.path().join("data");
+    std::fs::create_dir_all(data.join("scene")).unwrap();
+    std::fs::write(data.join("scene/scene.json"), "{}").unwrap();
+    image::RgbImage::new(8, 8)
+        .save(data.join("scene/rgb.png"))
+        .unwrap();
+    let graphs = [
+        (
+            "unknown.toml",
+            "name = \"x\"\n[[stage]]\nid = \"source\"\nexec = \"troupe-nonexistent\"\n",
+            "does not check",
+        ),
+        (
+            "noexport.toml",
+            "name = \"x\"\n[[stage]]\nid = \"source\"\nexec = \"troupe-source\"\nconfig = { paths = [\"a.png\"] }\n",
+            "no `troupe-export` stage",
+        ),
+        ("garbage.toml", "this is not toml [", "does not check"),
+    ];
+    for (name, body, expect) in graphs {
+        let g = tmp.path().join(name);
+        std::fs::write(&g, body).unwrap();
+        let o = eval(&[
+            "--graph",
+            g.to_str().unwrap(),
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(!o.status.success(), "{name}");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(name) && e.contains(expect), "{name}: {e}");
+    }
+    let o = eval(&[
+        "--graph",
+        "nowhere.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+    ]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("nowhere.toml") && e.contains("no such graph file"),
+        "{e}"
+    );
+    // A scene whose scene.json is broken: the run fails and the oracle's error names the file.
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("scene.json"), "{e}");
+    // Usage errors.
+    let o = eval(&["--dataset", data.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--graph is required"));
+}
