@@ -479,6 +479,10 @@ pub struct PersonScores {
     pub chamfer_cm: f64,
     pub p2s_cm: f64,
     pub s2p_cm: f64,
+    /// Chamfer distance and P2S after moving the prediction so that its root is the truth's
+    /// (what remains without the depth error of a single view).
+    pub chamfer_root_aligned_cm: f64,
+    pub p2s_root_aligned_cm: f64,
     pub root_error_cm: f64,
 }
 
@@ -772,6 +776,9 @@ pub fn evaluate_item(
         };
         let c = metrics::chamfer_cm(&pred_meshes[p], &gt, &sampling)
             .map_err(|e| metric(&format!("person {t}"), e.to_string()))?;
+        let shift: [f32; 3] = std::array::from_fn(|k| truth_roots[t][k] - pred_roots[p][k]);
+        let aligned = metrics::chamfer_cm(&pred_meshes[p].translated(shift), &gt, &sampling)
+            .map_err(|e| metric(&format!("person {t}"), e.to_string()))?;
         let root = metrics::root_position_errors_cm(&[pred_roots[p]], &[truth_roots[t]])
             .map_err(|e| metric("root", e.to_string()))?[0];
         matched.push(PersonScores {
@@ -782,6 +789,8 @@ pub fn evaluate_item(
             chamfer_cm: c.chamfer_cm,
             p2s_cm: c.p2s_cm,
             s2p_cm: c.s2p_cm,
+            chamfer_root_aligned_cm: aligned.chamfer_cm,
+            p2s_root_aligned_cm: aligned.p2s_cm,
             root_error_cm: root,
         });
     }
@@ -978,6 +987,9 @@ pub struct Summary {
     /// Means over matched people (cm); `None` without any.
     pub chamfer_cm: Option<f64>,
     pub p2s_cm: Option<f64>,
+    /// The same with each prediction moved onto the truth's root.
+    pub chamfer_root_aligned_cm: Option<f64>,
+    pub p2s_root_aligned_cm: Option<f64>,
     pub root_error_cm: Option<f64>,
     /// Penetration of the predicted people in scenes with 2+ people: mean share of vertices
     /// inside another person (%), mean depth of those vertices (cm, over people with any), max.
@@ -1032,6 +1044,18 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
         extra: scenes.iter().map(|s| s.extra.len()).sum(),
         chamfer_cm: mean(&persons.iter().map(|p| p.chamfer_cm).collect::<Vec<_>>()),
         p2s_cm: mean(&persons.iter().map(|p| p.p2s_cm).collect::<Vec<_>>()),
+        chamfer_root_aligned_cm: mean(
+            &persons
+                .iter()
+                .map(|p| p.chamfer_root_aligned_cm)
+                .collect::<Vec<_>>(),
+        ),
+        p2s_root_aligned_cm: mean(
+            &persons
+                .iter()
+                .map(|p| p.p2s_root_aligned_cm)
+                .collect::<Vec<_>>(),
+        ),
         root_error_cm: mean(&persons.iter().map(|p| p.root_error_cm).collect::<Vec<_>>()),
         penetration_pct: mean(&pen.iter().map(|p| p.share_pct).collect::<Vec<_>>()),
         penetration_mean_cm: if pen.is_empty() {
@@ -1104,7 +1128,7 @@ fn cell(v: Option<f64>, decimals: usize, csv: bool) -> String {
 fn columns(has_truth: bool, predicted_contacts: bool) -> Vec<&'static str> {
     let mut c = vec!["category", "scenes", "people", "found", "missed", "extra"];
     if has_truth {
-        c.extend(["CD cm", "P2S cm"]);
+        c.extend(["CD cm", "P2S cm", "CD@root cm", "P2S@root cm"]);
     }
     c.extend(["pen %", "pen mean cm", "pen max cm"]);
     if has_truth {
@@ -1146,6 +1170,8 @@ fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec
     if has_truth {
         r.push(cell(s.chamfer_cm, 3));
         r.push(cell(s.p2s_cm, 3));
+        r.push(cell(s.chamfer_root_aligned_cm, 3));
+        r.push(cell(s.p2s_root_aligned_cm, 3));
     }
     r.push(cell(s.penetration_pct, 2));
     r.push(cell(s.penetration_mean_cm, 2));

@@ -112,6 +112,7 @@ fn ground_truth_fed_back_scores_perfectly() {
         // The same bodies: only float32 rounding of the vertices remains.
         assert!(f(s, "chamfer_cm") < 1e-3, "{cat}: {s}");
         assert!(f(s, "p2s_cm") < 1e-3, "{cat}: {s}");
+        assert!(f(s, "chamfer_root_aligned_cm") < 1e-3, "{cat}: {s}");
         assert!(f(s, "root_error_cm") < 1e-3, "{cat}: {s}");
         if matches!(cat, "interacting" | "close" | "three" | "all") {
             assert_eq!(f(s, "depth_order_pct"), 100.0, "{cat}");
