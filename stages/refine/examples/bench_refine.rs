@@ -21,15 +21,20 @@ fn main() -> anyhow::Result<()> {
     let mut seed = 7u64;
     let mut towards = 0.06;
     let mut noise = 0.05;
+    let mut mean_contact = false;
     let mut config = serde_json::to_value(RefineConfig::default())?;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
-        let mut value = || args.next().ok_or_else(|| anyhow::anyhow!("{a} needs a value"));
+        let mut value = || {
+            args.next()
+                .ok_or_else(|| anyhow::anyhow!("{a} needs a value"))
+        };
         match a.as_str() {
             "--scenes" => scenes = value()?.parse()?,
             "--seed" => seed = value()?.parse()?,
             "--towards" => towards = value()?.parse()?,
             "--noise" => noise = value()?.parse()?,
+            "--mean-contact" => mean_contact = true,
             "--set" => {
                 let kv = value()?;
                 let (k, v) = kv
@@ -59,12 +64,16 @@ fn main() -> anyhow::Result<()> {
     for index in 0..scenes {
         let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
         let initial = common::disturbed(&truth, towards, noise, index + 1);
+        let mut signature = common::truth_signature(&truth, 0, 1);
+        if mean_contact {
+            troupe_refine::normalise_by_faces(&model, &mut signature.entries);
+        }
         let objective = Objective::new(
             &model,
             &topology,
             None,
             initial.clone(),
-            vec![common::truth_signature(&truth, 0, 1)],
+            vec![signature],
             config.weights,
         );
         let r = refine_group(&objective, &config.solve())?;

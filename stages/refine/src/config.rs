@@ -36,6 +36,9 @@ pub struct RefineConfig {
     pub signature_threshold: f32,
     /// Binary signature (the paper) or weighting by the probability.
     pub signature_weighting: SignatureWeighting,
+    /// false: D(r1, r2) is the paper's sum over both regions' face centres; true: divided by
+    /// their number (a mean distance, independent of the regions' sizes).
+    pub contact_mean: bool,
     /// Phase 1: translations alone by L_contact (the paper's first equation).
     pub translation: PhaseOptions,
     /// Phase 2: pose, shape and translation by L_opt.
@@ -45,6 +48,8 @@ pub struct RefineConfig {
     pub distance_floor_m: f64,
     /// Initial Levenberg-Marquardt damping.
     pub initial_damping: f64,
+    /// Phase 1 by lambda_c L_contact + lambda_p L_penet instead of L_contact alone (the paper).
+    pub translation_penetration: bool,
 }
 
 impl RefineConfig {
@@ -55,6 +60,7 @@ impl RefineConfig {
             joint: self.joint,
             distance_floor_m: self.distance_floor_m,
             initial_damping: self.initial_damping,
+            translation_penetration: self.translation_penetration,
         }
     }
 }
@@ -69,10 +75,12 @@ impl Default for RefineConfig {
             pair_threshold: 0.5,
             signature_threshold: 0.5,
             signature_weighting: SignatureWeighting::Threshold,
+            contact_mean: false,
             translation: d.translation,
             joint: d.joint,
             distance_floor_m: d.distance_floor_m,
             initial_damping: d.initial_damping,
+            translation_penetration: d.translation_penetration,
         }
     }
 }

@@ -5,16 +5,20 @@
 //! alone by L_contact. See the crate README for the definitions, choices and measurements.
 
 pub mod config;
+pub mod frame;
 pub mod objective;
 mod par;
 pub mod solve;
 
 pub use config::{RefineConfig, SignatureWeighting};
+pub mod log;
+pub use frame::{
+    load_prior, person_color, summary, FrameOutput, Group, GroupOutcome, RefineError, Refiner,
+};
 pub use objective::{
-    Objective, ObjectiveError, PairSignature, PoseEnergy, SignatureEntry, Terms, Topology, Weights,
-    REGION_COUNT,
+    normalise_by_faces, Objective, ObjectiveError, PairSignature, PoseEnergy, SignatureEntry,
+    Terms, Topology, Weights, REGION_COUNT,
 };
 pub use solve::{
-    refine_group, GroupResult, IterationRecord, Phase, PhaseOptions, SolveOptions, Timings,
-    DEEP_M,
+    refine_group, GroupResult, IterationRecord, Phase, PhaseOptions, SolveOptions, Timings, DEEP_M,
 };

@@ -1,1 +1,55 @@
-fn main() {}
+//! `troupe-refine`: per frame, the groups of people predicted to touch refined by the paper's
+//! L_opt (contact, penetration, pose prior, regularisation); sends refined `People` and posed
+//! body `Meshes` and logs the loss terms per iteration and the bodies before and after to Rerun.
+
+use std::process::ExitCode;
+
+use anyhow::Context as _;
+use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_refine::{log, RefineConfig, Refiner};
+use troupe_schemas::{Contacts, Meshes, People};
+
+const SPEC: StageSpec = StageSpec {
+    stage: "refine",
+    about: "contact- and penetration-aware refinement of the people predicted to touch (L_opt over pose, shape, translation)",
+    inputs: &[
+        Port::required("people", "PEOP"),
+        Port::required("contacts", "CONT"),
+    ],
+    outputs: &[Port::output("people", "PEOP"), Port::output("meshes", "MESH")],
+};
+
+fn main() -> ExitCode {
+    let defaults = serde_json::to_value(RefineConfig::default()).unwrap_or_default();
+    stage::main(&SPEC, defaults, |stage| {
+        let config: RefineConfig = stage.ctx.config()?;
+        let root = std::env::current_dir().context("current folder")?;
+        let (prior, prior_note) = troupe_refine::load_prior(&root.join(&config.prior));
+        if let Some(note) = &prior_note {
+            eprintln!("warning: {note}");
+        }
+        let refiner = Refiner::new(config, &root, prior)?;
+        stage.for_each_frame(|ctx, joined| {
+            let people: People = joined.get("people")?;
+            let contacts: Contacts = joined.get("contacts")?;
+            let out = refiner.refine(&people, &contacts)?;
+            let text = troupe_refine::summary(joined.key.frame_index, &people, &out);
+            eprintln!("{text}");
+            let mut refined = people;
+            refined.persons = &out.persons;
+            refined.bone_rotations = &out.bone_rotations;
+            let ts = joined.timestamp_ns();
+            ctx.send("people", joined.key, ts, &refined)?;
+            let meshes = refiner.meshes(&out.persons, &out.vertices_after);
+            let view: Meshes = meshes.view();
+            ctx.send("meshes", joined.key, ts, &view)?;
+            if ctx.recorder.enabled() {
+                let logged =
+                    log::Logged::new(&out, &refiner.config.weights, refiner.model.faces(), text);
+                ctx.recorder
+                    .log_frame(joined.key, move |rec| logged.log(rec));
+            }
+            Ok(())
+        })
+    })
+}

@@ -10,13 +10,13 @@
 //! * `L_reg = |theta - theta_init|^2 + |beta - beta_init|^2`, theta = global rotation and the 23 body
 //!   bones (SMPL's 72 pose values), beta = the 6 phenotypes.
 
-use serde::{Deserialize, Serialize};
-use troupe_body::{BodyModel, BodyParams, ParamsError, RestBody, SHAPE_COUNT};
 use parry3d::math::Vector as ParryVector;
 use parry3d::query::PointQueryWithLocation;
 use parry3d::shape::{TriMesh as ParryMesh, TriMeshFlags};
+use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::Mutex;
+use troupe_body::{BodyModel, BodyParams, ParamsError, RestBody, SHAPE_COUNT};
 
 use crate::par::par_map;
 
@@ -82,6 +82,16 @@ pub struct PairSignature {
     pub a: usize,
     pub b: usize,
     pub entries: Vec<SignatureEntry>,
+}
+
+/// Divides each entry's weight by the number of face centres its D sums over
+/// (`|faces of r1| + |faces of r2|`): D becomes a mean distance instead of the paper's sum.
+pub fn normalise_by_faces(model: &BodyModel, entries: &mut [SignatureEntry]) {
+    let regions = model.regions();
+    for e in entries {
+        let n = regions[e.region_a as usize].faces.len() + regions[e.region_b as usize].faces.len();
+        e.weight /= n.max(1) as f64;
+    }
 }
 
 /// A pose prior over the 69 body-pose values (23 bones x 3, `BodyParams::body_pose` flattened).
@@ -207,6 +217,12 @@ impl TermMask {
         penetration: true,
         prior: true,
         regularisation: true,
+    };
+    pub const CONTACT_PENETRATION: TermMask = TermMask {
+        contact: true,
+        penetration: true,
+        prior: false,
+        regularisation: false,
     };
     pub const CONTACT: TermMask = TermMask {
         contact: true,
@@ -338,6 +354,28 @@ pub struct Objective<'a> {
     /// One parry3d mesh per person, refitted to each evaluated pose (a refit costs a
     /// thirtieth of a rebuild).
     meshes: Mutex<Vec<Option<ParryMesh>>>,
+    /// Per ordered pair (vertex owner, mesh owner), the last full query's distances.
+    snapshots: Mutex<HashMap<(usize, usize), Snapshot>>,
+}
+
+/// Distances of one person's vertices to another's surface at reference poses of both: a vertex
+/// that was `d` outside stays outside while the two bodies' vertices have moved less than `d` in
+/// all (every surface point is a convex combination of vertices), so it needs no query.
+struct Snapshot {
+    reference_own: Vec<[f64; 3]>,
+    reference_other: Vec<[f64; 3]>,
+    /// Distance outside at the reference (0: inside, or unknown).
+    outside: Vec<f64>,
+}
+
+/// Refresh a snapshot when the bodies have moved more than this since it (metres).
+const SNAPSHOT_MOVE_M: f64 = 0.02;
+
+fn max_move(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| norm(sub(*p, *q)))
+        .fold(0.0, f64::max)
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -433,6 +471,7 @@ impl<'a> Objective<'a> {
             weights,
             topology,
             meshes: Mutex::new((0..n).map(|_| None).collect()),
+            snapshots: Mutex::new(HashMap::new()),
         }
     }
 
@@ -455,17 +494,26 @@ impl<'a> Objective<'a> {
         let mut jobs = Vec::new();
         for pair in &self.pairs {
             for e in &pair.entries {
-                jobs.push((pair.a, pair.b, e.region_a as usize, e.region_b as usize, e.weight));
-                jobs.push((pair.b, pair.a, e.region_b as usize, e.region_a as usize, e.weight));
+                jobs.push((
+                    pair.a,
+                    pair.b,
+                    e.region_a as usize,
+                    e.region_b as usize,
+                    e.weight,
+                ));
+                jobs.push((
+                    pair.b,
+                    pair.a,
+                    e.region_b as usize,
+                    e.region_a as usize,
+                    e.weight,
+                ));
             }
         }
         let parts = par_map(&jobs, 2, |&(p, q, rp, rq, weight)| {
             let fp = &regions[rp].faces;
             let fq = &regions[rq].faces;
-            let cq: Vec<[f64; 3]> = fq
-                .iter()
-                .map(|&f| states[q].centres[f as usize])
-                .collect();
+            let cq: Vec<[f64; 3]> = fq.iter().map(|&f| states[q].centres[f as usize]).collect();
             let mut out = Vec::with_capacity(fp.len());
             for &f in fp {
                 let c = states[p].centres[f as usize];
@@ -540,16 +588,28 @@ impl<'a> Objective<'a> {
             }
         }
         let faces = self.model.faces();
+        let mut snapshots = self
+            .snapshots
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let mut out = Vec::new();
         for (i, j) in ordered {
             let (si, sj) = (&states[i], &states[j]);
             let Some(mesh) = meshes[j].as_ref() else {
                 continue;
             };
+            let moved = snapshots.get(&(i, j)).map(|s| {
+                max_move(&si.vertices, &s.reference_own)
+                    + max_move(&sj.vertices, &s.reference_other)
+            });
+            let refresh = !matches!(moved, Some(m) if m <= SNAPSHOT_MOVE_M);
+            let moved = moved.unwrap_or(0.0);
+            let snapshot = snapshots.get(&(i, j)).filter(|_| !refresh);
             let candidates: Vec<u32> = (0..si.vertices.len() as u32)
                 .filter(|&v| {
                     let p = si.vertices[v as usize];
                     (0..3).all(|d| p[d] >= sj.lo[d] && p[d] <= sj.hi[d])
+                        && snapshot.is_none_or(|s| s.outside[v as usize] <= moved)
                 })
                 .collect();
             let found = par_map(&candidates, 256, |&v| {
@@ -571,19 +631,36 @@ impl<'a> Objective<'a> {
                     .topology
                     .pseudo_normal(faces, &sj.vertices, triangle, bary);
                 if depth <= 0.0 || dot(delta, n) >= 0.0 {
-                    return None;
+                    return (depth, None);
                 }
-                Some(Inside {
-                    person: i,
-                    vertex: v,
-                    other: j,
-                    triangle,
-                    bary,
-                    direction: delta.map(|x| x / depth),
-                    depth,
-                })
+                (
+                    0.0,
+                    Some(Inside {
+                        person: i,
+                        vertex: v,
+                        other: j,
+                        triangle,
+                        bary,
+                        direction: delta.map(|x| x / depth),
+                        depth,
+                    }),
+                )
             });
-            out.extend(found.into_iter().flatten());
+            if refresh {
+                let mut outside = vec![0.0; si.vertices.len()];
+                for (&v, (d, _)) in candidates.iter().zip(&found) {
+                    outside[v as usize] = *d;
+                }
+                snapshots.insert(
+                    (i, j),
+                    Snapshot {
+                        reference_own: si.vertices.clone(),
+                        reference_other: sj.vertices.clone(),
+                        outside,
+                    },
+                );
+            }
+            out.extend(found.into_iter().filter_map(|(_, inside)| inside));
         }
         Ok(out)
     }
@@ -601,10 +678,7 @@ impl<'a> Objective<'a> {
         } else {
             Vec::new()
         };
-        terms.contact = correspondences
-            .iter()
-            .map(|c| c.weight * c.distance)
-            .sum();
+        terms.contact = correspondences.iter().map(|c| c.weight * c.distance).sum();
         let contact_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = std::time::Instant::now();
         let inside = if mask.penetration {
@@ -629,7 +703,10 @@ impl<'a> Objective<'a> {
                 .map(|(s, p0)| {
                     let a = reg_values(&s.params);
                     let b = reg_values(p0);
-                    a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()
+                    a.iter()
+                        .zip(&b)
+                        .map(|(x, y)| (x - y) * (x - y))
+                        .sum::<f64>()
                 })
                 .sum();
         }
@@ -768,5 +845,27 @@ impl<'a> Objective<'a> {
             out.push((g, h));
         }
         Ok(out)
+    }
+}
+
+impl Objective<'_> {
+    /// L_opt's terms at `params` and the gradient of the weighted L_opt with respect to every
+    /// person's 81 parameters (columns of `BodyParams::to_vector`), as the optimiser computes
+    /// it; for checks against finite differences.
+    pub fn value_and_gradient(
+        &self,
+        params: &[BodyParams],
+    ) -> Result<(Terms, Vec<Vec<f64>>), ObjectiveError> {
+        let mut states = self.states(params, None)?;
+        let eval = self.evaluate(&mut states, TermMask::ALL)?;
+        let columns: Vec<usize> = (0..self.model.parameter_count()).collect();
+        let d = self.derivatives(&states, &eval, TermMask::ALL, 0.005, &columns)?;
+        Ok((eval.terms, d.into_iter().map(|(g, _)| g).collect()))
+    }
+
+    /// L_opt's terms at `params`.
+    pub fn terms(&self, params: &[BodyParams]) -> Result<Terms, ObjectiveError> {
+        let mut states = self.states(params, None)?;
+        Ok(self.evaluate(&mut states, TermMask::ALL)?.terms)
     }
 }

@@ -45,6 +45,9 @@ pub struct SolveOptions {
     pub distance_floor_m: f64,
     /// Initial Levenberg-Marquardt damping (relative to the model Hessian's diagonal).
     pub initial_damping: f64,
+    /// Phase 1 minimises lambda_c L_contact + lambda_p L_penet instead of L_contact alone (the
+    /// paper), so that the translations do not pull the people into each other.
+    pub translation_penetration: bool,
 }
 
 impl Default for SolveOptions {
@@ -54,6 +57,7 @@ impl Default for SolveOptions {
             joint: PhaseOptions::default(),
             distance_floor_m: 0.005,
             initial_damping: 1e-3,
+            translation_penetration: false,
         }
     }
 }
@@ -178,11 +182,20 @@ impl Run<'_, '_> {
 
     fn value(&self, terms: &Terms, mask: TermMask) -> f64 {
         let w = &self.objective.weights;
-        if mask == TermMask::ALL {
-            terms.total(w)
-        } else {
-            w.contact * terms.contact
+        let mut v = 0.0;
+        if mask.contact {
+            v += w.contact * terms.contact;
         }
+        if mask.penetration {
+            v += w.penetration * terms.penetration;
+        }
+        if mask.prior {
+            v += w.prior * terms.prior;
+        }
+        if mask.regularisation {
+            v += w.regularisation * terms.regularisation;
+        }
+        v
     }
 
     /// Minimises the phase objective over `columns` of every person's parameters.
@@ -303,7 +316,11 @@ pub fn refine_group(
         run.phase(
             Phase::Translation,
             options.translation,
-            TermMask::CONTACT,
+            if options.translation_penetration {
+                TermMask::CONTACT_PENETRATION
+            } else {
+                TermMask::CONTACT
+            },
             &[tc, tc + 1, tc + 2],
             &mut params,
             &mut states,

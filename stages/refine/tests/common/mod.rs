@@ -27,7 +27,15 @@ pub fn scene(
     dir: &Path,
 ) -> SceneTruth {
     let scene = generator
-        .generate(category, seed, index, &SynthOptions { width: 128, height: 128 })
+        .generate(
+            category,
+            seed,
+            index,
+            &SynthOptions {
+                width: 128,
+                height: 128,
+            },
+        )
         .expect("generate");
     let folder = dir.join(format!("{}_{index:05}", category.name()));
     troupe_synth::output::write_scene(generator, &scene, &folder, seed, index).expect("write");
@@ -75,8 +83,17 @@ impl Noise {
 /// The people of `truth` moved `towards_m` metres towards each other (each half of it, along the
 /// line between their root joints) and every body bone rotated by up to `pose_noise` radians
 /// per axis.
-pub fn disturbed(truth: &SceneTruth, towards_m: f64, pose_noise: f64, seed: u64) -> Vec<BodyParams> {
-    let mut params: Vec<BodyParams> = truth.people.iter().map(|p| p.params_camera.clone()).collect();
+pub fn disturbed(
+    truth: &SceneTruth,
+    towards_m: f64,
+    pose_noise: f64,
+    seed: u64,
+) -> Vec<BodyParams> {
+    let mut params: Vec<BodyParams> = truth
+        .people
+        .iter()
+        .map(|p| p.params_camera.clone())
+        .collect();
     let mut noise = Noise::new(seed);
     let a = params[0].translation;
     let b = params[1].translation;
@@ -97,7 +114,13 @@ pub fn disturbed(truth: &SceneTruth, towards_m: f64, pose_noise: f64, seed: u64)
 }
 
 /// Smallest distance between the vertices of region `ra` of `va` and region `rb` of `vb`.
-pub fn region_gap(model: &BodyModel, va: &[[f64; 3]], ra: usize, vb: &[[f64; 3]], rb: usize) -> f64 {
+pub fn region_gap(
+    model: &BodyModel,
+    va: &[[f64; 3]],
+    ra: usize,
+    vb: &[[f64; 3]],
+    rb: usize,
+) -> f64 {
     let regions = model.regions();
     let mut best = f64::INFINITY;
     for &i in &regions[ra].vertices {
@@ -143,8 +166,9 @@ pub fn deep_share(model: &BodyModel, params: &[BodyParams], depth: f32) -> f64 {
         let mut d = vec![0.0f32; meshes[i].positions.len()];
         for j in 0..meshes.len() {
             if i != j {
-                for (v, depth_v) in troupe_geometry::sdf::points_inside(&meshes[j], &meshes[i].positions)
-                    .expect("sdf")
+                for (v, depth_v) in
+                    troupe_geometry::sdf::points_inside(&meshes[j], &meshes[i].positions)
+                        .expect("sdf")
                 {
                     d[v] = d[v].max(depth_v);
                 }
@@ -153,4 +177,15 @@ pub fn deep_share(model: &BodyModel, params: &[BodyParams], depth: f32) -> f64 {
         deep += d.iter().filter(|&&x| x > depth).count();
     }
     deep as f64 / total.max(1) as f64
+}
+
+/// The settings measured to meet the must-show on disturbed close scenes (README):
+/// lambda_p = 10^4 instead of the paper's 10, phase 1 by L_contact + L_penet, 60 joint iterations.
+pub fn measured_config() -> troupe_refine::RefineConfig {
+    let mut c = troupe_refine::RefineConfig::default();
+    c.weights.penetration = 1e4;
+    c.translation_penetration = true;
+    c.joint.iterations = 60;
+    c.joint.tolerance = 1e-5;
+    c
 }

@@ -1,0 +1,365 @@
+//! The optimiser on synthetic close scenes (real body model, `troupe_synth` scenes): gradients
+//! against finite differences, the must-show on disturbed scenes, separated people left
+//! untouched bit for bit.
+
+mod common;
+
+use troupe_body::{BodyModel, BodyParams};
+use troupe_refine::{
+    refine_group, Objective, PairSignature, Phase, PoseEnergy, RefineConfig, Refiner,
+    SignatureEntry, Topology, Weights, REGION_COUNT,
+};
+use troupe_schemas::{Contacts, PairRecord, People, PeopleInfo, PersonRecord, PinholeCamera};
+use troupe_synth::scene::Category;
+
+/// A quadratic "prior" (0.5 sum c_i x_i^2) to check L_gmm's wiring and gradient.
+struct Quadratic;
+impl PoseEnergy for Quadratic {
+    fn dim(&self) -> usize {
+        69
+    }
+    fn energy(&self, pose: &[f64]) -> (f64, Vec<f64>) {
+        let c = |i: usize| 1.0 + (i % 5) as f64;
+        let e = pose
+            .iter()
+            .enumerate()
+            .map(|(i, x)| 0.5 * c(i) * x * x)
+            .sum();
+        (e, pose.iter().enumerate().map(|(i, x)| c(i) * x).collect())
+    }
+}
+
+fn weights(contact: f64, penetration: f64, prior: f64, regularisation: f64) -> Weights {
+    Weights {
+        contact,
+        penetration,
+        prior,
+        regularisation,
+    }
+}
+
+/// The gradient of every term, each alone, against central differences of the exact terms, for
+/// a sample of columns of both people (global rotation, body bones, shape, translation).
+#[test]
+fn gradients_match_finite_differences() {
+    let model = BodyModel::load(common::notoes_path()).unwrap();
+    let topology = Topology::new(&model);
+    let generator = common::generator();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    // Disturbed into each other: both contact and penetration terms are active.
+    let params = common::disturbed(&truth, 0.08, 0.05, 4);
+    let mut initial = params.clone();
+    for p in &mut initial {
+        p.body_pose[3][0] -= 0.1;
+        p.shape[1] -= 0.05;
+    }
+    let sig = common::truth_signature(&truth, 0, 1);
+    assert!(!sig.entries.is_empty());
+    let prior = Quadratic;
+    let columns = [0usize, 2, 10, 31, 50, 70, 72, 75, 78, 79, 80];
+    for (name, w) in [
+        ("L_contact", weights(1.0, 0.0, 0.0, 0.0)),
+        ("L_penet", weights(0.0, 1.0, 0.0, 0.0)),
+        ("L_gmm", weights(0.0, 0.0, 1.0, 0.0)),
+        ("L_reg", weights(0.0, 0.0, 0.0, 1.0)),
+    ] {
+        let objective = Objective::new(
+            &model,
+            &topology,
+            Some(&prior),
+            initial.clone(),
+            vec![sig.clone()],
+            w,
+        );
+        let (terms, gradient) = objective.value_and_gradient(&params).unwrap();
+        let value = |p: &[BodyParams]| objective.terms(p).unwrap().total(&w);
+        assert!(terms.total(&w) > 0.0, "{name} is 0 at the test point");
+        for person in 0..2 {
+            for &c in &columns {
+                let h = 1e-6;
+                let shift = |d: f64| {
+                    let mut p = params.clone();
+                    let mut x = p[person].to_vector();
+                    x[c] += d;
+                    p[person] = BodyParams::from_vector(&x, 23, 6).unwrap();
+                    p
+                };
+                let fd = (value(&shift(h)) - value(&shift(-h))) / (2.0 * h);
+                let g = gradient[person][c];
+                let scale = gradient[person].iter().map(|x| x.abs()).fold(0.0, f64::max);
+                assert!(
+                    (fd - g).abs() <= 2e-3 * scale + 1e-6,
+                    "{name}: person {person} column {c}: analytic {g}, finite differences {fd} (largest component {scale})"
+                );
+            }
+        }
+    }
+}
+
+/// The must-show on disturbed close scenes with the truth signature: penetration share
+/// (> 5 mm, measured independently with troupe_geometry) after <= a tenth of before, every truth
+/// contact region pair within 2 cm after, L_opt never increased (every accepted step lowers the
+/// phase's objective, the final L_opt <= the initial).
+#[test]
+fn disturbed_close_scenes_are_pulled_apart_into_contact() {
+    let model = BodyModel::load(common::notoes_path()).unwrap();
+    let topology = Topology::new(&model);
+    let generator = common::generator();
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::measured_config();
+    for index in [0u64, 3] {
+        let truth = common::scene(&generator, Category::Close, 7, index, dir.path());
+        let initial = common::disturbed(&truth, 0.08, 0.05, index + 1);
+        let before = common::deep_share(&model, &initial, 0.005);
+        assert!(
+            before > 0.001,
+            "scene {index}: the disturbance left no penetration ({before})"
+        );
+        let objective = Objective::new(
+            &model,
+            &topology,
+            None,
+            initial.clone(),
+            vec![common::truth_signature(&truth, 0, 1)],
+            config.weights,
+        );
+        let r = refine_group(&objective, &config.solve()).unwrap();
+        let after = common::deep_share(&model, &r.params, 0.005);
+        let gap = common::worst_truth_gap(&model, &truth, &r.params);
+        eprintln!(
+            "scene {index}: share {before:.4} -> {after:.4}, worst truth gap {:.2} cm, L_opt {:.1} -> {:.1}, {} iterations, {:.0} ms",
+            gap * 100.0,
+            r.l_opt_before,
+            r.l_opt_after,
+            r.iterations.len(),
+            r.timings.total_ms
+        );
+        assert!(
+            !r.kept_initial,
+            "scene {index}: optimisation kept the input"
+        );
+        assert!(
+            after <= before / 10.0,
+            "scene {index}: share {before} -> {after}"
+        );
+        assert!(
+            gap <= 0.02,
+            "scene {index}: truth contact regions {gap} m apart"
+        );
+        assert!(r.l_opt_after <= r.l_opt_before);
+        let exact = objective.terms(&r.params).unwrap().total(&config.weights);
+        assert!((exact - r.l_opt_after).abs() <= 1e-9 * exact.abs().max(1.0));
+        let mut last = [f64::INFINITY; 2];
+        for it in &r.iterations {
+            let k = (it.phase == Phase::Joint) as usize;
+            assert!(
+                it.objective < last[k],
+                "scene {index}: phase objective rose at {it:?}"
+            );
+            last[k] = it.objective;
+        }
+    }
+}
+
+fn record(id: u32, refiner: &Refiner, p: &BodyParams) -> PersonRecord {
+    let mut r = PersonRecord {
+        person_id: id,
+        score: 0.9,
+        bbox: [0.0, 0.0, 10.0, 10.0],
+        weak_camera: [1.0, 0.0, 0.0],
+        translation: [0.0; 3],
+        global_rotation: [0.0; 3],
+        shape: [0.5; 6],
+        height_m: 1.7,
+        reserved: [0; 2],
+    };
+    r = refiner.record_of(&r, p);
+    r
+}
+
+/// A frame of three people: 0 and 1 touching (truth signature, disturbed), 2 far away, and pairs
+/// (0, 2) and (1, 2) below the probability threshold. Person 2 comes out bit for bit as it came
+/// in; a frame whose only pair is predicted not to touch comes out unchanged entirely.
+#[test]
+fn separated_people_are_untouched() {
+    let generator = common::generator();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let mut config = common::measured_config();
+    config.joint.iterations = 5;
+    config.translation.iterations = 5;
+    let refiner = Refiner::new(config, &common::repo_root(), None).unwrap();
+    let mut params = common::disturbed(&truth, 0.06, 0.03, 9);
+    let mut far = params[0].clone();
+    far.translation[0] += 3.0;
+    params.push(far);
+    let persons: Vec<PersonRecord> = params
+        .iter()
+        .enumerate()
+        .map(|(i, p)| record(10 + i as u32, &refiner, p))
+        .collect();
+    let bones: Vec<f32> = params
+        .iter()
+        .flat_map(|p| p.body_pose.iter().flatten().map(|&v| v as f32))
+        .collect();
+    let info = PeopleInfo {
+        person_count: 3,
+        keypoint_2d_count: 0,
+        keypoint_3d_count: 0,
+        bone_count: 23,
+        mask_width: 0,
+        mask_height: 0,
+        heatmap_size: 0,
+        crop_size: 0,
+        camera: PinholeCamera::from_fov(512, 512, 60.0),
+    };
+    let people = People {
+        info,
+        persons: &persons,
+        keypoints_2d: &[],
+        keypoints_3d: &[],
+        bone_rotations: &bones,
+        masks: &[],
+        part_masks: &[],
+        heatmaps: &[],
+        crops: &[],
+    };
+    let sig = truth.signature(0, 1);
+    let mut signature = sig.clone();
+    signature.extend(vec![1.0f32; 2 * REGION_COUNT * REGION_COUNT]);
+    let pairs = [
+        PairRecord {
+            person_a: 10,
+            person_b: 11,
+            probability: 0.9,
+            reserved: 0,
+        },
+        PairRecord {
+            person_a: 10,
+            person_b: 12,
+            probability: 0.2,
+            reserved: 0,
+        },
+        PairRecord {
+            person_a: 11,
+            person_b: 12,
+            probability: 0.49,
+            reserved: 0,
+        },
+    ];
+    let segmentation = vec![0.0f32; 3 * 2 * REGION_COUNT];
+    let contacts = Contacts {
+        pairs: &pairs,
+        segmentation: &segmentation,
+        signature: &signature,
+    };
+    let out = refiner.refine(&people, &contacts).unwrap();
+    assert_eq!(out.groups.len(), 1);
+    assert_eq!(out.groups[0].group.members, vec![0, 1]);
+    assert_eq!(out.persons[2], persons[2]);
+    assert_eq!(out.bone_rotations[2 * 69..], bones[2 * 69..]);
+    assert_eq!(out.vertices_after[2], out.vertices_before[2]);
+    assert_ne!(
+        out.persons[0], persons[0],
+        "the touching pair was not refined"
+    );
+    // Meshes: three notoes bodies labelled by region.
+    let meshes = refiner.meshes(&out.persons, &out.vertices_after);
+    assert_eq!(meshes.meshes.len(), 3);
+    assert_eq!(meshes.positions.len(), 3 * 12_272);
+    assert_eq!(meshes.vertex_labels.len(), 3 * 12_272);
+
+    // Only the pair predicted not to touch: everything comes out as it came in.
+    let lone = [PairRecord {
+        probability: 0.1,
+        ..pairs[0]
+    }];
+    let contacts = Contacts {
+        pairs: &lone,
+        segmentation: &segmentation[..2 * REGION_COUNT],
+        signature: &sig,
+    };
+    let out = refiner.refine(&people, &contacts).unwrap();
+    assert!(out.groups.is_empty());
+    assert_eq!(out.persons, persons);
+    assert_eq!(out.bone_rotations, bones);
+    assert_eq!(out.vertices_after, out.vertices_before);
+}
+
+/// Three touching people form one group optimised jointly; a pair naming an unknown person is an
+/// error that names it.
+#[test]
+fn groups_join_touching_pairs() {
+    let refiner = Refiner::new(RefineConfig::default(), &common::repo_root(), None).unwrap();
+    let model = &refiner.model;
+    let p = model.neutral_params();
+    let persons: Vec<PersonRecord> = (0..4).map(|i| record(i, &refiner, &p)).collect();
+    let mut signature = vec![0.0f32; 3 * REGION_COUNT * REGION_COUNT];
+    signature[5] = 0.8; // pair 0: region 0 of a, region 5 of b
+    signature[REGION_COUNT * REGION_COUNT + 7] = 0.3; // pair 1: below the signature threshold
+    signature[2 * REGION_COUNT * REGION_COUNT + 1] = 0.9;
+    let pairs = [(0, 1, 0.9), (2, 3, 0.9), (1, 2, 0.7)].map(|(a, b, p)| PairRecord {
+        person_a: a,
+        person_b: b,
+        probability: p,
+        reserved: 0,
+    });
+    let seg = vec![0.0f32; 3 * 2 * REGION_COUNT];
+    let contacts = Contacts {
+        pairs: &pairs,
+        segmentation: &seg,
+        signature: &signature,
+    };
+    let groups = refiner.groups(&persons, &contacts).unwrap();
+    assert_eq!(groups.len(), 1);
+    assert_eq!(groups[0].members, vec![0, 1, 2]);
+    assert_eq!(
+        groups[0].pairs,
+        vec![
+            PairSignature {
+                a: 0,
+                b: 1,
+                entries: vec![SignatureEntry {
+                    region_a: 0,
+                    region_b: 5,
+                    weight: 1.0
+                }]
+            },
+            PairSignature {
+                a: 1,
+                b: 2,
+                entries: vec![SignatureEntry {
+                    region_a: 0,
+                    region_b: 1,
+                    weight: 1.0
+                }]
+            }
+        ]
+    );
+    let bad = [PairRecord {
+        person_b: 99,
+        ..pairs[0]
+    }];
+    let contacts = Contacts {
+        pairs: &bad,
+        segmentation: &seg[..2 * REGION_COUNT],
+        signature: &signature[..REGION_COUNT * REGION_COUNT],
+    };
+    let e = refiner.groups(&persons, &contacts).unwrap_err().to_string();
+    assert!(e.contains("99"), "{e}");
+}
+
+/// A missing body model file is an error naming the file and the fix.
+#[test]
+fn missing_model_is_a_clear_error() {
+    let config = RefineConfig {
+        body_model: "models/body/nope.safetensors".into(),
+        ..RefineConfig::default()
+    };
+    let e = Refiner::new(config, &common::repo_root(), None)
+        .err()
+        .expect("an error")
+        .to_string();
+    assert!(e.contains("nope.safetensors") && e.contains("Fix"), "{e}");
+}
