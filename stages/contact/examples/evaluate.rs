@@ -2,13 +2,15 @@
 //! (`scene.json` `contacts`), with the truth bodies or the real pre-processing's initial bodies.
 //!
 //! ```text
-//! cargo run --release -p troupe-contact --example evaluate -- DIR... [--bodies truth|preprocess]
-//!     [--set key=value]... [--sweep]
+//! cargo run --release -p troupe-contact --example evaluate -- DIR... [--bodies truth|preprocess] [--exact]
+//!     [--set key=value]... [--sweep [--sweep-dd LIST] [--sweep-d50 LIST] [--sweep-bonus LIST]
+//!     [--sweep-tol LIST]]
 //! ```
 //! `--bodies truth`: the bodies posed from `scene.json` (camera frame) with the part masks of
 //! `parts.png`/`instance.png` (the upper bound of a geometric estimator); `--bodies preprocess`: the
 //! bodies and part masks of `troupe_preprocess` run on `rgb.png` with the scene's camera, detections
-//! matched to the truth people by mask IoU. `--set` overrides `ContactConfig` keys (JSON values);
+//! matched to the truth people by mask IoU. `--exact` starts from `ContactConfig::exact_bodies()`
+//! instead of the defaults (tuned for the pre-processing's bodies); `--set` overrides `ContactConfig` keys (JSON values);
 //! `--sweep` scores a grid of `contact_distance_m`, 2D bonus and `depth_discount` instead (for tuning).
 //! Run from the repository root.
 
@@ -214,6 +216,9 @@ impl Sum {
 struct Scores {
     signature: Sum,
     segmentation: Sum,
+    /// The same over pairs in contact whose two people were both detected.
+    signature_detected: Sum,
+    segmentation_detected: Sum,
     pairs: usize,
     pair_correct: usize,
     pair_pred: Vec<bool>,
@@ -273,11 +278,22 @@ fn score(
                 gb[r[1]] = true;
             }
             let ps: Vec<bool> = p.signature.iter().map(|&x| x >= th).collect();
-            sc.signature.add(contact_signature_scores(&ps, &gs)?);
+            let sig = contact_signature_scores(&ps, &gs)?;
+            sc.signature.add(sig);
             let pa: Vec<bool> = p.segmentation_a.iter().map(|&x| x >= th).collect();
             let pb: Vec<bool> = p.segmentation_b.iter().map(|&x| x >= th).collect();
-            sc.segmentation.add(contact_segmentation_scores(&pa, &ga)?);
-            sc.segmentation.add(contact_segmentation_scores(&pb, &gb)?);
+            let (sa, sb) = (
+                contact_segmentation_scores(&pa, &ga)?,
+                contact_segmentation_scores(&pb, &gb)?,
+            );
+            sc.segmentation.add(sa);
+            sc.segmentation.add(sb);
+            let detected = |k: u32| s.inputs.iter().any(|q| q.id == k);
+            if detected(a) && detected(b) {
+                sc.signature_detected.add(sig);
+                sc.segmentation_detected.add(sa);
+                sc.segmentation_detected.add(sb);
+            }
         }
     }
     Ok((by_cat, ms, computed))
@@ -286,9 +302,9 @@ fn score(
 fn print_scores(label: &str, by_cat: &BTreeMap<String, Scores>) -> anyhow::Result<()> {
     println!("{label}");
     println!(
-        "| category | pairs (in contact) | missed people | signature IoU / P / R / F1 | segmentation IoU / P / R / F1 | pair accuracy | pair P / R |"
+        "| category | pairs (in contact) | missed people | signature IoU / P / R / F1 | segmentation IoU / P / R / F1 | pair accuracy | pair P / R | in-contact pairs detected: n, signature IoU, segmentation IoU |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     let mut all = Scores::default();
     let mut rows: Vec<(String, Scores)> =
         by_cat.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
@@ -302,6 +318,8 @@ fn print_scores(label: &str, by_cat: &BTreeMap<String, Scores>) -> anyhow::Resul
         };
         add(&mut all.signature, &v.signature);
         add(&mut all.segmentation, &v.segmentation);
+        add(&mut all.signature_detected, &v.signature_detected);
+        add(&mut all.segmentation_detected, &v.segmentation_detected);
         all.pairs += v.pairs;
         all.pair_correct += v.pair_correct;
         all.missing_people += v.missing_people;
@@ -314,14 +332,17 @@ fn print_scores(label: &str, by_cat: &BTreeMap<String, Scores>) -> anyhow::Resul
         let g = v.segmentation.mean();
         let pair = binary_scores(&v.pair_pred, &v.pair_truth)?;
         println!(
-            "| {k} | {} ({}) | {} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} | {:.3} / {:.3} |",
+            "| {k} | {} ({}) | {} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} | {:.3} / {:.3} | {}, {:.3}, {:.3} |",
             v.pairs,
             v.signature.n,
             v.missing_people,
             s[0], s[1], s[2], s[3], g[0], g[1], g[2], g[3],
             v.pair_correct as f64 / v.pairs.max(1) as f64,
             pair.precision,
-            pair.recall
+            pair.recall,
+            v.signature_detected.n,
+            v.signature_detected.mean()[0],
+            v.segmentation_detected.mean()[0]
         );
     }
     Ok(())
@@ -332,6 +353,21 @@ fn main() -> anyhow::Result<()> {
     let mut bodies = "truth".to_string();
     let mut sets: Vec<(String, String)> = Vec::new();
     let mut sweep = false;
+    let mut exact = false;
+    let mut grid_dd = vec![1.0f32, 2.0, 4.0, 8.0];
+    let mut grid_d50 = vec![0.01f32, 0.015, 0.02, 0.04, 0.08, 0.16];
+    let mut grid_bonus = vec![0.0f32, 0.01, 0.04, 0.08, 0.16, 0.3];
+    let mut grid_tol = vec![0.0f32];
+    let list = |s: Option<String>| -> anyhow::Result<Vec<f32>> {
+        let s = s.context("a comma-separated list of numbers")?;
+        s.split(',')
+            .map(|x| {
+                x.trim()
+                    .parse::<f32>()
+                    .with_context(|| format!("{x}: not a number"))
+            })
+            .collect()
+    };
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -342,13 +378,22 @@ fn main() -> anyhow::Result<()> {
                 sets.push((k.into(), v.into()));
             }
             "--sweep" => sweep = true,
+            "--exact" => exact = true,
+            "--sweep-dd" => grid_dd = list(args.next())?,
+            "--sweep-d50" => grid_d50 = list(args.next())?,
+            "--sweep-bonus" => grid_bonus = list(args.next())?,
+            "--sweep-tol" => grid_tol = list(args.next())?,
             _ => dirs.push(PathBuf::from(a)),
         }
     }
     if dirs.is_empty() {
         bail!("usage: evaluate DIR... [--bodies truth|preprocess] [--set key=value]... [--sweep]");
     }
-    let mut config = serde_json::to_value(ContactConfig::default())?;
+    let mut config = serde_json::to_value(if exact {
+        ContactConfig::exact_bodies()
+    } else {
+        ContactConfig::default()
+    })?;
     for (k, v) in &sets {
         config[k] = serde_json::from_str(v).with_context(|| format!("--set {k}={v}: not JSON"))?;
     }
@@ -410,43 +455,51 @@ fn main() -> anyhow::Result<()> {
     }
     let _ = &scenes[0].name;
     if sweep {
-        println!("| contact_distance_m | 2D bonus (m) | depth_discount | signature IoU | segmentation IoU | pair accuracy | pair F1 |");
-        println!("|---|---|---|---|---|---|---|");
-        for &dd in &[1.0f32, 2.0, 4.0] {
-            for &d50 in &[
-                0.01f32, 0.015, 0.02, 0.025, 0.03, 0.04, 0.06, 0.08, 0.12, 0.16, 0.24,
-            ] {
-                for &bonus in &[0.0f32, 0.005, 0.01, 0.02, 0.04] {
-                    let c = ContactConfig {
-                        contact_distance_m: d50,
-                        depth_discount: dd,
-                        adjacency_weight: bonus / config.distance_scale_m,
-                        max_distance_m: config.max_distance_m.max(d50 + bonus + 0.02),
-                        ..config.clone()
-                    };
-                    let (by_cat, _, _) = score(&scenes, &model, &c)?;
-                    let mut sig = Sum::default();
-                    let mut seg = Sum::default();
-                    let (mut pairs, mut ok) = (0, 0);
-                    let (mut pp, mut pt) = (Vec::new(), Vec::new());
-                    for v in by_cat.values() {
-                        sig.n += v.signature.n;
-                        sig.iou += v.signature.iou;
-                        seg.n += v.segmentation.n;
-                        seg.iou += v.segmentation.iou;
-                        pairs += v.pairs;
-                        ok += v.pair_correct;
-                        pp.extend(&v.pair_pred);
-                        pt.extend(&v.pair_truth);
-                    }
-                    let pair = binary_scores(&pp, &pt)?;
-                    println!(
-                        "| {d50} | {bonus} | {dd} | {:.3} | {:.3} | {:.3} | {:.3} |",
+        println!("| offset_tolerance_m | contact_distance_m | 2D bonus (m) | depth_discount | signature IoU | segmentation IoU | pair accuracy | pair F1 | signature IoU, detected | segmentation IoU, detected |");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
+        for &tol in &grid_tol {
+            for &dd in &grid_dd {
+                for &d50 in &grid_d50 {
+                    for &bonus in &grid_bonus {
+                        let c = ContactConfig {
+                            contact_distance_m: d50,
+                            depth_discount: dd,
+                            offset_tolerance_m: tol,
+                            adjacency_weight: bonus / config.distance_scale_m,
+                            max_distance_m: config.max_distance_m.max(d50 + bonus + 0.02),
+                            ..config.clone()
+                        };
+                        let (by_cat, _, _) = score(&scenes, &model, &c)?;
+                        let mut sig = Sum::default();
+                        let mut seg = Sum::default();
+                        let (mut sig_d, mut seg_d) = (Sum::default(), Sum::default());
+                        let (mut pairs, mut ok) = (0, 0);
+                        let (mut pp, mut pt) = (Vec::new(), Vec::new());
+                        for v in by_cat.values() {
+                            sig.n += v.signature.n;
+                            sig.iou += v.signature.iou;
+                            seg.n += v.segmentation.n;
+                            seg.iou += v.segmentation.iou;
+                            sig_d.n += v.signature_detected.n;
+                            sig_d.iou += v.signature_detected.iou;
+                            seg_d.n += v.segmentation_detected.n;
+                            seg_d.iou += v.segmentation_detected.iou;
+                            pairs += v.pairs;
+                            ok += v.pair_correct;
+                            pp.extend(&v.pair_pred);
+                            pt.extend(&v.pair_truth);
+                        }
+                        let pair = binary_scores(&pp, &pt)?;
+                        println!(
+                        "| {tol} | {d50} | {bonus} | {dd} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
                         sig.mean()[0],
                         seg.mean()[0],
                         ok as f64 / pairs as f64,
-                        pair.f1
+                        pair.f1,
+                        sig_d.mean()[0],
+                        seg_d.mean()[0]
                     );
+                    }
                 }
             }
         }

@@ -38,9 +38,14 @@ pub struct ContactConfig {
     /// Camera-z differences are divided by this before distances are taken (1 = isotropic; > 1
     /// forgives depth errors of the initial bodies more than lateral ones).
     pub depth_discount: f32,
-    /// Region pairs farther apart than this (metres, after the discount) are never in contact (the 3D
-    /// plausibility gate); also the cell size of the vertex grid.
+    /// Region pairs farther apart than this (metres, after the discount and the offset tolerance) are
+    /// never in contact (the 3D plausibility gate).
     pub max_distance_m: f32,
+    /// Global offset of the two initial bodies that is forgiven: distances are taken relative to the
+    /// pair's closest region distance, up to this much (0 = absolute distances). With it the closest
+    /// regions of two bodies that a depth or translation error left a few centimetres apart still
+    /// count as touching.
+    pub offset_tolerance_m: f32,
     /// Pixels of two people within this many pixels (Chebyshev) of each other are adjacent.
     pub adjacency_px: u32,
     /// Logit added by saturated 2D adjacency of a region pair (0 = 3D only).
@@ -59,20 +64,37 @@ pub struct ContactConfig {
     pub write_json: bool,
 }
 
+/// The defaults are tuned for the real pipeline's initial bodies (`troupe_preprocess`) on synthetic
+/// scenes of seed 11 (close, interacting, three; 30 each): see the crate README.
 impl Default for ContactConfig {
     fn default() -> Self {
         Self {
-            contact_distance_m: 0.03,
-            distance_scale_m: 0.01,
-            depth_discount: 1.0,
+            contact_distance_m: 0.01,
+            distance_scale_m: 0.004,
+            depth_discount: 3.0,
             max_distance_m: 0.15,
+            offset_tolerance_m: 0.05,
             adjacency_px: 3,
-            adjacency_weight: 1.0,
+            adjacency_weight: 0.0,
             adjacency_pixels: 8.0,
             vertex_stride: 1,
             max_pairs: 15,
             threshold: 0.5,
             write_json: true,
+        }
+    }
+}
+
+impl ContactConfig {
+    /// Tuned for exact bodies (the synthetic truth bodies, e.g. fed by the oracle stage), on the same
+    /// tuning scenes: absolute, isotropic distances, contact within 1.5 cm.
+    pub fn exact_bodies() -> Self {
+        Self {
+            contact_distance_m: 0.015,
+            depth_discount: 1.0,
+            offset_tolerance_m: 0.0,
+            adjacency_weight: 0.0,
+            ..Self::default()
         }
     }
 }
@@ -92,11 +114,14 @@ pub enum ContactError {
 }
 
 impl ContactConfig {
-    /// How far the 3D search looks: `max_distance_m`, or less where the probability would be below
-    /// 0.001 anyway (`contact_distance_m + (adjacency_weight + 7) * distance_scale_m`).
+    /// How far the 3D search looks: `offset_tolerance_m` plus `max_distance_m`, or plus less where
+    /// the probability would be below 0.001 anyway (`contact_distance_m + (adjacency_weight + 7) *
+    /// distance_scale_m`).
     pub fn search_distance_m(&self) -> f32 {
-        self.max_distance_m
-            .min(self.contact_distance_m + (self.adjacency_weight + 7.0) * self.distance_scale_m)
+        self.offset_tolerance_m
+            + self.max_distance_m.min(
+                self.contact_distance_m + (self.adjacency_weight + 7.0) * self.distance_scale_m,
+            )
     }
 
     /// Checks the values.
@@ -114,6 +139,12 @@ impl ContactConfig {
                     "`{name}` is {v}; it must be a positive number"
                 )));
             }
+        }
+        if !(self.offset_tolerance_m.is_finite() && self.offset_tolerance_m >= 0.0) {
+            return Err(ContactError::Config(format!(
+                "`offset_tolerance_m` is {}; it must be 0 or more",
+                self.offset_tolerance_m
+            )));
         }
         if !(self.adjacency_weight.is_finite() && self.adjacency_weight >= 0.0) {
             return Err(ContactError::Config(format!(
@@ -574,12 +605,17 @@ impl ContactEstimator {
                 }
             }
         }
+        let closest = d2.iter().copied().fold(f32::INFINITY, f32::min).sqrt();
+        let shift = closest.min(c.offset_tolerance_m);
         for i in 0..SIGNATURE_LEN {
             if !d2[i].is_finite() {
                 continue;
             }
-            let d = d2[i].sqrt();
-            out.distance[i] = d;
+            out.distance[i] = d2[i].sqrt();
+            let d = (out.distance[i] - shift).max(0.0);
+            if d > c.max_distance_m {
+                continue;
+            }
             let adj = 1.0 - (-(adjacency[i] as f32) / c.adjacency_pixels).exp();
             let logit = (c.contact_distance_m - d) / c.distance_scale_m + c.adjacency_weight * adj;
             let p = sigmoid(logit);

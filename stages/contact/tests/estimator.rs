@@ -8,7 +8,7 @@ use troupe_contact::{ContactConfig, ContactEstimator, PersonInput, REGIONS};
 
 #[test]
 fn touching_truth_bodies_get_contact_in_the_truth_regions() {
-    let est = ContactEstimator::new(ContactConfig::default()).unwrap();
+    let est = ContactEstimator::new(ContactConfig::exact_bodies()).unwrap();
     for index in 0..2 {
         let dir = close_scenes().join(format!("close_{index:05}"));
         let t = TruthBodies::load(&dir);
@@ -61,47 +61,75 @@ fn touching_truth_bodies_get_contact_in_the_truth_regions() {
 
 #[test]
 fn people_far_apart_get_a_low_probability_and_an_empty_signature() {
-    let est = ContactEstimator::new(ContactConfig::default()).unwrap();
     let t = TruthBodies::load(&close_scenes().join("close_00000"));
-    // b moved 2 m to the side: no 3D proximity (its part mask, still next to a's, is 2D evidence only)
-    let moved: Vec<[f32; 3]> = t.positions[1]
-        .iter()
-        .map(|v| [v[0] + 2.0, v[1], v[2]])
-        .collect();
-    let b = PersonInput {
-        positions: &moved,
-        ..t.input(1)
-    };
-    let pairs = est.estimate_all(&[t.input(0), b], t.size()).unwrap();
-    let p = &pairs[0];
-    assert!(p.probability < 0.05, "probability {}", p.probability);
-    assert!(p.signature.iter().all(|&x| x < 0.05));
-    assert!(p.region_pairs(0.5).is_empty());
-    assert!(p
-        .segmentation_a
-        .iter()
-        .chain(&p.segmentation_b)
-        .all(|&x| x < 0.05));
-    // 20 cm apart in depth only: still no contact (beyond the distance scale)
-    let behind: Vec<[f32; 3]> = t.positions[1]
-        .iter()
-        .map(|v| [v[0], v[1], v[2] + 0.6])
-        .collect();
-    let b = PersonInput {
-        positions: &behind,
-        ..t.input(1)
-    };
-    let p = &est.estimate_all(&[t.input(0), b], t.size()).unwrap()[0];
-    assert!(
-        p.probability < 0.5,
-        "probability {} 60 cm behind",
-        p.probability
-    );
+    for config in [ContactConfig::exact_bodies(), ContactConfig::default()] {
+        let est = ContactEstimator::new(config.clone()).unwrap();
+        // b moved 2 m to the side: no 3D proximity (its part mask, still next to a's, is 2D evidence
+        // only)
+        let moved: Vec<[f32; 3]> = t.positions[1]
+            .iter()
+            .map(|v| [v[0] + 2.0, v[1], v[2]])
+            .collect();
+        let b = PersonInput {
+            positions: &moved,
+            ..t.input(1)
+        };
+        let pairs = est.estimate_all(&[t.input(0), b], t.size()).unwrap();
+        let p = &pairs[0];
+        assert!(
+            p.probability < 0.05,
+            "{config:?}: probability {}",
+            p.probability
+        );
+        assert!(p.signature.iter().all(|&x| x < 0.05));
+        assert!(p.region_pairs(0.5).is_empty());
+        assert!(p
+            .segmentation_a
+            .iter()
+            .chain(&p.segmentation_b)
+            .all(|&x| x < 0.05));
+        // 60 cm behind (depth only): no contact either, even with the depth discount
+        let behind: Vec<[f32; 3]> = t.positions[1]
+            .iter()
+            .map(|v| [v[0], v[1], v[2] + 0.6])
+            .collect();
+        let b = PersonInput {
+            positions: &behind,
+            ..t.input(1)
+        };
+        let p = &est.estimate_all(&[t.input(0), b], t.size()).unwrap()[0];
+        assert!(
+            p.probability < 0.5,
+            "{config:?}: probability {} 60 cm behind",
+            p.probability
+        );
+    }
+}
+
+#[test]
+fn the_pipeline_defaults_find_contact_between_touching_bodies() {
+    let est = ContactEstimator::new(ContactConfig::default()).unwrap();
+    for index in 0..2 {
+        let t = TruthBodies::load(&close_scenes().join(format!("close_{index:05}")));
+        let p = &est
+            .estimate_all(&[t.input(0), t.input(1)], t.size())
+            .unwrap()[0];
+        assert!(
+            p.probability > 0.9,
+            "{index}: probability {}",
+            p.probability
+        );
+        let truth = t.truth.signature(0, 1);
+        let hits = (0..REGIONS * REGIONS)
+            .filter(|&i| truth[i] > 0.5 && p.signature[i] >= 0.5)
+            .count();
+        assert!(hits > 0, "{index}: no truth region pair found");
+    }
 }
 
 #[test]
 fn pairs_are_ordered_by_person_id_and_mismatched_inputs_are_errors() {
-    let est = ContactEstimator::new(ContactConfig::default()).unwrap();
+    let est = ContactEstimator::new(ContactConfig::exact_bodies()).unwrap();
     let t = TruthBodies::load(&close_scenes().join("close_00001"));
     let a = PersonInput {
         person_id: 7,
