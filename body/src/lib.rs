@@ -8,6 +8,7 @@
 //! * [`BodyModel::keypoint_jacobian`] and [`BodyModel::vertex_jacobian`] give analytic
 //!   Jacobians with respect to all parameters, in the order of [`BodyParams::to_vector`].
 //! * [`BodyModel::regions`] gives the 75 contact regions (names, faces, vertices, mirror).
+//! * [`prior::PosePrior`] is the Gaussian-mixture pose prior (`models/prior/`).
 //! * [`smpl::SmplModel`] loads a user's own SMPL `.npz` behind the same [`ParametricBody`]
 //!   trait.
 //!
@@ -31,6 +32,7 @@ mod file;
 mod keypoints;
 mod linalg;
 mod model;
+pub mod prior;
 pub mod rotation;
 pub mod smpl;
 mod traits;
@@ -41,4 +43,5 @@ pub use model::{
     BodyModel, BodyParams, Jacobian, PointsJacobian, Posed, Region, RestBody, FORMAT_VERSION,
     SHAPE_COUNT,
 };
+pub use prior::PosePrior;
 pub use traits::ParametricBody;
