@@ -4,7 +4,7 @@
 //! ```text
 //! cargo run --release -p troupe-contact --example evaluate -- DIR... [--bodies truth|preprocess] [--exact]
 //!     [--set key=value]... [--sweep [--sweep-dd LIST] [--sweep-d50 LIST] [--sweep-bonus LIST]
-//!     [--sweep-tol LIST]]
+//!     [--sweep-tol LIST] [--sweep-min-adjacent LIST]]
 //! ```
 //! `--bodies truth`: the bodies posed from `scene.json` (camera frame) with the part masks of
 //! `parts.png`/`instance.png` (the upper bound of a geometric estimator); `--bodies preprocess`: the
@@ -270,6 +270,24 @@ fn score(
             if !truth_touch {
                 continue;
             }
+            if std::env::var_os("CONTACT_DIAGNOSE").is_some() {
+                let closest = p.distance.iter().copied().fold(f32::INFINITY, f32::min);
+                let on_truth = regions
+                    .iter()
+                    .map(|r| p.distance[r[0] * REGIONS + r[1]])
+                    .fold(f32::INFINITY, f32::min);
+                let adj_truth: u32 = regions
+                    .iter()
+                    .map(|r| p.adjacency[r[0] * REGIONS + r[1]])
+                    .sum();
+                let adj_pairs = p.adjacency.iter().filter(|&&x| x > 0).count();
+                eprintln!(
+                    "diagnose {} pair {a}-{b}: detected {}, closest {closest:.3} m, closest truth pair {on_truth:.3} m, adjacency on truth pairs {adj_truth} px, region pairs adjacent {adj_pairs}, truth pairs {}",
+                    s.name,
+                    s.inputs.iter().any(|q| q.id == a) && s.inputs.iter().any(|q| q.id == b),
+                    regions.len()
+                );
+            }
             let mut gs = vec![false; REGIONS * REGIONS];
             let (mut ga, mut gb) = (vec![false; REGIONS], vec![false; REGIONS]);
             for r in regions {
@@ -358,6 +376,7 @@ fn main() -> anyhow::Result<()> {
     let mut grid_d50 = vec![0.01f32, 0.015, 0.02, 0.04, 0.08, 0.16];
     let mut grid_bonus = vec![0.0f32, 0.01, 0.04, 0.08, 0.16, 0.3];
     let mut grid_tol = vec![0.0f32];
+    let mut grid_adj = vec![0.0f32];
     let list = |s: Option<String>| -> anyhow::Result<Vec<f32>> {
         let s = s.context("a comma-separated list of numbers")?;
         s.split(',')
@@ -383,6 +402,7 @@ fn main() -> anyhow::Result<()> {
             "--sweep-d50" => grid_d50 = list(args.next())?,
             "--sweep-bonus" => grid_bonus = list(args.next())?,
             "--sweep-tol" => grid_tol = list(args.next())?,
+            "--sweep-min-adjacent" => grid_adj = list(args.next())?,
             _ => dirs.push(PathBuf::from(a)),
         }
     }
@@ -455,43 +475,45 @@ fn main() -> anyhow::Result<()> {
     }
     let _ = &scenes[0].name;
     if sweep {
-        println!("| offset_tolerance_m | contact_distance_m | 2D bonus (m) | depth_discount | signature IoU | segmentation IoU | pair accuracy | pair F1 | signature IoU, detected | segmentation IoU, detected |");
-        println!("|---|---|---|---|---|---|---|---|---|---|");
-        for &tol in &grid_tol {
-            for &dd in &grid_dd {
-                for &d50 in &grid_d50 {
-                    for &bonus in &grid_bonus {
-                        let c = ContactConfig {
-                            contact_distance_m: d50,
-                            depth_discount: dd,
-                            offset_tolerance_m: tol,
-                            adjacency_weight: bonus / config.distance_scale_m,
-                            max_distance_m: config.max_distance_m.max(d50 + bonus + 0.02),
-                            ..config.clone()
-                        };
-                        let (by_cat, _, _) = score(&scenes, &model, &c)?;
-                        let mut sig = Sum::default();
-                        let mut seg = Sum::default();
-                        let (mut sig_d, mut seg_d) = (Sum::default(), Sum::default());
-                        let (mut pairs, mut ok) = (0, 0);
-                        let (mut pp, mut pt) = (Vec::new(), Vec::new());
-                        for v in by_cat.values() {
-                            sig.n += v.signature.n;
-                            sig.iou += v.signature.iou;
-                            seg.n += v.segmentation.n;
-                            seg.iou += v.segmentation.iou;
-                            sig_d.n += v.signature_detected.n;
-                            sig_d.iou += v.signature_detected.iou;
-                            seg_d.n += v.segmentation_detected.n;
-                            seg_d.iou += v.segmentation_detected.iou;
-                            pairs += v.pairs;
-                            ok += v.pair_correct;
-                            pp.extend(&v.pair_pred);
-                            pt.extend(&v.pair_truth);
-                        }
-                        let pair = binary_scores(&pp, &pt)?;
-                        println!(
-                        "| {tol} | {d50} | {bonus} | {dd} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+        println!("| min_adjacent_pixels | offset_tolerance_m | contact_distance_m | 2D bonus (m) | depth_discount | signature IoU | segmentation IoU | pair accuracy | pair F1 | signature IoU, detected | segmentation IoU, detected |");
+        println!("|---|---|---|---|---|---|---|---|---|---|---|");
+        for &min_adj in &grid_adj {
+            for &tol in &grid_tol {
+                for &dd in &grid_dd {
+                    for &d50 in &grid_d50 {
+                        for &bonus in &grid_bonus {
+                            let c = ContactConfig {
+                                contact_distance_m: d50,
+                                depth_discount: dd,
+                                offset_tolerance_m: tol,
+                                min_adjacent_pixels: min_adj as u32,
+                                adjacency_weight: bonus / config.distance_scale_m,
+                                max_distance_m: config.max_distance_m.max(d50 + bonus + 0.02),
+                                ..config.clone()
+                            };
+                            let (by_cat, _, _) = score(&scenes, &model, &c)?;
+                            let mut sig = Sum::default();
+                            let mut seg = Sum::default();
+                            let (mut sig_d, mut seg_d) = (Sum::default(), Sum::default());
+                            let (mut pairs, mut ok) = (0, 0);
+                            let (mut pp, mut pt) = (Vec::new(), Vec::new());
+                            for v in by_cat.values() {
+                                sig.n += v.signature.n;
+                                sig.iou += v.signature.iou;
+                                seg.n += v.segmentation.n;
+                                seg.iou += v.segmentation.iou;
+                                sig_d.n += v.signature_detected.n;
+                                sig_d.iou += v.signature_detected.iou;
+                                seg_d.n += v.segmentation_detected.n;
+                                seg_d.iou += v.segmentation_detected.iou;
+                                pairs += v.pairs;
+                                ok += v.pair_correct;
+                                pp.extend(&v.pair_pred);
+                                pt.extend(&v.pair_truth);
+                            }
+                            let pair = binary_scores(&pp, &pt)?;
+                            println!(
+                        "| {min_adj} | {tol} | {d50} | {bonus} | {dd} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
                         sig.mean()[0],
                         seg.mean()[0],
                         ok as f64 / pairs as f64,
@@ -499,6 +521,7 @@ fn main() -> anyhow::Result<()> {
                         sig_d.mean()[0],
                         seg_d.mean()[0]
                     );
+                        }
                     }
                 }
             }

@@ -52,6 +52,10 @@ pub struct ContactConfig {
     pub adjacency_weight: f32,
     /// Adjacent pixels at which the 2D cue reaches 63 % of its weight (at the part masks' resolution).
     pub adjacency_pixels: f32,
+    /// Region pairs with fewer adjacent pixels than this are never in contact (0 = 2D adjacency not
+    /// required; needs part masks, else it is ignored). With it the 2D cue is the evidence and the
+    /// 3D distance the plausibility gate.
+    pub min_adjacent_pixels: u32,
     /// Every `vertex_stride`-th vertex of each body is used (1 = all; larger is faster and coarser).
     pub vertex_stride: usize,
     /// At most this many pairs are estimated per frame (the closest by body bounding boxes); the others
@@ -77,6 +81,7 @@ impl Default for ContactConfig {
             adjacency_px: 3,
             adjacency_weight: 0.0,
             adjacency_pixels: 8.0,
+            min_adjacent_pixels: 0,
             vertex_stride: 1,
             max_pairs: 15,
             threshold: 0.5,
@@ -591,8 +596,9 @@ impl ContactEstimator {
         region_distances(pa, pb, &grid_b, max, &mut d2);
         // 2D: adjacency of the two part masks
         let mut adjacency = vec![0u32; SIGNATURE_LEN];
+        let have_masks = a.part_mask.is_some() && b.part_mask.is_some() && width * height > 0;
         if let (Some(ma), Some(mb)) = (a.part_mask, b.part_mask) {
-            if c.adjacency_weight > 0.0 {
+            if c.adjacency_weight > 0.0 || c.min_adjacent_pixels > 0 {
                 // both directions, so that the result does not depend on which person is a
                 let radius = c.adjacency_px as usize;
                 adjacency_counts(ma, mb, width, height, radius, &mut adjacency);
@@ -613,7 +619,7 @@ impl ContactEstimator {
             }
             out.distance[i] = d2[i].sqrt();
             let d = (out.distance[i] - shift).max(0.0);
-            if d > c.max_distance_m {
+            if d > c.max_distance_m || (have_masks && adjacency[i] < c.min_adjacent_pixels) {
                 continue;
             }
             let adj = 1.0 - (-(adjacency[i] as f32) / c.adjacency_pixels).exp();
