@@ -364,8 +364,11 @@ pub struct Objective<'a> {
 struct Snapshot {
     reference_own: Vec<[f64; 3]>,
     reference_other: Vec<[f64; 3]>,
-    /// Distance outside at the reference (0: inside, or unknown).
-    outside: Vec<f64>,
+    /// Bounds of the distance to the other surface at the reference.
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    /// Inside the other at the reference (always queried).
+    inside: Vec<bool>,
 }
 
 /// Refresh a snapshot when the bodies have moved more than this since it (metres).
@@ -598,24 +601,41 @@ impl<'a> Objective<'a> {
             let Some(mesh) = meshes[j].as_ref() else {
                 continue;
             };
-            let moved = snapshots.get(&(i, j)).map(|s| {
-                max_move(&si.vertices, &s.reference_own)
-                    + max_move(&sj.vertices, &s.reference_other)
-            });
-            let refresh = !matches!(moved, Some(m) if m <= SNAPSHOT_MOVE_M);
-            let moved = moved.unwrap_or(0.0);
-            let snapshot = snapshots.get(&(i, j)).filter(|_| !refresh);
-            let candidates: Vec<u32> = (0..si.vertices.len() as u32)
-                .filter(|&v| {
-                    let p = si.vertices[v as usize];
-                    (0..3).all(|d| p[d] >= sj.lo[d] && p[d] <= sj.hi[d])
-                        && snapshot.is_none_or(|s| s.outside[v as usize] <= moved)
+            let previous = snapshots.get(&(i, j));
+            let moved = previous
+                .map(|s| {
+                    max_move(&si.vertices, &s.reference_own)
+                        + max_move(&sj.vertices, &s.reference_other)
                 })
-                .collect();
-            let found = par_map(&candidates, 256, |&v| {
+                .unwrap_or(0.0);
+            // Per candidate: the bound of its query (None: unbounded).
+            let mut candidates: Vec<(u32, Option<f32>)> = Vec::new();
+            for v in 0..si.vertices.len() as u32 {
+                let p = si.vertices[v as usize];
+                if !(0..3).all(|d| p[d] >= sj.lo[d] && p[d] <= sj.hi[d]) {
+                    continue;
+                }
+                match previous {
+                    Some(s) => {
+                        let k = v as usize;
+                        if !s.inside[k] && s.lower[k] > moved {
+                            continue;
+                        }
+                        let upper = s.upper[k] + moved;
+                        candidates.push((v, upper.is_finite().then_some(upper as f32 + 1e-4)));
+                    }
+                    None => candidates.push((v, None)),
+                }
+            }
+            let found = par_map(&candidates, 256, |&(v, bound)| {
                 let p = si.vertices[v as usize];
                 let q = ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32);
-                let (_, (triangle, _)) = mesh.project_local_point_and_get_location(q, false);
+                let located = bound
+                    .and_then(|b| {
+                        mesh.project_local_point_and_get_location_with_max_dist(q, false, b)
+                    })
+                    .unwrap_or_else(|| mesh.project_local_point_and_get_location(q, false));
+                let (_, (triangle, _)) = located;
                 let t = faces[triangle as usize];
                 let corners = t.map(|k| sj.vertices[k as usize]);
                 let bary = closest_barycentric(p, corners[0], corners[1], corners[2]);
@@ -634,7 +654,7 @@ impl<'a> Objective<'a> {
                     return (depth, None);
                 }
                 (
-                    0.0,
+                    depth,
                     Some(Inside {
                         person: i,
                         vertex: v,
@@ -646,19 +666,41 @@ impl<'a> Objective<'a> {
                     }),
                 )
             });
+            let refresh = previous.is_none_or(|_| moved > SNAPSHOT_MOVE_M);
             if refresh {
-                let mut outside = vec![0.0; si.vertices.len()];
-                for (&v, (d, _)) in candidates.iter().zip(&found) {
-                    outside[v as usize] = *d;
+                // Bounds relative to the new reference: exact where queried, widened by the
+                // motion where skipped, unknown outside the bounding box.
+                let nv = si.vertices.len();
+                let mut next = Snapshot {
+                    reference_own: si.vertices.clone(),
+                    reference_other: sj.vertices.clone(),
+                    lower: vec![0.0; nv],
+                    upper: vec![f64::INFINITY; nv],
+                    inside: vec![false; nv],
+                };
+                if let Some(s) = previous {
+                    for k in 0..nv {
+                        if !s.inside[k] {
+                            next.lower[k] = (s.lower[k] - moved).max(0.0);
+                            next.upper[k] = s.upper[k] + moved;
+                        }
+                    }
                 }
-                snapshots.insert(
-                    (i, j),
-                    Snapshot {
-                        reference_own: si.vertices.clone(),
-                        reference_other: sj.vertices.clone(),
-                        outside,
-                    },
-                );
+                for (&(v, _), (d, inside)) in candidates.iter().zip(&found) {
+                    let k = v as usize;
+                    next.lower[k] = *d;
+                    next.upper[k] = *d;
+                    next.inside[k] = inside.is_some();
+                }
+                for v in 0..nv {
+                    let p = si.vertices[v];
+                    if !(0..3).all(|d| p[d] >= sj.lo[d] && p[d] <= sj.hi[d]) {
+                        next.lower[v] = 0.0;
+                        next.upper[v] = f64::INFINITY;
+                        next.inside[v] = false;
+                    }
+                }
+                snapshots.insert((i, j), next);
             }
             out.extend(found.into_iter().filter_map(|(_, inside)| inside));
         }

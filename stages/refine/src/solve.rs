@@ -54,10 +54,14 @@ impl Default for SolveOptions {
     fn default() -> Self {
         Self {
             translation: PhaseOptions::default(),
-            joint: PhaseOptions::default(),
+            joint: PhaseOptions {
+                iterations: 60,
+                tolerance: 1e-5,
+                ..PhaseOptions::default()
+            },
             distance_floor_m: 0.005,
             initial_damping: 1e-3,
-            translation_penetration: false,
+            translation_penetration: true,
         }
     }
 }

@@ -1,0 +1,175 @@
+//! `troupe run` with the refine stage as a real process: source -> preprocess -> contact -> refine
+//! -> export on `examples/basketball1.png`, and source -> oracle (noisy truth) -> refine -> export on
+//! a generated close scene. Needs the stage binaries built beside this crate's:
+//! `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-contact
+//! -p troupe-oracle -p troupe-export -p troupe-refine`.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use troupe_synth::scene::Category;
+
+fn bin(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_BIN_EXE_troupe-refine"))
+        .parent()
+        .expect("binary folder")
+        .join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: build the stages first with `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-contact -p troupe-oracle -p troupe-export -p troupe-refine`",
+        p.display()
+    );
+    p
+}
+
+/// Runs `graph_text` (written to `out/graph.toml`) from the repository root; returns stderr.
+fn run(graph_text: &str, out: &Path) -> String {
+    let graph = out.join("graph.toml");
+    std::fs::write(&graph, graph_text).unwrap();
+    let o = Command::new(bin("troupe"))
+        .current_dir(common::repo_root())
+        .args([
+            "run",
+            graph.to_str().unwrap(),
+            "--out",
+            out.join("run").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "troupe run failed:\n{stderr}");
+    stderr
+}
+
+fn scene_json(out: &Path) -> serde_json::Value {
+    let path = out.join("run/scenes/frame_000000/scene.json");
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+}
+
+/// The numbers of "L_opt A -> B" in the refine stage's stderr.
+fn l_opt(stderr: &str) -> Option<(f64, f64)> {
+    let rest = stderr.split("L_opt ").nth(1)?;
+    let mut it = rest.split_whitespace();
+    let a = it.next()?.parse().ok()?;
+    it.next()?;
+    let b = it.next()?.parse().ok()?;
+    Some((a, b))
+}
+
+#[test]
+fn basketball1_through_the_whole_pipeline() {
+    for b in [
+        "troupe-source",
+        "troupe-preprocess",
+        "troupe-contact",
+        "troupe-export",
+        "troupe-refine",
+    ] {
+        bin(b);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let stderr = run(
+        r#"name = "refine-test"
+
+[[stage]]
+id = "source"
+exec = "troupe-source"
+config = { paths = ["examples/basketball1.png"], fov_deg = 60 }
+
+[[stage]]
+id = "preprocess"
+exec = "troupe-preprocess"
+inputs.frames = "source.frames"
+
+[[stage]]
+id = "contact"
+exec = "troupe-contact"
+inputs.frames = "source.frames"
+inputs.people = "preprocess.people"
+inputs.meshes = "preprocess.meshes"
+
+[[stage]]
+id = "refine"
+exec = "troupe-refine"
+inputs.people = "preprocess.people"
+inputs.contacts = "contact.contacts"
+
+[[stage]]
+id = "export"
+exec = "troupe-export"
+inputs.frames = "source.frames"
+inputs.people = "refine.people"
+inputs.meshes = "refine.meshes"
+"#,
+        dir.path(),
+    );
+    assert!(
+        stderr.contains("[refine] info: frame 0: 2 people"),
+        "{stderr}"
+    );
+    let scene = scene_json(dir.path());
+    let people = scene["people"].as_array().unwrap();
+    assert_eq!(people.len(), 2, "{scene}");
+    for p in people {
+        assert_eq!(p["vertices"], 12_272);
+        assert_eq!(p["mesh_kind"], "body");
+    }
+}
+
+#[test]
+fn noisy_truth_of_a_close_scene_is_refined() {
+    for b in [
+        "troupe-source",
+        "troupe-oracle",
+        "troupe-export",
+        "troupe-refine",
+    ] {
+        bin(b);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let generator = common::generator();
+    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let image = truth.dir.join("rgb.png");
+    let text = format!(
+        r#"name = "refine-oracle-test"
+
+[[stage]]
+id = "source"
+exec = "troupe-source"
+config = {{ paths = [{image:?}], intrinsics_file = "scene.json", max_side = 4096 }}
+
+[[stage]]
+id = "oracle"
+exec = "troupe-oracle"
+inputs.frames = "source.frames"
+config = {{ pose_noise_rad = 0.03, translation_noise_m = 0.03, seed = 5 }}
+
+[[stage]]
+id = "refine"
+exec = "troupe-refine"
+inputs.people = "oracle.people"
+inputs.contacts = "oracle.contacts"
+config = {{ translation = {{ iterations = 10 }}, joint = {{ iterations = 10 }} }}
+
+[[stage]]
+id = "export"
+exec = "troupe-export"
+inputs.frames = "source.frames"
+inputs.people = "refine.people"
+inputs.meshes = "refine.meshes"
+"#
+    );
+    let stderr = run(&text, dir.path());
+    eprintln!("{stderr}");
+    assert!(stderr.contains("1 group(s) refined"), "{stderr}");
+    let (before, after) = l_opt(&stderr).unwrap_or_else(|| panic!("no L_opt in\n{stderr}"));
+    assert!(after < before, "L_opt {before} -> {after}\n{stderr}");
+    assert!(
+        dir.path().join("run/rerun/refine.rrd").is_file(),
+        "no Rerun recording"
+    );
+    let scene = scene_json(dir.path());
+    assert_eq!(scene["people"].as_array().unwrap().len(), 2, "{scene}");
+}
