@@ -336,3 +336,99 @@ fn broken_graphs_and_empty_datasets_are_named() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--graph is required"));
 }
+
+#[test]
+fn perturb_prints_a_row_per_level_and_export() {
+    // The experiment's machinery on a graph without refinement (the real perturb.toml runs the
+    // refine stage, too slow for the dev profile): `refined` is the oracle's output again.
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    let g = Generator::load(
+        &root().join("models/body/anny_notoes.safetensors"),
+        &root().join("assets/makehuman"),
+    )
+    .unwrap();
+    let s = g
+        .generate(
+            Category::Close,
+            21,
+            0,
+            &SynthOptions {
+                width: 128,
+                height: 128,
+            },
+        )
+        .unwrap();
+    write_scene(&g, &s, &data.join("close_00000"), 21, 0).unwrap();
+    let graph = tmp.path().join("p.toml");
+    std::fs::write(
+        &graph,
+        r#"name = "p"
+[[stage]]
+id = "source"
+exec = "troupe-source"
+config = { paths = [], intrinsics_file = "scene.json" }
+[[stage]]
+id = "oracle"
+exec = "troupe-oracle"
+inputs.frames = "source.frames"
+[[stage]]
+id = "initial"
+exec = "troupe-export"
+inputs.frames = "source.frames"
+inputs.people = "oracle.people"
+inputs.meshes = "oracle.meshes"
+[[stage]]
+id = "refined"
+exec = "troupe-export"
+inputs.frames = "source.frames"
+inputs.people = "oracle.people"
+inputs.meshes = "oracle.meshes"
+"#,
+    )
+    .unwrap();
+    let out = tmp.path().join("out");
+    let o = Command::new(binary("troupe-perturb"))
+        .args([
+            "--dataset",
+            data.to_str().unwrap(),
+            "--graph",
+            graph.to_str().unwrap(),
+            "--levels",
+            "0,0.1",
+            "--samples",
+            "1000",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("before") && stdout.contains("after, truth contacts"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("perturb.json")).unwrap()).unwrap();
+    let rows = r["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4, "2 levels x 2 exports");
+    let cd = |i: usize| f(&rows[i]["summary"], "chamfer_cm");
+    assert!(cd(0) < 1e-3 && cd(1) < 1e-3, "level 0");
+    assert!(
+        cd(2) > 1.0 && (cd(2) - cd(3)).abs() < 1e-9,
+        "level 0.1: {} {}",
+        cd(2),
+        cd(3)
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("perturb.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        5
+    );
+    assert!(out.join("level_0.1/eval.json").is_file());
+}
