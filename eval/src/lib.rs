@@ -935,10 +935,10 @@ pub fn evaluate_export(
 /// Means of contact scores over pairs.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct ContactSummary {
-    /// Ground-truth pairs in contact (the scores are their means).
+    /// Ground-truth pairs in contact (the scores are their means; `None` without any).
     pub pairs_in_contact: usize,
-    pub signature: Scores,
-    pub segmentation: Scores,
+    pub signature: Option<Scores>,
+    pub segmentation: Option<Scores>,
     /// Ground-truth pairs not in contact, and how many of them the prediction says touch.
     pub pairs_without_contact: usize,
     pub false_contacts: usize,
@@ -946,6 +946,7 @@ pub struct ContactSummary {
 
 fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -> ContactSummary {
     let mut s = ContactSummary::default();
+    let (mut sig, mut seg) = (Scores::default(), Scores::default());
     let add = |acc: &mut Scores, x: &Scores| {
         acc.iou += x.iou;
         acc.precision += x.precision;
@@ -955,19 +956,23 @@ fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -> ContactSu
     for p in pairs {
         if p.in_contact {
             s.pairs_in_contact += 1;
-            add(&mut s.signature, &p.signature);
-            add(&mut s.segmentation, &p.segmentation);
+            add(&mut sig, &p.signature);
+            add(&mut seg, &p.segmentation);
         } else {
             s.pairs_without_contact += 1;
             s.false_contacts += p.predicted_contact as usize;
         }
     }
-    let n = s.pairs_in_contact.max(1) as f64;
-    for x in [&mut s.signature, &mut s.segmentation] {
+    let n = s.pairs_in_contact as f64;
+    for x in [&mut sig, &mut seg] {
         x.iou /= n;
         x.precision /= n;
         x.recall /= n;
         x.f1 /= n;
+    }
+    if s.pairs_in_contact > 0 {
+        s.signature = Some(sig);
+        s.segmentation = Some(seg);
     }
     s
 }
@@ -1181,16 +1186,9 @@ fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec
         let contact = |c: &Option<ContactSummary>| -> [String; 3] {
             match c {
                 Some(c) => [
-                    if c.pairs_in_contact > 0 {
-                        format!("{:.3}", c.signature.iou)
-                    } else {
-                        "-".into()
-                    },
-                    if c.pairs_in_contact > 0 {
-                        format!("{:.3}", c.segmentation.iou)
-                    } else {
-                        "-".into()
-                    },
+                    c.signature.map_or("-".into(), |x| format!("{:.3}", x.iou)),
+                    c.segmentation
+                        .map_or("-".into(), |x| format!("{:.3}", x.iou)),
                     format!("{}/{}", c.false_contacts, c.pairs_without_contact),
                 ],
                 None => ["-".into(), "-".into(), "-".into()],

@@ -163,8 +163,8 @@ fn run() -> Result<(), EvalError> {
                 cell(s.root_error_cm),
                 cell(
                     s.contacts_geometric
-                        .filter(|c| c.pairs_in_contact > 0)
-                        .map(|c| c.signature.iou),
+                        .and_then(|c| c.signature)
+                        .map(|x| x.iou),
                 ),
             ]
         })
