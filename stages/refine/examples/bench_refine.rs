@@ -104,6 +104,15 @@ fn main() -> anyhow::Result<()> {
             if n2 > 0 { t.joint_ms / n2 as f64 } else { 0.0 },
             t.posing_ms, t.contact_ms, t.penetration_ms, t.derivatives_ms, t.solve_ms, t.evaluations
         );
+        if std::env::var_os("REFINE_TRACE").is_some() {
+            for it in &r.iterations {
+                println!(
+                    "    {:?} {:>2}: objective {:.2}, contact {:.3}, penet {:.4}, reg {:.4}, damping {:.1e}, rejected {}, {:.0} ms",
+                    it.phase, it.iteration, it.objective, it.terms.contact, it.terms.penetration,
+                    it.terms.regularisation, it.damping, it.rejected, it.ms
+                );
+            }
+        }
         totals.push(t.total_ms);
     }
     totals.sort_by(|a, b| a.total_cmp(b));

@@ -82,6 +82,11 @@ pub struct FrameOutput {
     pub total_ms: f64,
 }
 
+enum PriorSource<'n> {
+    Given(Option<Box<dyn PoseEnergy>>),
+    FromConfig(&'n mut Vec<String>),
+}
+
 /// The loaded body model and prior and the constants of the refinement.
 pub struct Refiner {
     pub config: RefineConfig,
@@ -106,12 +111,30 @@ pub fn person_color(i: usize) -> [u8; 4] {
 }
 
 impl Refiner {
-    /// Loads the model named by `config` (paths relative to `root`). `prior` is L_gmm's prior
+    /// Loads the model named by `config` (paths relative to `root`) and uses `prior` for L_gmm
     /// (`None`: L_gmm = 0).
     pub fn new(
         config: RefineConfig,
         root: &Path,
         prior: Option<Box<dyn PoseEnergy>>,
+    ) -> Result<Self, RefineError> {
+        Self::with_prior(config, root, PriorSource::Given(prior))
+    }
+
+    /// Loads the model and the prior named by `config` (paths relative to `root`); a prior that
+    /// cannot be used turns L_gmm off, with the reason pushed onto `notes`.
+    pub fn load(
+        config: RefineConfig,
+        root: &Path,
+        notes: &mut Vec<String>,
+    ) -> Result<Self, RefineError> {
+        Self::with_prior(config, root, PriorSource::FromConfig(notes))
+    }
+
+    fn with_prior(
+        config: RefineConfig,
+        root: &Path,
+        prior: PriorSource<'_>,
     ) -> Result<Self, RefineError> {
         check(&config)?;
         let path = root.join(&config.body_model);
@@ -138,6 +161,14 @@ impl Refiner {
         let block = jac.jacobian.point(0);
         let root_from_translation = Matrix3::from_fn(|r, c| block[r * cols + tc + c]);
         let topology = Topology::new(&model);
+        let prior = match prior {
+            PriorSource::Given(p) => p,
+            PriorSource::FromConfig(notes) => {
+                let (p, note) = load_prior(&root.join(&config.prior), &model);
+                notes.extend(note);
+                p
+            }
+        };
         Ok(Self {
             config,
             model,
@@ -399,16 +430,36 @@ fn check(c: &RefineConfig) -> Result<(), RefineError> {
     Ok(())
 }
 
-/// L_gmm's prior from `path`. Returns `None` with the reason when it cannot be used (L_gmm is
-/// then 0 and the stage says so).
-pub fn load_prior(path: &Path) -> (Option<Box<dyn PoseEnergy>>, Option<String>) {
-    (
-        None,
-        Some(format!(
-            "L_gmm is off: this build has no troupe_body::prior::PosePrior to read {}",
-            path.display()
-        )),
-    )
+impl PoseEnergy for troupe_body::prior::PosePrior {
+    fn dim(&self) -> usize {
+        troupe_body::prior::PosePrior::dim(self)
+    }
+    fn energy(&self, pose: &[f64]) -> (f64, Vec<f64>) {
+        troupe_body::prior::PosePrior::energy(self, pose)
+    }
+    fn residuals(&self, pose: &[f64]) -> Option<(Vec<f64>, Vec<f64>)> {
+        Some(troupe_body::prior::PosePrior::residuals(self, pose))
+    }
+}
+
+/// L_gmm's prior (`troupe_body::prior::PosePrior`) from `path`, checked against `model`'s bones.
+/// Returns `None` with the reason when it cannot be used (L_gmm is then 0 and the stage says so).
+pub fn load_prior(path: &Path, model: &BodyModel) -> (Option<Box<dyn PoseEnergy>>, Option<String>) {
+    if !path.is_file() {
+        return (
+            None,
+            Some(format!(
+                "L_gmm is off: pose prior {} not found (set refine.prior)",
+                path.display()
+            )),
+        );
+    }
+    let prior =
+        troupe_body::prior::PosePrior::load(path).and_then(|p| p.check_bones(model).map(|()| p));
+    match prior {
+        Ok(p) => (Some(Box::new(p)), None),
+        Err(e) => (None, Some(format!("L_gmm is off: {e}"))),
+    }
 }
 
 /// The stderr line of one frame: people, groups, iterations, L_opt and each term before -> after,

@@ -24,11 +24,11 @@ fn main() -> ExitCode {
     stage::main(&SPEC, defaults, |stage| {
         let config: RefineConfig = stage.ctx.config()?;
         let root = std::env::current_dir().context("current folder")?;
-        let (prior, prior_note) = troupe_refine::load_prior(&root.join(&config.prior));
-        if let Some(note) = &prior_note {
+        let mut notes = Vec::new();
+        let refiner = Refiner::load(config, &root, &mut notes)?;
+        for note in &notes {
             eprintln!("warning: {note}");
         }
-        let refiner = Refiner::new(config, &root, prior)?;
         stage.for_each_frame(|ctx, joined| {
             let people: People = joined.get("people")?;
             let contacts: Contacts = joined.get("contacts")?;

@@ -363,3 +363,47 @@ fn missing_model_is_a_clear_error() {
         .to_string();
     assert!(e.contains("nope.safetensors") && e.contains("Fix"), "{e}");
 }
+
+/// The shipped GMM pose prior (`models/prior/pose_gmm.safetensors`) is picked up from the config:
+/// L_gmm is positive on a disturbed pose and its gradient matches finite differences.
+#[test]
+fn shipped_pose_prior_drives_l_gmm() {
+    let mut notes = Vec::new();
+    let refiner = Refiner::load(RefineConfig::default(), &common::repo_root(), &mut notes).unwrap();
+    assert!(notes.is_empty(), "{notes:?}");
+    let prior = refiner.prior.as_deref().expect("prior loaded");
+    let model = &refiner.model;
+    let mut p = model.neutral_params();
+    for (b, r) in p.body_pose.iter_mut().enumerate() {
+        r[b % 3] = 0.1 + 0.01 * b as f64;
+    }
+    let w = weights(0.0, 0.0, 1.0, 0.0);
+    let objective = Objective::new(
+        model,
+        &refiner.topology,
+        Some(prior),
+        vec![p.clone()],
+        vec![],
+        w,
+    );
+    let (terms, gradient) = objective
+        .value_and_gradient(std::slice::from_ref(&p))
+        .unwrap();
+    assert!(terms.prior > 0.0 && terms.prior.is_finite(), "{terms:?}");
+    for c in [3usize, 20, 40, 71] {
+        let h = 1e-6;
+        let mut x = p.to_vector();
+        x[c] += h;
+        let plus = BodyParams::from_vector(&x, 23, 6).unwrap();
+        x[c] -= 2.0 * h;
+        let minus = BodyParams::from_vector(&x, 23, 6).unwrap();
+        let fd = (objective.terms(&[plus]).unwrap().prior
+            - objective.terms(&[minus]).unwrap().prior)
+            / (2.0 * h);
+        assert!(
+            (fd - gradient[0][c]).abs() <= 1e-4 * fd.abs().max(1.0),
+            "column {c}: analytic {}, finite differences {fd}",
+            gradient[0][c]
+        );
+    }
+}
