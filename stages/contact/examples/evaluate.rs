@@ -40,7 +40,7 @@ struct Scene {
     width: usize,
     height: usize,
     /// Truth per pair (a < b): region pairs in contact.
-    truth: BTreeMap<(u32, u32), Vec<[usize; 2]>>,
+    truth: TruthPairs,
     /// Estimator inputs (person id = truth index); people the detector missed are absent.
     inputs: Vec<Person>,
 }
@@ -74,10 +74,10 @@ fn camera_of(s: &serde_json::Value) -> anyhow::Result<(PinholeCamera, [[f64; 4];
     Ok((cam, out))
 }
 
-fn truth_pairs(
-    s: &serde_json::Value,
-    n: usize,
-) -> anyhow::Result<BTreeMap<(u32, u32), Vec<[usize; 2]>>> {
+/// Truth region pairs per pair of people (a < b).
+type TruthPairs = BTreeMap<(u32, u32), Vec<[usize; 2]>>;
+
+fn truth_pairs(s: &serde_json::Value, n: usize) -> anyhow::Result<TruthPairs> {
     let mut truth = BTreeMap::new();
     for a in 0..n as u32 {
         for b in a + 1..n as u32 {

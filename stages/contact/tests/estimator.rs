@@ -163,3 +163,52 @@ fn pairs_are_ordered_by_person_id_and_mismatched_inputs_are_errors() {
         .to_string();
     assert!(e.contains("vertex region labels of person 1"), "{e}");
 }
+
+#[test]
+fn contacts_message_of_three_people_round_trips_with_the_right_shape() {
+    use troupe_contact::ContactsBuf;
+    use troupe_schemas::{encode_to_vec, Contacts, Decode, MessageHeader};
+    let est = ContactEstimator::new(ContactConfig::exact_bodies()).unwrap();
+    let t = TruthBodies::load(&close_scenes().join("close_00000"));
+    let far: Vec<[f32; 3]> = t.positions[1]
+        .iter()
+        .map(|v| [v[0] - 3.0, v[1], v[2]])
+        .collect();
+    let c = PersonInput {
+        person_id: 2,
+        positions: &far,
+        ..t.input(1)
+    };
+    let pairs = est
+        .estimate_all(&[c, t.input(1), t.input(0)], t.size())
+        .unwrap();
+    let buf = ContactsBuf::from_pairs(&pairs);
+    let mut header = MessageHeader::default();
+    let bytes = encode_to_vec(&buf.view(), &mut header);
+    let msg = Contacts::decode(&header, bytes.as_slice()).unwrap();
+    let ids: Vec<(u32, u32)> = msg.pairs.iter().map(|p| (p.person_a, p.person_b)).collect();
+    assert_eq!(ids, [(0, 1), (0, 2), (1, 2)]);
+    assert_eq!(msg.segmentation.len(), 3 * 2 * REGIONS);
+    assert_eq!(msg.signature.len(), 3 * REGIONS * REGIONS);
+    assert!(msg.pairs[0].probability > 0.9);
+    assert!(msg.pairs[1].probability < 0.05 && msg.pairs[2].probability < 0.05);
+    for (i, p) in msg.pairs.iter().enumerate() {
+        let sig = msg.signature_of(i);
+        let seg = &msg.segmentation[i * 2 * REGIONS..(i + 1) * 2 * REGIONS];
+        let row_max = |r: usize| {
+            (0..REGIONS)
+                .map(|s| sig[r * REGIONS + s])
+                .fold(0.0, f32::max)
+        };
+        let col_max = |s: usize| {
+            (0..REGIONS)
+                .map(|r| sig[r * REGIONS + s])
+                .fold(0.0, f32::max)
+        };
+        for r in 0..REGIONS {
+            assert_eq!(seg[r], row_max(r));
+            assert_eq!(seg[REGIONS + r], col_max(r));
+        }
+        assert_eq!(p.probability, sig.iter().copied().fold(0.0, f32::max));
+    }
+}
