@@ -855,8 +855,11 @@ struct View {
     faces: Vec<[u32; 3]>,
 }
 
+/// Posed vertices and faces.
+type Mesh = (Vec<[f32; 3]>, Vec<[u32; 3]>);
+
 /// The body model's mesh posed with `theta` (root rotation first).
-fn mesh(model: &BodyModel, theta: &[f64]) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>)> {
+fn mesh(model: &BodyModel, theta: &[f64]) -> Result<Mesh> {
     let mut p = model.neutral_params();
     p.global_rotation = [theta[0], theta[1], theta[2]];
     for (b, r) in p.body_pose.iter_mut().enumerate() {
@@ -1074,11 +1077,9 @@ fn main() -> Result<()> {
     )?;
     bvh_files.truncate(a.limit_files);
     let total_files = exp_files.len() + bvh_files.len();
-    let view_every = if a.views > 0 {
-        (total_files / a.views).max(1)
-    } else {
-        usize::MAX
-    };
+    let view_every = total_files
+        .checked_div(a.views)
+        .map_or(usize::MAX, |v| v.max(1));
     let mut file_no = 0;
     for f in &exp_files {
         let rel = f
@@ -1127,6 +1128,7 @@ fn main() -> Result<()> {
         if file_no % view_every == 0 && !ps.is_empty() {
             let k = ps.len() / 2;
             let (body_joints, body_parents) = body_view(&rig, &ps[k]);
+            let (vertices, faces) = mesh(&model, &ps[k])?;
             views.push(View {
                 file: rel.clone(),
                 frame: k * step,
@@ -1136,8 +1138,8 @@ fn main() -> Result<()> {
                 body_parents,
                 body_pose: ps[k][3..].to_vec(),
                 mean_direction_error_deg: errs[k],
-                vertices: mesh(&model, &ps[k])?.0,
-                faces: mesh(&model, &ps[k])?.1,
+                vertices,
+                faces,
             });
         }
         file_no += 1;
@@ -1219,6 +1221,7 @@ fn main() -> Result<()> {
         if file_no % view_every == 0 && !ps.is_empty() {
             let k = ps.len() / 2;
             let (body_joints, body_parents) = body_view(&rig, &ps[k]);
+            let (vertices, faces) = mesh(&model, &ps[k])?;
             let keep: Vec<usize> = bvh
                 .joints
                 .iter()
@@ -1253,8 +1256,8 @@ fn main() -> Result<()> {
                 body_parents,
                 body_pose: ps[k][3..].to_vec(),
                 mean_direction_error_deg: errs[k],
-                vertices: mesh(&model, &ps[k])?.0,
-                faces: mesh(&model, &ps[k])?.1,
+                vertices,
+                faces,
             });
         }
         file_no += 1;
