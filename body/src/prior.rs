@@ -427,3 +427,83 @@ impl PosePrior {
         self.offsets.get(k).copied()
     }
 }
+
+/// A knee or elbow as a hinge: the mixture is symmetric about its means, so it scores a knee or
+/// elbow bent backwards only moderately worse than the same pose (`docs/prior.md`); SMPLify adds
+/// a separate term for that (E_alpha). [`Hinge::hyperextension`] gives one in residual form.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hinge {
+    /// The bone (`lowerleg01.L`, ...).
+    pub bone: String,
+    /// First of its 3 numbers in the pose vector.
+    pub index: usize,
+    /// Flexion axis (unit, in the bone's rotation axes: world-aligned at the reference pose).
+    pub axis: [f64; 3],
+    /// Flexion (radians about `axis`) at which the limb is straight: minus the limb's bend at the
+    /// reference pose.
+    pub straight: f64,
+}
+
+impl Hinge {
+    /// The knees and elbows of a body model, from its reference pose at the neutral shape: knees
+    /// flex about +X; elbows about the upper arm's direction crossed with the front (-Y).
+    pub fn of_model(model: &BodyModel) -> Result<Vec<Hinge>, ParamsError> {
+        let posed = model.pose(&model.neutral_params())?;
+        let names = model.bone_names();
+        let find = |n: &str| names.iter().position(|b| b == n);
+        let mut out = Vec::new();
+        for (slot, &b) in model.body_bones().iter().enumerate() {
+            let name = &names[b];
+            let side = &name[name.len().saturating_sub(2)..];
+            let (upper, lower, end) = if name.starts_with("lowerleg01") {
+                ("upperleg01", "lowerleg01", "foot")
+            } else if name.starts_with("lowerarm01") {
+                ("upperarm01", "lowerarm01", "wrist")
+            } else {
+                continue;
+            };
+            let (Some(a), Some(m), Some(e)) = (
+                find(&format!("{upper}{side}")),
+                find(&format!("{lower}{side}")),
+                find(&format!("{end}{side}")),
+            ) else {
+                continue;
+            };
+            let p = |i: usize| nalgebra::Vector3::from(posed.joints[i]);
+            let u = p(m) - p(a);
+            let v = p(e) - p(m);
+            let axis = if upper == "upperleg01" {
+                nalgebra::Vector3::x()
+            } else {
+                u.normalize().cross(&-nalgebra::Vector3::y()).normalize()
+            };
+            let uu = (u - axis * axis.dot(&u)).normalize();
+            let vv = (v - axis * axis.dot(&v)).normalize();
+            let bend = axis.dot(&uu.cross(&vv)).atan2(uu.dot(&vv));
+            out.push(Hinge {
+                bone: name.clone(),
+                index: 3 * slot,
+                axis: [axis.x, axis.y, axis.z],
+                straight: -bend,
+            });
+        }
+        Ok(out)
+    }
+
+    /// How far (radians) the hinge is bent backwards beyond straight at `pose`, 0 when not, and
+    /// the derivative of that with respect to the hinge's 3 pose numbers (`index..index + 3`):
+    /// a residual for Gauss-Newton (`0.5 r^2` is SMPLify's E_alpha made quadratic). A pose too
+    /// short for the hinge gives 0.
+    pub fn hyperextension(&self, pose: &[f64]) -> (f64, [f64; 3]) {
+        let Some(t) = pose.get(self.index..self.index + 3) else {
+            return (0.0, [0.0; 3]);
+        };
+        let flexion: f64 = (0..3).map(|k| self.axis[k] * t[k]).sum();
+        let r = self.straight - flexion;
+        if r > 0.0 {
+            (r, [-self.axis[0], -self.axis[1], -self.axis[2]])
+        } else {
+            (0.0, [0.0; 3])
+        }
+    }
+}

@@ -337,3 +337,50 @@ fn bad_files_fail_with_clear_errors() {
     let e = PosePrior::load(&b).unwrap_err();
     assert!(e.to_string().contains("shape"), "{e}");
 }
+
+#[test]
+fn hinges_catch_backwards_knees_and_elbows() {
+    use troupe_body::prior::Hinge;
+    let p = prior();
+    let m = model("notoes_collapse10pc");
+    let hinges = Hinge::of_model(&m).unwrap();
+    let names: Vec<&str> = hinges.iter().map(|h| h.bone.as_str()).collect();
+    assert_eq!(names.len(), 4, "{names:?}");
+    for h in &hinges {
+        assert_eq!(h.index, index(&p, &h.bone));
+        // The reference pose bends knees and elbows a little: straight is a negative flexion.
+        assert!(h.straight < 0.0 && h.straight > -1.0, "{h:?}");
+        eprintln!("{h:?}");
+    }
+    // Held-out mocap poses are not hyperextended by more than the retargeting allowed (5 degrees).
+    for (name, x) in HELD_OUT {
+        for h in &hinges {
+            let (r, _) = h.hyperextension(x);
+            assert!(r < 0.0873 + 1e-3, "{name} {}: {r}", h.bone);
+        }
+    }
+    // A knee bent 90 degrees backwards: r = 90 degrees + the reference bend, derivative -axis.
+    let knee = hinges.iter().find(|h| h.bone == "lowerleg01.L").unwrap();
+    let mut x = vec![0.0; p.dim()];
+    x[knee.index] = -std::f64::consts::FRAC_PI_2;
+    let (r, g) = knee.hyperextension(&x);
+    assert!((r - (knee.straight + std::f64::consts::FRAC_PI_2)).abs() < 1e-12);
+    assert_eq!(g, [-1.0, 0.0, 0.0]);
+    // Flexed forwards: no penalty.
+    x[knee.index] = 1.0;
+    assert_eq!(knee.hyperextension(&x).0, 0.0);
+    // Derivative against a finite difference at a hyperextended elbow.
+    let elbow = hinges.iter().find(|h| h.bone == "lowerarm01.R").unwrap();
+    let mut x = vec![0.0; p.dim()];
+    for k in 0..3 {
+        x[elbow.index + k] = -1.2 * elbow.axis[k];
+    }
+    let (r0, g) = elbow.hyperextension(&x);
+    for k in 0..3 {
+        let mut y = x.clone();
+        y[elbow.index + k] += 1e-7;
+        let fd = (elbow.hyperextension(&y).0 - r0) / 1e-7;
+        assert!((fd - g[k]).abs() < 1e-6);
+    }
+    assert_eq!(elbow.hyperextension(&[0.0; 3]).0, 0.0);
+}
