@@ -9,7 +9,8 @@
 //! `--bodies truth`: the bodies posed from `scene.json` (camera frame) with the part masks of
 //! `parts.png`/`instance.png` (the upper bound of a geometric estimator); `--bodies preprocess`: the
 //! bodies and part masks of `troupe_preprocess` run on `rgb.png` with the scene's camera, detections
-//! matched to the truth people by mask IoU. `--exact` starts from `ContactConfig::exact_bodies()`
+//! matched to the truth people by mask IoU (>= 0.2, greedy), then what is left by the share of the
+//! detection's mask on the truth person (>= 0.3). `--exact` starts from `ContactConfig::exact_bodies()`
 //! instead of the defaults (tuned for the pre-processing's bodies); `--set` overrides `ContactConfig` keys (JSON values);
 //! `--sweep` scores a grid of `contact_distance_m`, 2D bonus and `depth_discount` instead (for tuning).
 //! Run from the repository root.
@@ -170,10 +171,39 @@ fn preprocess_people(
             }
         }
     }
+    if std::env::var_os("CONTACT_DIAGNOSE").is_some() {
+        eprintln!(
+            "diagnose {}: {} detections for {n} people; mask IoUs >= 0.2: {:?}",
+            dir.display(),
+            result.persons.len(),
+            cand.iter()
+                .map(|c| (c.1, c.2, (c.0 * 100.0).round() / 100.0))
+                .collect::<Vec<_>>()
+        );
+    }
     cand.sort_by(|x, y| y.0.total_cmp(&x.0));
     let (mut used_d, mut used_k) = (vec![false; result.persons.len()], vec![false; n]);
+    // second pass for what is left (an occluded person's mask often covers little of its truth
+    // silhouette): the share of the detection's mask on the truth person, at least 0.3
+    let mut second = Vec::new();
+    for (d, p) in result.persons.iter().enumerate() {
+        let total = p.mask.iter().filter(|&&m| m > 0).count().max(1);
+        for k in 0..n {
+            let on = p
+                .mask
+                .iter()
+                .zip(&inst)
+                .filter(|(&m, &i)| m > 0 && i as usize == k + 1)
+                .count();
+            let share = on as f64 / total as f64;
+            if share >= 0.3 {
+                second.push((share, d, k));
+            }
+        }
+    }
+    second.sort_by(|x, y| y.0.total_cmp(&x.0));
     let mut out = Vec::new();
-    for (_, d, k) in cand {
+    for (_, d, k) in cand.into_iter().chain(second) {
         if used_d[d] || used_k[k] {
             continue;
         }
