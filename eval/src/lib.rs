@@ -546,6 +546,7 @@ pub fn match_people(truth: &[[f32; 2]], predicted: &[[f32; 2]]) -> Vec<(usize, u
     let mut best: Option<(f64, Vec<(usize, usize)>)> = None;
     // Choose which k ground-truth people are matched (all when truth is the smaller side) and
     // try every ordering of k distinct predicted people.
+    #[allow(clippy::too_many_arguments)]
     fn rec(
         t: usize,
         nt: usize,

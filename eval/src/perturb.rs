@@ -33,7 +33,10 @@ struct Row {
     summary: Summary,
 }
 
-fn parse() -> Result<Option<(Evaluation, Vec<f64>, u64, f64)>, EvalError> {
+/// The evaluation template, the levels, the noise seed and the translation noise.
+type Parsed = (Evaluation, Vec<f64>, u64, f64);
+
+fn parse() -> Result<Option<Parsed>, EvalError> {
     let mut it = std::env::args().skip(1);
     let mut dataset = None;
     let mut levels = vec![0.05, 0.1, 0.2];

@@ -147,7 +147,7 @@ impl OracleConfig {
         if self.heatmap_size == 0 || self.crop_size == 0 {
             return bad("`heatmap_size` and `crop_size` must be positive".into());
         }
-        if !(self.heatmap_sigma > 0.0) {
+        if self.heatmap_sigma.is_nan() || self.heatmap_sigma <= 0.0 {
             return bad("`heatmap_sigma` must be positive".into());
         }
         Ok(())

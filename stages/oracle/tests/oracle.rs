@@ -93,10 +93,7 @@ fn the_oracle_sends_the_truth() {
     assert_eq!(sig.iter().filter(|&&v| v == 1.0).count(), n);
     assert!(n > 0);
     // Logging colours the contact regions.
-    assert!(f
-        .contact_colours(0)
-        .iter()
-        .any(|c| *c == troupe_oracle::CONTACT_COLOR));
+    assert!(f.contact_colours(0).contains(&troupe_oracle::CONTACT_COLOR));
     // The clothed meshes instead.
     let c = oracle(OracleConfig {
         mesh: MeshChoice::Clothed,
