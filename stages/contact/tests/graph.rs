@@ -1,7 +1,7 @@
 //! `troupe run` of source -> preprocess -> contact (real processes, real models) on a generated close
-//! scene and on `examples/basketball1.png`; the stage's JSON output is checked. Needs the stage
-//! binaries built beside this crate's (`cargo build --bins -p troupe-graph -p troupe-source
-//! -p troupe-preprocess -p troupe-contact`).
+//! scene and on `examples/basketball1.png`, and of source -> oracle -> contact on a close scene; the
+//! stage's JSON output is checked. Needs the stage binaries built beside this crate's (`cargo build
+//! --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-oracle -p troupe-contact`).
 
 mod common;
 
@@ -18,18 +18,15 @@ fn bin(name: &str) -> PathBuf {
         .join(name);
     assert!(
         p.exists(),
-        "{} is missing: build the stages first with `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-contact`",
+        "{} is missing: build the stages first with `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-oracle -p troupe-contact`",
         p.display()
     );
     p
 }
 
-/// Runs the graph on `image` with `fov_deg`; returns frame 0's contacts and the launcher's stderr.
+/// Runs source -> preprocess -> contact on `image` with `fov_deg`; returns frame 0's contacts and
+/// the launcher's stderr.
 fn run(image: &Path, fov_deg: f32, out: &Path) -> (FrameJson, String) {
-    for b in ["troupe-source", "troupe-preprocess", "troupe-contact"] {
-        bin(b);
-    }
-    let graph = out.join("contact.toml");
     let text = format!(
         r#"name = "contact-test"
 
@@ -51,6 +48,18 @@ inputs.people = "preprocess.people"
 inputs.meshes = "preprocess.meshes"
 "#
     );
+    run_graph(
+        &text,
+        &["troupe-source", "troupe-preprocess", "troupe-contact"],
+        out,
+    )
+}
+
+fn run_graph(text: &str, stages: &[&str], out: &Path) -> (FrameJson, String) {
+    for b in stages {
+        bin(b);
+    }
+    let graph = out.join("contact.toml");
     std::fs::write(&graph, text).unwrap();
     let o = Command::new(bin("troupe"))
         .current_dir(repo())
@@ -127,4 +136,54 @@ fn graph_on_basketball1_emits_one_pair() {
     let (json, stderr) = run(&repo().join("examples/basketball1.png"), 60.0, out.path());
     assert_eq!(people_in(&stderr), 2, "{stderr}");
     check_shape(&json, 2);
+}
+
+#[test]
+fn graph_fed_by_the_oracle_finds_the_truth_contacts() {
+    // source -> oracle (truth bodies and part masks of the scene) -> contact with the exact preset
+    let scene = close_scenes().join("close_00001");
+    let out = tempfile::tempdir().unwrap();
+    let text = format!(
+        r#"name = "contact-oracle-test"
+
+[[stage]]
+id = "source"
+exec = "troupe-source"
+config = {{ paths = [{:?}], intrinsics_file = "scene.json", max_side = 4096 }}
+
+[[stage]]
+id = "oracle"
+exec = "troupe-oracle"
+inputs.frames = "source.frames"
+
+[[stage]]
+id = "contact"
+exec = "troupe-contact"
+inputs.frames = "source.frames"
+inputs.people = "oracle.people"
+inputs.meshes = "oracle.meshes"
+config = {{ contact_distance_m = 0.015, depth_discount = 1.0, offset_tolerance_m = 0.0 }}
+"#,
+        scene.join("rgb.png")
+    );
+    let (json, stderr) = run_graph(
+        &text,
+        &["troupe-source", "troupe-oracle", "troupe-contact"],
+        out.path(),
+    );
+    check_shape(&json, 2);
+    let truth = troupe_synth::truth::SceneTruth::load(&scene).unwrap();
+    // the truth in the camera frame, as the oracle sends it (docs/eval.md)
+    let contacts = truth.camera_frame_contacts(common::model()).unwrap();
+    let sig = troupe_synth::truth::signature_of(&contacts, 0, 1);
+    let p = &json.pairs[0];
+    assert!(p.probability > 0.9, "{stderr}");
+    for i in (0..75 * 75).filter(|&i| sig[i] > 0.5) {
+        assert!(
+            p.regions.contains(&[i / 75, i % 75]),
+            "truth pair {:?} not found in {:?}",
+            [i / 75, i % 75],
+            p.regions
+        );
+    }
 }
