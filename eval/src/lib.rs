@@ -285,6 +285,7 @@ pub fn run_graph(
             toml_string(&format!("exports/{id}"))
         ));
         // The evaluation reads PLY; OBJ and per-person GLB would only cost time.
+        sets.push(format!("{id}.ply=true"));
         sets.push(format!("{id}.obj=false"));
         sets.push(format!("{id}.glb=false"));
     }
