@@ -5,6 +5,8 @@
 //! cargo run --release -p troupe-refine --example bench_refine -- [--scenes N] [--seed S]
 //!     [--towards M] [--noise RAD] [--set key=value ...]
 //! ```
+//! `--fit-model models/body/anny_notoes_collapse10pc.safetensors` optimises on that body instead
+//! (shares and gaps are still measured on the 12k body).
 //! `--set` takes the refine stage's config keys (`weights.contact=50`, `joint.iterations=10`, ...).
 //! Prints per scene: penetration share (> 5 mm) before -> after, the worst truth region-pair gap,
 //! L_opt and each term before -> after, iterations, and the time per phase, iteration and term.
@@ -22,6 +24,8 @@ fn main() -> anyhow::Result<()> {
     let mut towards = 0.06;
     let mut noise = 0.05;
     let mut mean_contact = false;
+    let mut fit_model: Option<String> = None;
+    let mut polish = 0usize;
     let mut config = serde_json::to_value(RefineConfig::default())?;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -35,6 +39,8 @@ fn main() -> anyhow::Result<()> {
             "--towards" => towards = value()?.parse()?,
             "--noise" => noise = value()?.parse()?,
             "--mean-contact" => mean_contact = true,
+            "--fit-model" => fit_model = Some(value()?),
+            "--polish" => polish = value()?.parse()?,
             "--set" => {
                 let kv = value()?;
                 let (k, v) = kv
@@ -53,7 +59,13 @@ fn main() -> anyhow::Result<()> {
     }
     let config: RefineConfig = serde_json::from_value(config)?;
     let model = BodyModel::load(common::notoes_path())?;
-    let topology = Topology::new(&model);
+    // The model the optimisation runs on (default: the 12k notoes body itself); the shares and gaps
+    // are always measured on the notoes body.
+    let fit = match &fit_model {
+        Some(path) => BodyModel::load(path)?,
+        None => BodyModel::load(common::notoes_path())?,
+    };
+    let topology = Topology::new(&fit);
     let generator = common::generator();
     let dir = tempfile::tempdir()?;
     println!(
@@ -66,17 +78,40 @@ fn main() -> anyhow::Result<()> {
         let initial = common::disturbed(&truth, towards, noise, index + 1);
         let mut signature = common::truth_signature(&truth, 0, 1);
         if mean_contact {
-            troupe_refine::normalise_by_faces(&model, &mut signature.entries);
+            troupe_refine::normalise_by_faces(&fit, &mut signature.entries);
         }
         let objective = Objective::new(
-            &model,
+            &fit,
             &topology,
             None,
             initial.clone(),
             vec![signature],
             config.weights,
         );
-        let r = refine_group(&objective, &config.solve())?;
+        let fine_topology;
+        let fine;
+        let r = if polish > 0 {
+            fine_topology = Topology::new(&model);
+            let mut sig = common::truth_signature(&truth, 0, 1);
+            if mean_contact {
+                troupe_refine::normalise_by_faces(&model, &mut sig.entries);
+            }
+            fine = Objective::new(
+                &model,
+                &fine_topology,
+                None,
+                initial.clone(),
+                vec![sig],
+                config.weights,
+            );
+            let opts = troupe_refine::PhaseOptions {
+                iterations: polish,
+                ..config.joint
+            };
+            troupe_refine::refine_group_coarse_to_fine(&fine, &objective, &config.solve(), opts)?
+        } else {
+            refine_group(&objective, &config.solve())?
+        };
         let share_before = common::deep_share(&model, &initial, 0.005);
         let share_after = common::deep_share(&model, &r.params, 0.005);
         let gap_truth = common::worst_truth_gap(&model, &truth, &initial);
@@ -89,7 +124,12 @@ fn main() -> anyhow::Result<()> {
             .iter()
             .filter(|i| i.phase == troupe_refine::Phase::Translation)
             .count();
-        let n2 = r.iterations.len() - n1;
+        let n3 = r
+            .iterations
+            .iter()
+            .filter(|i| i.phase == troupe_refine::Phase::Polish)
+            .count();
+        let n2 = r.iterations.len() - n1 - n3;
         println!(
             "scene {index} ({} pairs): deep share {:.4} -> {:.4}, worst gap {:.1} -> {:.1} cm, L_opt {:.1} -> {:.1} (contact {:.3} -> {:.3}, penet {:.4} -> {:.4}, reg {:.5} -> {:.5}){}",
             objective.pairs[0].entries.len(),
@@ -99,7 +139,7 @@ fn main() -> anyhow::Result<()> {
             if r.kept_initial { " KEPT INITIAL" } else { "" }
         );
         println!(
-            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
+            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it + {n3} polish, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
             t.total_ms, t.translation_ms, t.joint_ms,
             if n2 > 0 { t.joint_ms / n2 as f64 } else { 0.0 },
             t.posing_ms, t.contact_ms, t.penetration_ms, t.derivatives_ms, t.solve_ms, t.evaluations

@@ -20,5 +20,6 @@ pub use objective::{
     Terms, Topology, Weights, REGION_COUNT,
 };
 pub use solve::{
-    refine_group, GroupResult, IterationRecord, Phase, PhaseOptions, SolveOptions, Timings, DEEP_M,
+    refine_group, refine_group_coarse_to_fine, GroupResult, IterationRecord, Phase, PhaseOptions,
+    SolveOptions, Timings, DEEP_M,
 };

@@ -484,11 +484,13 @@ impl<'a> Objective<'a> {
         params: &[BodyParams],
         previous: Option<&[BodyState]>,
     ) -> Result<Vec<BodyState>, ObjectiveError> {
-        params
-            .iter()
-            .enumerate()
-            .map(|(i, p)| BodyState::new(self.model, p.clone(), previous.map(|s| &s[i])))
-            .collect()
+        // One person per core.
+        let people: Vec<usize> = (0..params.len()).collect();
+        par_map(&people, 1, |&i| {
+            BodyState::new(self.model, params[i].clone(), previous.map(|s| &s[i]))
+        })
+        .into_iter()
+        .collect()
     }
 
     /// L_contact's summands for every pair and signature entry.
@@ -820,8 +822,8 @@ impl<'a> Objective<'a> {
         }
         let cols = self.model.parameter_count();
         let m = columns.len();
-        let mut out = Vec::with_capacity(n);
-        for p in 0..n {
+        let people: Vec<usize> = (0..n).collect();
+        let per_person = |p: usize| -> Result<(Vec<f64>, Vec<f64>), ObjectiveError> {
             let list: Vec<u32> = (0..nv as u32).filter(|&v| touched[p][v as usize]).collect();
             let mut g = vec![0.0; m];
             let mut h = vec![0.0; m * m];
@@ -884,9 +886,12 @@ impl<'a> Objective<'a> {
                     }
                 }
             }
-            out.push((g, h));
-        }
-        Ok(out)
+            Ok((g, h))
+        };
+        // One person per core.
+        par_map(&people, 1, |&p| per_person(p))
+            .into_iter()
+            .collect()
     }
 }
 

@@ -16,7 +16,8 @@ use crate::objective::{BodyState, Evaluation, Objective, ObjectiveError, TermMas
 pub struct PhaseOptions {
     /// Most Levenberg-Marquardt iterations (accepted steps); 0 skips the phase.
     pub iterations: usize,
-    /// Stop when an accepted step lowers the phase's objective by less than this fraction of it.
+    /// Stop when the last 3 accepted steps together lowered the phase's objective by less than
+    /// this fraction of it.
     pub tolerance: f64,
     /// Stop when the damping has to grow above this (no step lowers the objective).
     pub max_damping: f64,
@@ -56,7 +57,6 @@ impl Default for SolveOptions {
             translation: PhaseOptions::default(),
             joint: PhaseOptions {
                 iterations: 60,
-                tolerance: 1e-5,
                 ..PhaseOptions::default()
             },
             distance_floor_m: 0.005,
@@ -74,6 +74,8 @@ pub enum Phase {
     Translation,
     /// Everything, by L_opt.
     Joint,
+    /// Everything, by L_opt on the output body after phases 1 and 2 ran on a coarser body.
+    Polish,
 }
 
 /// One accepted (or final, rejected) iteration.
@@ -136,6 +138,9 @@ pub struct GroupResult {
     pub kept_initial: bool,
     pub timings: Timings,
 }
+
+/// Accepted steps over which the stopping gain is measured.
+const STALL_WINDOW: usize = 3;
 
 /// Depth above which a vertex counts in the penetration share (metres).
 pub const DEEP_M: f64 = 0.005;
@@ -216,6 +221,7 @@ impl Run<'_, '_> {
         log: &mut Vec<IterationRecord>,
     ) -> Result<(), ObjectiveError> {
         let mut current = self.value(&eval.terms, mask);
+        let mut history = vec![current];
         let mut damping = self.options.initial_damping;
         let m = columns.len();
         for iteration in 1..=opts.iterations {
@@ -280,11 +286,16 @@ impl Run<'_, '_> {
                 rejected,
                 ms: ms(start),
             });
-            let gain = current - value;
             current = value;
+            history.push(value);
             damping = (damping / 3.0).max(1e-9);
-            if gain <= opts.tolerance * current.abs() {
-                break;
+            // Stop when the last STALL_WINDOW accepted steps together gained less than
+            // `tolerance` of the objective (one heavily damped step alone does not stop it).
+            if history.len() > STALL_WINDOW {
+                let gain = history[history.len() - 1 - STALL_WINDOW] - value;
+                if gain <= opts.tolerance * value.abs() {
+                    break;
+                }
             }
         }
         Ok(())
@@ -373,5 +384,85 @@ pub fn refine_group(
         iterations: log,
         kept_initial,
         timings: run.timings,
+    })
+}
+
+/// Coarse to fine: phases 1 and 2 on `coarse` (the same people, signatures and weights on a
+/// coarser topology of the same body model, e.g. the 1,229-vertex `collapse10pc`), then
+/// `polish` iterations of phase 2 on `objective`'s body. Before/after, the shares and the
+/// never-worse guarantee are those of `objective` (L_opt on the output body).
+pub fn refine_group_coarse_to_fine(
+    objective: &Objective,
+    coarse: &Objective,
+    options: &SolveOptions,
+    polish: PhaseOptions,
+) -> Result<GroupResult, ObjectiveError> {
+    let start = Instant::now();
+    let coarse_result = refine_group(coarse, options)?;
+    let mut run = Run {
+        objective,
+        options,
+        timings: Timings::default(),
+    };
+    let people = objective.initial.len();
+    let vertices = objective.model.vertex_count();
+    let mut states = run.states(&objective.initial, None)?;
+    let initial_eval = run.evaluate(&mut states, TermMask::ALL)?;
+    let before = initial_eval.terms;
+    let l_opt_before = before.total(&objective.weights);
+    let deep_share_before = deep_share(&initial_eval, people, vertices);
+    let mut params = coarse_result.params.clone();
+    let mut states = run.states(&params, None)?;
+    let mut eval = run.evaluate(&mut states, TermMask::ALL)?;
+    let mut log = coarse_result.iterations.clone();
+    let t = Instant::now();
+    let all: Vec<usize> = (0..objective.model.parameter_count()).collect();
+    if polish.iterations > 0 {
+        run.phase(
+            Phase::Polish,
+            polish,
+            TermMask::ALL,
+            &all,
+            &mut params,
+            &mut states,
+            &mut eval,
+            &mut log,
+        )?;
+    }
+    let polish_ms = ms(t);
+    let mut after = eval.terms;
+    let mut l_opt_after = after.total(&objective.weights);
+    let mut deep_share_after = deep_share(&eval, people, vertices);
+    let kept_initial = !(l_opt_after <= l_opt_before);
+    if kept_initial {
+        params = objective.initial.clone();
+        after = before;
+        l_opt_after = l_opt_before;
+        deep_share_after = deep_share_before;
+    }
+    let c = coarse_result.timings;
+    let f = run.timings;
+    let timings = Timings {
+        total_ms: ms(start),
+        translation_ms: c.translation_ms,
+        joint_ms: c.joint_ms + polish_ms,
+        posing_ms: c.posing_ms + f.posing_ms,
+        contact_ms: c.contact_ms + f.contact_ms,
+        penetration_ms: c.penetration_ms + f.penetration_ms,
+        derivatives_ms: c.derivatives_ms + f.derivatives_ms,
+        solve_ms: c.solve_ms + f.solve_ms,
+        evaluations: c.evaluations + f.evaluations,
+    };
+    Ok(GroupResult {
+        params,
+        before,
+        after,
+        l_opt_before,
+        l_opt_after,
+        deep_share_before,
+        deep_share_after,
+        iterations: log,
+        kept_initial,
+        timings,
     })
 }

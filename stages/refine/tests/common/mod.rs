@@ -179,13 +179,10 @@ pub fn deep_share(model: &BodyModel, params: &[BodyParams], depth: f32) -> f64 {
     deep as f64 / total.max(1) as f64
 }
 
-/// The settings measured to meet the must-show on disturbed close scenes (README):
-/// lambda_p = 10^4 instead of the paper's 10, phase 1 by L_contact + L_penet, 60 joint iterations.
+/// The setting measured to meet the must-show on disturbed close scenes (README): the
+/// defaults with lambda_p = 10^4 instead of the paper's 10.
 pub fn measured_config() -> troupe_refine::RefineConfig {
     let mut c = troupe_refine::RefineConfig::default();
     c.weights.penetration = 1e4;
-    c.translation_penetration = true;
-    c.joint.iterations = 60;
-    c.joint.tolerance = 1e-5;
     c
 }
