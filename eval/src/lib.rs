@@ -536,14 +536,33 @@ pub struct SceneScores {
 }
 
 /// Best assignment of predicted to ground-truth people by the smallest total image distance of
-/// the projected roots (brute force over injective assignments). Returns (truth, predicted,
-/// distance) triples.
+/// the projected roots (brute force over injective assignments; greedy, closest pairs first, when
+/// either side has more than 9 people). Returns (truth, predicted, distance) triples.
 pub fn match_people(truth: &[[f32; 2]], predicted: &[[f32; 2]]) -> Vec<(usize, usize, f64)> {
     let dist = |t: usize, p: usize| -> f64 {
         let (a, b) = (truth[t], predicted[p]);
         (((a[0] - b[0]) as f64).powi(2) + ((a[1] - b[1]) as f64).powi(2)).sqrt()
     };
     let k = truth.len().min(predicted.len());
+    if truth.len().max(predicted.len()) > 9 {
+        // Crowds: brute force would take too long; pair the closest remaining couples greedily.
+        let mut pairs: Vec<(f64, usize, usize)> = (0..truth.len())
+            .flat_map(|t| (0..predicted.len()).map(move |p| (t, p)))
+            .map(|(t, p)| (dist(t, p), t, p))
+            .collect();
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (mut ut, mut up) = (vec![false; truth.len()], vec![false; predicted.len()]);
+        let mut out = Vec::new();
+        for (d, t, p) in pairs {
+            if !ut[t] && !up[p] {
+                ut[t] = true;
+                up[p] = true;
+                out.push((t, p, d));
+            }
+        }
+        out.sort_by_key(|m| (m.0, m.1));
+        return out;
+    }
     let mut best: Option<(f64, Vec<(usize, usize)>)> = None;
     // Choose which k ground-truth people are matched (all when truth is the smaller side) and
     // try every ordering of k distinct predicted people.
@@ -1323,6 +1342,14 @@ mod tests {
         assert_eq!(m.len(), 1);
         assert_eq!((m[0].0, m[0].1), (0, 1));
         assert!(match_people(&[], &[[1.0, 1.0]]).is_empty());
+        // A crowd (greedy): each of 12 people finds its own shifted prediction.
+        let truth: Vec<[f32; 2]> = (0..12).map(|i| [i as f32 * 50.0, 0.0]).collect();
+        let pred: Vec<[f32; 2]> = truth.iter().rev().map(|p| [p[0] + 3.0, 4.0]).collect();
+        let m = match_people(&truth, &pred);
+        assert_eq!(m.len(), 12);
+        assert!(m
+            .iter()
+            .all(|&(t, p, d)| p == 11 - t && (d - 5.0).abs() < 1e-9));
     }
 
     #[test]

@@ -47,7 +47,7 @@ fn parse() -> Result<Option<Evaluation>, EvalError> {
             "--set" => e.sets.push(value()?),
             "--model" => e.model = PathBuf::from(value()?),
             "-h" | "--help" => {
-                println!("{USAGE}");
+                say(&(USAGE.to_string() + "\n"));
                 return Ok(None);
             }
             _ => return Err(usage(format!("unknown argument {arg:?}"))),
@@ -64,13 +64,13 @@ fn run() -> Result<(), EvalError> {
     };
     let model = load_model(&e.model)?;
     let (report, run_s, score_s) = evaluate(&e, &model)?;
-    print!("{}", tables(&report.exports, report.has_truth));
-    println!(
+    say(&tables(&report.exports, report.has_truth));
+    say(&(format!(
         "graph run {run_s:.1} s, scoring {score_s:.1} s; wrote {} and {} (run log: {})",
         e.out.join("eval.json").display(),
         e.out.join("eval.csv").display(),
         e.out.join("run/run.log").display()
-    );
+    ) + "\n"));
     Ok(())
 }
 
@@ -86,4 +86,10 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Writes to standard output, ignoring a closed pipe (`troupe eval ... | head`).
+fn say(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stdout().write_all(text.as_bytes());
 }

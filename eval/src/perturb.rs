@@ -80,7 +80,7 @@ fn parse() -> Result<Option<Parsed>, EvalError> {
             "--workers" => e.workers = float(&value()?, "--workers")?.clamp(1.0, 64.0) as usize,
             "--model" => e.model = PathBuf::from(value()?),
             "-h" | "--help" => {
-                println!("{USAGE}");
+                say(&(USAGE.to_string() + "\n"));
                 return Ok(None);
             }
             _ => return Err(usage(format!("unknown argument {arg:?}"))),
@@ -195,14 +195,14 @@ fn run() -> Result<(), EvalError> {
             .collect::<Vec<_>>()
             .join("  ")
     };
-    println!(
+    say(&(format!(
         "pose perturbation on {} (all scenes; sig IoU: geometric contacts of the bodies):",
         base.dataset.display()
-    );
-    println!("{}", line(head.iter().map(|s| s.to_string()).collect()));
-    println!("{}", line(widths.iter().map(|w| "-".repeat(*w)).collect()));
+    ) + "\n"));
+    say(&(line(head.iter().map(|s| s.to_string()).collect()) + "\n"));
+    say(&(line(widths.iter().map(|w| "-".repeat(*w)).collect()) + "\n"));
     for c in &cells {
-        println!("{}", line(c.clone()));
+        say(&(line(c.clone()) + "\n"));
     }
     let io = |p: PathBuf| {
         move |x: String| EvalError::File {
@@ -229,7 +229,7 @@ fn run() -> Result<(), EvalError> {
         csv += &(c.join(",") + "\n");
     }
     std::fs::write(&csv_path, csv).map_err(|x| io(csv_path.clone())(x.to_string()))?;
-    println!("wrote {} and {}", json_path.display(), csv_path.display());
+    say(&(format!("wrote {} and {}", json_path.display(), csv_path.display()) + "\n"));
     Ok(())
 }
 
@@ -245,4 +245,10 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// Writes to standard output, ignoring a closed pipe (`troupe eval ... | head`).
+fn say(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stdout().write_all(text.as_bytes());
 }
