@@ -316,7 +316,7 @@ impl Refiner {
         let start = Instant::now();
         let n = people.persons.len();
         let bones = people.info.bone_count as usize;
-        if bones != self.model.body_bones().len() {
+        if n > 0 && bones != self.model.body_bones().len() {
             return Err(RefineError::People(format!(
                 "bone_count {bones}, but the body model has {} body bones",
                 self.model.body_bones().len()

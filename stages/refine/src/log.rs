@@ -8,6 +8,9 @@ use crate::frame::{person_color, FrameOutput};
 use crate::objective::Weights;
 use crate::solve::Phase;
 
+/// Person id, colour, vertices before, vertices after.
+type Body = (u32, [u8; 4], Vec<[f32; 3]>, Vec<[f32; 3]>);
+
 struct Series {
     path: String,
     /// (iteration counted over both phases, value)
@@ -17,7 +20,7 @@ struct Series {
 /// An owned copy of what one frame logs (the logging runs on the recorder's thread).
 pub struct Logged {
     series: Vec<Series>,
-    bodies: Vec<(u32, [u8; 4], Vec<[f32; 3]>, Vec<[f32; 3]>)>,
+    bodies: Vec<Body>,
     triangles: Vec<[u32; 3]>,
     text: String,
 }

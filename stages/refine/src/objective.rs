@@ -202,6 +202,9 @@ pub(crate) struct Inside {
     pub depth: f64,
 }
 
+/// One person's gradient (m values) and model Hessian (m x m, row-major) over the free columns.
+pub(crate) type GradientHessian = (Vec<f64>, Vec<f64>);
+
 /// Which terms an evaluation computes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct TermMask {
@@ -775,7 +778,7 @@ impl<'a> Objective<'a> {
         mask: TermMask,
         floor: f64,
         columns: &[usize],
-    ) -> Result<Vec<(Vec<f64>, Vec<f64>)>, ObjectiveError> {
+    ) -> Result<Vec<GradientHessian>, ObjectiveError> {
         let n = states.len();
         let nv = self.model.vertex_count();
         let faces = self.model.faces();
@@ -813,9 +816,9 @@ impl<'a> Objective<'a> {
                 let s = 2.0 * w.penetration / v.depth.max(floor);
                 add(v.person, v.vertex, f, s);
                 let tri = faces[v.triangle as usize];
-                for k in 0..3 {
-                    if v.bary[k] > 0.0 {
-                        add(v.other, tri[k], f.map(|x| -x * v.bary[k]), s * v.bary[k]);
+                for (&corner, &b) in tri.iter().zip(&v.bary) {
+                    if b > 0.0 {
+                        add(v.other, corner, f.map(|x| -x * b), s * b);
                     }
                 }
             }
@@ -823,7 +826,7 @@ impl<'a> Objective<'a> {
         let cols = self.model.parameter_count();
         let m = columns.len();
         let people: Vec<usize> = (0..n).collect();
-        let per_person = |p: usize| -> Result<(Vec<f64>, Vec<f64>), ObjectiveError> {
+        let per_person = |p: usize| -> Result<GradientHessian, ObjectiveError> {
             let list: Vec<u32> = (0..nv as u32).filter(|&v| touched[p][v as usize]).collect();
             let mut g = vec![0.0; m];
             let mut h = vec![0.0; m * m];

@@ -365,7 +365,11 @@ pub fn refine_group(
     let mut after = eval.terms;
     let mut l_opt_after = after.total(&objective.weights);
     let mut deep_share_after = deep_share(&eval, people, vertices);
-    let kept_initial = !(l_opt_after <= l_opt_before);
+    // NaN counts as worse.
+    let kept_initial = !matches!(
+        l_opt_after.partial_cmp(&l_opt_before),
+        Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+    );
     if kept_initial {
         params = objective.initial.clone();
         after = before;
@@ -433,7 +437,11 @@ pub fn refine_group_coarse_to_fine(
     let mut after = eval.terms;
     let mut l_opt_after = after.total(&objective.weights);
     let mut deep_share_after = deep_share(&eval, people, vertices);
-    let kept_initial = !(l_opt_after <= l_opt_before);
+    // NaN counts as worse.
+    let kept_initial = !matches!(
+        l_opt_after.partial_cmp(&l_opt_before),
+        Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+    );
     if kept_initial {
         params = objective.initial.clone();
         after = before;

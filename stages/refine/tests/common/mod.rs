@@ -99,9 +99,9 @@ pub fn disturbed(
     let b = params[1].translation;
     let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-9);
-    for k in 0..3 {
-        params[0].translation[k] += 0.5 * towards_m * d[k] / len;
-        params[1].translation[k] -= 0.5 * towards_m * d[k] / len;
+    for (k, dk) in d.iter().enumerate() {
+        params[0].translation[k] += 0.5 * towards_m * dk / len;
+        params[1].translation[k] -= 0.5 * towards_m * dk / len;
     }
     for p in &mut params {
         for r in &mut p.body_pose {
