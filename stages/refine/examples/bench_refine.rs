@@ -153,6 +153,23 @@ fn main() -> anyhow::Result<()> {
                 );
             }
         }
+        for (k, (a, b)) in initial.iter().zip(&r.params).enumerate() {
+            let ds: Vec<String> = a
+                .shape
+                .iter()
+                .zip(&b.shape)
+                .map(|(x, y)| format!("{:+.3}", y - x))
+                .collect();
+            let dt: f64 = (0..3)
+                .map(|d| (b.translation[d] - a.translation[d]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            println!(
+                "  person {k}: shape change [{}], translation moved {:.1} cm",
+                ds.join(" "),
+                dt * 100.0
+            );
+        }
         totals.push(t.total_ms);
     }
     totals.sort_by(|a, b| a.total_cmp(b));

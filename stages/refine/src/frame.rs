@@ -409,6 +409,7 @@ fn check(c: &RefineConfig) -> Result<(), RefineError> {
         ("weights.penetration", w.penetration),
         ("weights.prior", w.prior),
         ("weights.regularisation", w.regularisation),
+        ("weights.shape_regularisation", w.shape_regularisation),
         ("distance_floor_m", c.distance_floor_m),
         ("initial_damping", c.initial_damping),
     ] {

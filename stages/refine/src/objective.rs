@@ -35,6 +35,9 @@ pub struct Weights {
     pub prior: f64,
     /// lambda_r, weight of L_reg (squared radians and squared phenotype units).
     pub regularisation: f64,
+    /// Weight of the shape part of L_reg relative to the pose part: L_reg = |theta - theta_0|^2 +
+    /// shape_regularisation |beta - beta_0|^2 (1: the paper's L_reg).
+    pub shape_regularisation: f64,
 }
 
 impl Default for Weights {
@@ -45,6 +48,7 @@ impl Default for Weights {
             penetration: 10.0,
             prior: 0.001,
             regularisation: 100.0,
+            shape_regularisation: 1.0,
         }
     }
 }
@@ -867,8 +871,13 @@ impl<'a> Objective<'a> {
             };
             for (k, &c) in columns.iter().enumerate() {
                 if mask.regularisation && c < shape_end {
-                    g[k] += w.regularisation * 2.0 * (values[c] - initial[c]);
-                    h[k * m + k] += w.regularisation * 2.0;
+                    let f = if c >= self.model.shape_column() {
+                        w.shape_regularisation
+                    } else {
+                        1.0
+                    };
+                    g[k] += w.regularisation * f * 2.0 * (values[c] - initial[c]);
+                    h[k * m + k] += w.regularisation * f * 2.0;
                 }
                 if let Some((grad, residuals)) = &prior {
                     if (3..3 + grad.len()).contains(&c) {

@@ -35,6 +35,7 @@ fn weights(contact: f64, penetration: f64, prior: f64, regularisation: f64) -> W
         penetration,
         prior,
         regularisation,
+        shape_regularisation: 3.0,
     }
 }
 
@@ -108,7 +109,7 @@ fn disturbed_close_scenes_are_pulled_apart_into_contact() {
     let generator = common::generator();
     let dir = tempfile::tempdir().unwrap();
     let config = common::measured_config();
-    for index in [0u64, 3] {
+    for index in [3u64, 5] {
         let truth = common::scene(&generator, Category::Close, 7, index, dir.path());
         let initial = common::disturbed(&truth, 0.08, 0.05, index + 1);
         let before = common::deep_share(&model, &initial, 0.005);

@@ -179,10 +179,12 @@ pub fn deep_share(model: &BodyModel, params: &[BodyParams], depth: f32) -> f64 {
     deep as f64 / total.max(1) as f64
 }
 
-/// The setting measured to meet the must-show on disturbed close scenes (README): the
-/// defaults with lambda_p = 10^4 instead of the paper's 10.
+/// The setting measured on disturbed close scenes (README): the defaults with lambda_p = 10^4 and
+/// lambda_r = 10^4 instead of the paper's 10 and 100, the shape part of L_reg weighted 25.
 pub fn measured_config() -> troupe_refine::RefineConfig {
     let mut c = troupe_refine::RefineConfig::default();
     c.weights.penetration = 1e4;
+    c.weights.regularisation = 1e4;
+    c.weights.shape_regularisation = 25.0;
     c
 }
