@@ -408,3 +408,48 @@ fn shipped_pose_prior_drives_l_gmm() {
         );
     }
 }
+
+/// Three people in one group (pairs (0, 1) and (2, 1)) are optimised jointly: every one of them
+/// moves, L_opt goes down, and the final L_opt is the exact objective at the result.
+#[test]
+fn three_people_are_optimised_jointly() {
+    let model = BodyModel::load(common::notoes_path()).unwrap();
+    let topology = Topology::new(&model);
+    let generator = common::generator();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let mut params = common::disturbed(&truth, 0.04, 0.03, 2);
+    let mut third = params[0].clone();
+    third.translation[0] += 0.4;
+    params.push(third);
+    let sig = common::truth_signature(&truth, 0, 1);
+    let other = PairSignature {
+        a: 2,
+        b: 1,
+        entries: sig.entries.clone(),
+    };
+    let mut config = common::measured_config();
+    config.joint.iterations = 8;
+    config.translation.iterations = 8;
+    let objective = Objective::new(
+        &model,
+        &topology,
+        None,
+        params.clone(),
+        vec![sig, other],
+        config.weights,
+    );
+    let r = refine_group(&objective, &config.solve()).unwrap();
+    assert!(!r.kept_initial);
+    assert!(
+        r.l_opt_after < r.l_opt_before,
+        "{} -> {}",
+        r.l_opt_before,
+        r.l_opt_after
+    );
+    let exact = objective.terms(&r.params).unwrap().total(&config.weights);
+    assert!((exact - r.l_opt_after).abs() <= 1e-9 * exact.abs().max(1.0));
+    for k in 0..3 {
+        assert_ne!(r.params[k], params[k], "person {k} did not move");
+    }
+}
