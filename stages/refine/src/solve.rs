@@ -57,6 +57,7 @@ impl Default for SolveOptions {
             translation: PhaseOptions::default(),
             joint: PhaseOptions {
                 iterations: 60,
+                tolerance: 3e-3,
                 ..PhaseOptions::default()
             },
             distance_floor_m: 0.005,
