@@ -737,7 +737,8 @@ impl<'a> Objective<'a> {
         } else {
             Vec::new()
         };
-        terms.penetration = inside.iter().map(|v| v.depth).sum();
+        // `+ 0.0`: an empty float sum is -0.0.
+        terms.penetration = inside.iter().map(|v| v.depth).sum::<f64>() + 0.0;
         let penetration_ms = t.elapsed().as_secs_f64() * 1e3;
         if mask.prior {
             if let Some(prior) = self.prior {
