@@ -19,6 +19,11 @@ Usage:
 
   troupe synth --category C --count N --seed S --out DIR
       Generate synthetic scenes of dressed, interacting people with ground truth (docs/synth.md).
+  troupe eval --graph FILE --dataset DIR [--out DIR]
+      Run a graph over synthetic scenes (or plain images) and score every export stage against the
+      ground truth: CD, P2S, penetration, contact IoU, root error, depth order (docs/eval.md).
+  troupe perturb --dataset DIR [--levels 0.05,0.1,0.2]
+      The paper's pose-perturbation experiment: disturbed truth bodies before and after refinement.
   troupe X ...
       Runs the program `troupe-X ...` found beside `troupe` or on PATH.
 

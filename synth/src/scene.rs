@@ -759,7 +759,9 @@ impl Generator {
         worst
     }
 
-    /// Generates scene `index` of `category` under `seed`.
+    /// Generates scene `index` of `category` under `seed`. A close-interaction draw whose people
+    /// end up not touching (the push-out search can miss a small overlap, e.g. a leaning hand) is
+    /// drawn again from the next random stream, so every close scene has contacts.
     pub fn generate(
         &self,
         category: Category,
@@ -767,7 +769,30 @@ impl Generator {
         index: u64,
         options: &SynthOptions,
     ) -> Result<Scene, SynthError> {
-        let mut rng = Rng::derive(seed, category as u64 + 1, index);
+        const CLOSE_ATTEMPTS: u64 = 8;
+        let mut attempt = 0;
+        loop {
+            let scene = self.generate_attempt(category, seed, index, attempt, options)?;
+            attempt += 1;
+            if category != Category::Close
+                || !scene.contacts.is_empty()
+                || attempt == CLOSE_ATTEMPTS
+            {
+                return Ok(scene);
+            }
+        }
+    }
+
+    fn generate_attempt(
+        &self,
+        category: Category,
+        seed: u64,
+        index: u64,
+        attempt: u64,
+        options: &SynthOptions,
+    ) -> Result<Scene, SynthError> {
+        // Attempt 0 keeps the stream scenes always had; later attempts take streams no category uses.
+        let mut rng = Rng::derive(seed, category as u64 + 1 + 64 * attempt, index);
         let n = category.people();
         let mut template_name = "";
         let mut placed = Vec::with_capacity(n);
