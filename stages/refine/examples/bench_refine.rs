@@ -58,6 +58,7 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let config: RefineConfig = serde_json::from_value(config)?;
+    let mean_contact = mean_contact || config.contact_mean;
     let model = BodyModel::load(common::notoes_path())?;
     // The model the optimisation runs on (default: the 12k notoes body itself); the shares and gaps
     // are always measured on the notoes body.
@@ -73,6 +74,8 @@ fn main() -> anyhow::Result<()> {
         towards * 100.0
     );
     let mut totals = Vec::new();
+    let mut passed = 0usize;
+    let mut cds: Vec<(f64, f64, f64, f64)> = Vec::new();
     for index in 0..scenes {
         let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
         let initial = common::disturbed(&truth, towards, noise, index + 1);
@@ -87,7 +90,9 @@ fn main() -> anyhow::Result<()> {
             initial.clone(),
             vec![signature],
             config.weights,
-        );
+        )
+        .with_contact_tolerance(config.contact_tolerance_m)
+        .with_contact_share(config.contact_share);
         let fine_topology;
         let fine;
         let r = if polish > 0 {
@@ -103,7 +108,9 @@ fn main() -> anyhow::Result<()> {
                 initial.clone(),
                 vec![sig],
                 config.weights,
-            );
+            )
+            .with_contact_tolerance(config.contact_tolerance_m)
+            .with_contact_share(config.contact_share);
             let opts = troupe_refine::PhaseOptions {
                 iterations: polish,
                 ..config.joint
@@ -118,6 +125,11 @@ fn main() -> anyhow::Result<()> {
         let gap_before = common::worst_truth_gap(&model, &truth, &initial);
         let gap_after = common::worst_truth_gap(&model, &truth, &r.params);
         let _ = gap_truth;
+        let (cd_before, root_before) = common::truth_errors(&model, &truth, &initial);
+        let (cd_after, root_after) = common::truth_errors(&model, &truth, &r.params);
+        let ok = share_after <= share_before / 10.0 && gap_after <= 0.02 && !r.kept_initial;
+        passed += ok as usize;
+        cds.push((cd_before, cd_after, root_before, root_after));
         let t = &r.timings;
         let n1 = r
             .iterations
@@ -137,6 +149,10 @@ fn main() -> anyhow::Result<()> {
             r.l_opt_before, r.l_opt_after, r.before.contact, r.after.contact,
             r.before.penetration, r.after.penetration, r.before.regularisation, r.after.regularisation,
             if r.kept_initial { " KEPT INITIAL" } else { "" }
+        );
+        println!(
+            "  must-show {}; chamfer to truth {cd_before:.2} -> {cd_after:.2} cm, root error {root_before:.2} -> {root_after:.2} cm",
+            if ok { "MET" } else { "missed" }
         );
         println!(
             "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it + {n3} polish, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
@@ -172,6 +188,12 @@ fn main() -> anyhow::Result<()> {
         }
         totals.push(t.total_ms);
     }
+    let n = cds.len().max(1) as f64;
+    let mean = |k: usize| cds.iter().map(|c| [c.0, c.1, c.2, c.3][k]).sum::<f64>() / n;
+    println!(
+        "must-show met on {passed} / {scenes}; mean chamfer {:.2} -> {:.2} cm, mean root error {:.2} -> {:.2} cm",
+        mean(0), mean(1), mean(2), mean(3)
+    );
     totals.sort_by(|a, b| a.total_cmp(b));
     if !totals.is_empty() {
         println!(

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::objective::Weights;
+use crate::objective::{Weights, DEFAULT_CONTACT_TOLERANCE_M};
 use crate::solve::{PhaseOptions, SolveOptions};
 
 /// How signature entries weight L_contact's region pairs.
@@ -39,6 +39,13 @@ pub struct RefineConfig {
     /// false: D(r1, r2) is the paper's sum over both regions' face centres; true: divided by
     /// their number (a mean distance, independent of the regions' sizes).
     pub contact_mean: bool,
+    /// Tolerance (metres) of L_contact's hinge: each face centre's distance counts as
+    /// `max(0, d - tol)`, so regions that touch (closest distances under `tol`) are satisfied;
+    /// 0 is the paper's D exactly.
+    pub contact_tolerance_m: f64,
+    /// Share of each region's face centres that D sums over (the closest to the other region,
+    /// reweighted so that the sum keeps its scale); 1: all of them (the paper).
+    pub contact_share: f64,
     /// Phase 1: translations alone by L_contact (the paper's first equation).
     pub translation: PhaseOptions,
     /// Phase 2: pose, shape and translation by L_opt.
@@ -50,9 +57,24 @@ pub struct RefineConfig {
     pub initial_damping: f64,
     /// Phase 1 by lambda_c L_contact + lambda_p L_penet instead of L_contact alone (the paper).
     pub translation_penetration: bool,
+    /// Phase 1 moves each person's root along its camera ray only (one depth value per person,
+    /// keeping the image alignment) instead of a free 3D translation.
+    pub translation_ray: bool,
 }
 
 impl RefineConfig {
+    /// The paper's L_contact and weights exactly (D summed over every face centre, no hinge,
+    /// weights 500, 10, 0.001, 100), the rest as the defaults.
+    pub fn paper() -> Self {
+        Self {
+            weights: Weights::paper(),
+            contact_mean: false,
+            contact_tolerance_m: 0.0,
+            contact_share: 1.0,
+            ..Self::default()
+        }
+    }
+
     /// The optimiser's options.
     pub fn solve(&self) -> SolveOptions {
         SolveOptions {
@@ -61,6 +83,7 @@ impl RefineConfig {
             distance_floor_m: self.distance_floor_m,
             initial_damping: self.initial_damping,
             translation_penetration: self.translation_penetration,
+            translation_ray: self.translation_ray,
         }
     }
 }
@@ -75,12 +98,15 @@ impl Default for RefineConfig {
             pair_threshold: 0.5,
             signature_threshold: 0.5,
             signature_weighting: SignatureWeighting::Threshold,
-            contact_mean: false,
+            contact_mean: true,
+            contact_tolerance_m: DEFAULT_CONTACT_TOLERANCE_M,
+            contact_share: 1.0,
             translation: d.translation,
             joint: d.joint,
             distance_floor_m: d.distance_floor_m,
             initial_damping: d.initial_damping,
             translation_penetration: d.translation_penetration,
+            translation_ray: d.translation_ray,
         }
     }
 }

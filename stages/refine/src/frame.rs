@@ -349,7 +349,9 @@ impl Refiner {
                 group.members.iter().map(|&m| initial[m].clone()).collect(),
                 group.pairs.clone(),
                 self.config.weights,
-            );
+            )
+            .with_contact_tolerance(self.config.contact_tolerance_m)
+            .with_contact_share(self.config.contact_share);
             let result = refine_group(&objective, &solve)
                 .map_err(|source| RefineError::Objective { group: gi, source })?;
             if !result.kept_initial {
@@ -412,6 +414,7 @@ fn check(c: &RefineConfig) -> Result<(), RefineError> {
         ("weights.shape_regularisation", w.shape_regularisation),
         ("distance_floor_m", c.distance_floor_m),
         ("initial_damping", c.initial_damping),
+        ("contact_tolerance_m", c.contact_tolerance_m),
     ] {
         if !v.is_finite() || v < 0.0 {
             return bad(format!("{name} = {v} must be a finite number >= 0"));
@@ -427,6 +430,12 @@ fn check(c: &RefineConfig) -> Result<(), RefineError> {
         if !(0.0..=1.0).contains(&v) {
             return bad(format!("{name} = {v} must be in [0, 1]"));
         }
+    }
+    if !(c.contact_share > 0.0 && c.contact_share <= 1.0) {
+        return bad(format!(
+            "contact_share = {} must be in (0, 1] (1: every face centre, the paper)",
+            c.contact_share
+        ));
     }
     Ok(())
 }

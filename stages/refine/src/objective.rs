@@ -23,6 +23,9 @@ use crate::par::par_map;
 /// Number of contact regions of the body model.
 pub const REGION_COUNT: usize = 75;
 
+/// Default tolerance of L_contact's hinge (metres), chosen by measurement (README).
+pub const DEFAULT_CONTACT_TOLERANCE_M: f64 = 0.01;
+
 /// The weights of L_opt (the paper's lambda_c, lambda_p, lambda_g, lambda_r).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -41,8 +44,23 @@ pub struct Weights {
 }
 
 impl Default for Weights {
-    /// The paper's weights: 500, 10, 0.001, 100.
+    /// The measured defaults (README): the paper's lambda_c = 500, lambda_g = 0.001 and
+    /// lambda_r = 100, lambda_p = 1000 instead of the paper's 10, the shape part of L_reg weighted
+    /// 25 (for L_contact with D a mean distance, `contact_mean`, and the 1 cm hinge).
     fn default() -> Self {
+        Self {
+            contact: 500.0,
+            penetration: 1000.0,
+            prior: 0.001,
+            regularisation: 100.0,
+            shape_regularisation: 25.0,
+        }
+    }
+}
+
+impl Weights {
+    /// The paper's weights exactly: 500, 10, 0.001, 100, shape part 1.
+    pub fn paper() -> Self {
         Self {
             contact: 500.0,
             penetration: 10.0,
@@ -357,6 +375,15 @@ pub struct Objective<'a> {
     pub initial: Vec<BodyParams>,
     pub pairs: Vec<PairSignature>,
     pub weights: Weights,
+    /// Tolerance of L_contact's hinge (metres): each face centre's summand of D is
+    /// `max(0, d - tol)`, so that touching regions (closest distances under `tol`) are satisfied.
+    /// 0 gives the paper's D exactly. Set by [`Objective::new`] to
+    /// [`DEFAULT_CONTACT_TOLERANCE_M`]; change it with [`Objective::with_contact_tolerance`].
+    pub contact_tolerance_m: f64,
+    /// Share of each region's face centres that D sums over: the closest `ceil(share n)` to the
+    /// other region, each weighted `n / kept` (so that with `contact_mean` D stays a mean
+    /// distance). 1 (default) sums over every face centre (the paper).
+    pub contact_share: f64,
     topology: &'a Topology,
     /// One parry3d mesh per person, refitted to each evaluated pose (a refit costs a
     /// thirtieth of a rebuild).
@@ -479,10 +506,30 @@ impl<'a> Objective<'a> {
             initial,
             pairs,
             weights,
+            contact_tolerance_m: DEFAULT_CONTACT_TOLERANCE_M,
+            contact_share: 1.0,
             topology,
             meshes: Mutex::new((0..n).map(|_| None).collect()),
             snapshots: Mutex::new(HashMap::new()),
         }
+    }
+
+    /// The same objective with L_contact's hinge at `tolerance_m` metres (0: the paper's D).
+    pub fn with_contact_tolerance(mut self, tolerance_m: f64) -> Self {
+        self.contact_tolerance_m = tolerance_m.max(0.0);
+        self
+    }
+
+    /// The same objective with D summed over the closest `share` of each region's face centres
+    /// (clamped to (0, 1]; 1: every face centre, the paper).
+    pub fn with_contact_share(mut self, share: f64) -> Self {
+        self.contact_share = if share > 0.0 { share.min(1.0) } else { 1.0 };
+        self
+    }
+
+    /// One summand of D after the hinge: `max(0, d - tol)`.
+    pub(crate) fn hinge(&self, distance: f64) -> f64 {
+        (distance - self.contact_tolerance_m).max(0.0)
     }
 
     /// Poses every person.
@@ -552,6 +599,16 @@ impl<'a> Objective<'a> {
                         delta,
                         distance: best.sqrt(),
                     });
+                }
+            }
+            if self.contact_share < 1.0 && !out.is_empty() {
+                let n = out.len();
+                let kept = ((self.contact_share * n as f64).ceil() as usize).clamp(1, n);
+                out.sort_by(|a, b| a.distance.total_cmp(&b.distance));
+                out.truncate(kept);
+                let scale = n as f64 / kept as f64;
+                for c in &mut out {
+                    c.weight *= scale;
                 }
             }
             out
@@ -729,7 +786,11 @@ impl<'a> Objective<'a> {
         } else {
             Vec::new()
         };
-        terms.contact = correspondences.iter().map(|c| c.weight * c.distance).sum();
+        terms.contact = correspondences
+            .iter()
+            .map(|c| c.weight * self.hinge(c.distance))
+            .sum::<f64>()
+            + 0.0;
         let contact_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = std::time::Instant::now();
         let inside = if mask.penetration {
@@ -801,7 +862,8 @@ impl<'a> Objective<'a> {
         };
         if mask.contact {
             for c in &eval.correspondences {
-                if c.distance <= 0.0 {
+                // Inside the hinge's tolerance the summand is 0 and so is its derivative.
+                if c.distance <= 0.0 || c.distance <= self.contact_tolerance_m {
                     continue;
                 }
                 let u = c.delta.map(|x| w.contact * c.weight * x / c.distance / 3.0);

@@ -28,7 +28,7 @@ impl Default for PhaseOptions {
         Self {
             iterations: 20,
             tolerance: 1e-3,
-            max_damping: 1e6,
+            max_damping: 1e3,
         }
     }
 }
@@ -49,6 +49,9 @@ pub struct SolveOptions {
     /// Phase 1 minimises lambda_c L_contact + lambda_p L_penet instead of L_contact alone (the
     /// paper), so that the translations do not pull the people into each other.
     pub translation_penetration: bool,
+    /// Phase 1 moves each root along its camera ray only (the translation scaled:
+    /// `t <- (1 + s) t`, one value per person) instead of freely in 3D.
+    pub translation_ray: bool,
 }
 
 impl Default for SolveOptions {
@@ -63,6 +66,7 @@ impl Default for SolveOptions {
             distance_floor_m: 0.005,
             initial_damping: 1e-3,
             translation_penetration: true,
+            translation_ray: false,
         }
     }
 }
@@ -225,6 +229,10 @@ impl Run<'_, '_> {
         let mut history = vec![current];
         let mut damping = self.options.initial_damping;
         let m = columns.len();
+        let tc = self.objective.model.translation_column();
+        let ray = phase == Phase::Translation
+            && self.options.translation_ray
+            && columns == [tc, tc + 1, tc + 2];
         for iteration in 1..=opts.iterations {
             let start = Instant::now();
             let t = Instant::now();
@@ -244,6 +252,24 @@ impl Run<'_, '_> {
                 let t = Instant::now();
                 let mut trial = params.clone();
                 for (p, (g, h)) in derivatives.iter().enumerate() {
+                    if ray {
+                        // Along the camera ray: dt = s t, so g_s = g . t and h_s = t^T H t.
+                        let u = trial[p].translation;
+                        let gs: f64 = (0..3).map(|k| g[k] * u[k]).sum();
+                        let mut hs = 0.0;
+                        for r in 0..3 {
+                            for c in 0..3 {
+                                hs += u[r] * h[r * m + c] * u[c];
+                            }
+                        }
+                        let step = -gs / (hs + damping * (hs + 1.0));
+                        if step.is_finite() {
+                            for k in 0..3 {
+                                trial[p].translation[k] += step * u[k];
+                            }
+                        }
+                        continue;
+                    }
                     let mut a = DMatrix::from_row_slice(m, m, h);
                     for k in 0..m {
                         a[(k, k)] += damping * (h[k * m + k] + 1.0);

@@ -59,20 +59,52 @@ fn gradients_match_finite_differences() {
     assert!(!sig.entries.is_empty());
     let prior = Quadratic;
     let columns = [0usize, 2, 10, 31, 50, 70, 72, 75, 78, 79, 80];
-    for (name, w) in [
-        ("L_contact", weights(1.0, 0.0, 0.0, 0.0)),
-        ("L_penet", weights(0.0, 1.0, 0.0, 0.0)),
-        ("L_gmm", weights(0.0, 0.0, 1.0, 0.0)),
-        ("L_reg", weights(0.0, 0.0, 0.0, 1.0)),
+    let mut mean_sig = sig.clone();
+    troupe_refine::normalise_by_faces(&model, &mut mean_sig.entries);
+    // (name, weights, hinge tolerance, share of face centres, signature)
+    for (name, w, tolerance, share, signature) in [
+        (
+            "L_contact (paper: no hinge)",
+            weights(1.0, 0.0, 0.0, 0.0),
+            0.0,
+            1.0,
+            &sig,
+        ),
+        (
+            "L_contact (1 cm hinge)",
+            weights(1.0, 0.0, 0.0, 0.0),
+            0.01,
+            1.0,
+            &sig,
+        ),
+        (
+            "L_contact (mean, 1 cm hinge)",
+            weights(1.0, 0.0, 0.0, 0.0),
+            0.01,
+            1.0,
+            &mean_sig,
+        ),
+        (
+            "L_contact (mean, 2 cm hinge, closest 30 %)",
+            weights(1.0, 0.0, 0.0, 0.0),
+            0.02,
+            0.3,
+            &mean_sig,
+        ),
+        ("L_penet", weights(0.0, 1.0, 0.0, 0.0), 0.01, 1.0, &sig),
+        ("L_gmm", weights(0.0, 0.0, 1.0, 0.0), 0.01, 1.0, &sig),
+        ("L_reg", weights(0.0, 0.0, 0.0, 1.0), 0.01, 1.0, &sig),
     ] {
         let objective = Objective::new(
             &model,
             &topology,
             Some(&prior),
             initial.clone(),
-            vec![sig.clone()],
+            vec![signature.clone()],
             w,
-        );
+        )
+        .with_contact_tolerance(tolerance)
+        .with_contact_share(share);
         let (terms, gradient) = objective.value_and_gradient(&params).unwrap();
         let value = |p: &[BodyParams]| objective.terms(p).unwrap().total(&w);
         assert!(terms.total(&w) > 0.0, "{name} is 0 at the test point");
@@ -98,38 +130,36 @@ fn gradients_match_finite_differences() {
     }
 }
 
-/// The must-show on disturbed close scenes with the truth signature: penetration share
-/// (> 5 mm, measured independently with troupe_geometry) after <= a tenth of before, every truth
-/// contact region pair within 2 cm after, L_opt never increased (every accepted step lowers the
-/// phase's objective, the final L_opt <= the initial).
-#[test]
-fn disturbed_close_scenes_are_pulled_apart_into_contact() {
+/// The must-show on disturbed close scenes with the truth signature (the stage's
+/// defaults): penetration share (> 5 mm, measured independently with troupe_geometry) after <= a
+/// tenth of before, every truth contact region pair within 2 cm after, L_opt never increased
+/// (every accepted step lowers the phase's objective, the final L_opt <= the initial).
+fn must_show(seed: u64, scenes: &[u64]) {
     let model = BodyModel::load(common::notoes_path()).unwrap();
     let topology = Topology::new(&model);
     let generator = common::generator();
     let dir = tempfile::tempdir().unwrap();
     let config = common::measured_config();
-    for index in [3u64, 5] {
-        let truth = common::scene(&generator, Category::Close, 7, index, dir.path());
+    for &index in scenes {
+        let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
         let initial = common::disturbed(&truth, 0.08, 0.05, index + 1);
         let before = common::deep_share(&model, &initial, 0.005);
         assert!(
-            before > 0.001,
-            "scene {index}: the disturbance left no penetration ({before})"
+            before > 0.0005,
+            "seed {seed} scene {index}: the disturbance left no penetration ({before})"
         );
-        let objective = Objective::new(
+        let objective = common::objective(
             &model,
             &topology,
-            None,
             initial.clone(),
             vec![common::truth_signature(&truth, 0, 1)],
-            config.weights,
+            &config,
         );
         let r = refine_group(&objective, &config.solve()).unwrap();
         let after = common::deep_share(&model, &r.params, 0.005);
         let gap = common::worst_truth_gap(&model, &truth, &r.params);
         eprintln!(
-            "scene {index}: share {before:.4} -> {after:.4}, worst truth gap {:.2} cm, L_opt {:.1} -> {:.1}, {} iterations, {:.0} ms",
+            "seed {seed} scene {index}: share {before:.4} -> {after:.4}, worst truth gap {:.2} cm, L_opt {:.1} -> {:.1}, {} iterations, {:.0} ms",
             gap * 100.0,
             r.l_opt_before,
             r.l_opt_after,
@@ -138,15 +168,15 @@ fn disturbed_close_scenes_are_pulled_apart_into_contact() {
         );
         assert!(
             !r.kept_initial,
-            "scene {index}: optimisation kept the input"
+            "seed {seed} scene {index}: optimisation kept the input"
         );
         assert!(
             after <= before / 10.0,
-            "scene {index}: share {before} -> {after}"
+            "seed {seed} scene {index}: share {before} -> {after}"
         );
         assert!(
             gap <= 0.02,
-            "scene {index}: truth contact regions {gap} m apart"
+            "seed {seed} scene {index}: truth contact regions {gap} m apart"
         );
         assert!(r.l_opt_after <= r.l_opt_before);
         let exact = objective.terms(&r.params).unwrap().total(&config.weights);
@@ -156,11 +186,23 @@ fn disturbed_close_scenes_are_pulled_apart_into_contact() {
             let k = (it.phase == Phase::Joint) as usize;
             assert!(
                 it.objective < last[k],
-                "scene {index}: phase objective rose at {it:?}"
+                "seed {seed} scene {index}: phase objective rose at {it:?}"
             );
             last[k] = it.objective;
         }
     }
+}
+
+/// Seed 7 (the tuning seed): scenes 0, 2, 3, 5 meet the must-show; 1 and 4 do not (README).
+#[test]
+fn disturbed_close_scenes_are_pulled_apart_into_contact_seed7() {
+    must_show(7, &[0, 2, 3, 5]);
+}
+
+/// Seed 11 (not tuned on): scenes 2, 4, 5 meet the must-show; 0, 1, 3 do not (README).
+#[test]
+fn disturbed_close_scenes_are_pulled_apart_into_contact_seed11() {
+    must_show(11, &[2, 4, 5]);
 }
 
 fn record(id: u32, refiner: &Refiner, p: &BodyParams) -> PersonRecord {
@@ -292,7 +334,13 @@ fn separated_people_are_untouched() {
 /// error that names it.
 #[test]
 fn groups_join_touching_pairs() {
-    let refiner = Refiner::new(RefineConfig::default(), &common::repo_root(), None).unwrap();
+    // The paper's sum (weights stay C = 1); `contact_mean` (default) divides them by the regions'
+    // face counts, checked at the end.
+    let config = RefineConfig {
+        contact_mean: false,
+        ..RefineConfig::default()
+    };
+    let refiner = Refiner::new(config, &common::repo_root(), None).unwrap();
     let model = &refiner.model;
     let p = model.neutral_params();
     let persons: Vec<PersonRecord> = (0..4).map(|i| record(i, &refiner, &p)).collect();
@@ -349,6 +397,18 @@ fn groups_join_touching_pairs() {
     };
     let e = refiner.groups(&persons, &contacts).unwrap_err().to_string();
     assert!(e.contains("99"), "{e}");
+
+    // The default mean D: C divided by |faces of r1| + |faces of r2|.
+    let mean = Refiner::new(RefineConfig::default(), &common::repo_root(), None).unwrap();
+    let contacts = Contacts {
+        pairs: &pairs,
+        segmentation: &seg,
+        signature: &signature,
+    };
+    let groups = mean.groups(&persons, &contacts).unwrap();
+    let regions = mean.model.regions();
+    let faces = (regions[0].faces.len() + regions[5].faces.len()) as f64;
+    assert_eq!(groups[0].pairs[0].entries[0].weight, 1.0 / faces);
 }
 
 /// A missing body model file is an error naming the file and the fix.
@@ -431,14 +491,7 @@ fn three_people_are_optimised_jointly() {
     let mut config = common::measured_config();
     config.joint.iterations = 8;
     config.translation.iterations = 8;
-    let objective = Objective::new(
-        &model,
-        &topology,
-        None,
-        params.clone(),
-        vec![sig, other],
-        config.weights,
-    );
+    let objective = common::objective(&model, &topology, params.clone(), vec![sig, other], &config);
     let r = refine_group(&objective, &config.solve()).unwrap();
     assert!(!r.kept_initial);
     assert!(

@@ -179,12 +179,57 @@ pub fn deep_share(model: &BodyModel, params: &[BodyParams], depth: f32) -> f64 {
     deep as f64 / total.max(1) as f64
 }
 
-/// The setting measured on disturbed close scenes (README): the defaults with lambda_p = 10^4 and
-/// lambda_r = 10^4 instead of the paper's 10 and 100, the shape part of L_reg weighted 25.
+/// The stage's defaults (the setting measured in the README: D a mean distance with a 1 cm
+/// hinge, lambda_p = 1000, the shape part of L_reg x25).
 pub fn measured_config() -> troupe_refine::RefineConfig {
-    let mut c = troupe_refine::RefineConfig::default();
-    c.weights.penetration = 1e4;
-    c.weights.regularisation = 1e4;
-    c.weights.shape_regularisation = 25.0;
-    c
+    troupe_refine::RefineConfig::default()
+}
+
+/// The objective the stage builds from `config` for one pair with `signature` (entries
+/// normalised when `contact_mean`, hinge and share from the config).
+pub fn objective<'a>(
+    model: &'a BodyModel,
+    topology: &'a troupe_refine::Topology,
+    initial: Vec<BodyParams>,
+    mut pairs: Vec<PairSignature>,
+    config: &troupe_refine::RefineConfig,
+) -> troupe_refine::Objective<'a> {
+    if config.contact_mean {
+        for pair in &mut pairs {
+            troupe_refine::normalise_by_faces(model, &mut pair.entries);
+        }
+    }
+    troupe_refine::Objective::new(model, topology, None, initial, pairs, config.weights)
+        .with_contact_tolerance(config.contact_tolerance_m)
+        .with_contact_share(config.contact_share)
+}
+
+/// Chamfer distance (cm, both bodies together, `troupe_geometry::metrics::chamfer_cm` per person,
+/// averaged) and mean root error (cm) of `params` against the truth of people 0 and 1.
+pub fn truth_errors(model: &BodyModel, truth: &SceneTruth, params: &[BodyParams]) -> (f64, f64) {
+    let mesh = |p: &BodyParams| {
+        let v = model.pose(p).expect("pose").vertices;
+        troupe_geometry::TriMesh::new(
+            v.iter().map(|x| x.map(|c| c as f32)).collect(),
+            model.faces().to_vec(),
+        )
+    };
+    let mut cd = 0.0;
+    let mut root = 0.0;
+    for k in 0..2 {
+        let t = &truth.people[k].params_camera;
+        let c = troupe_geometry::metrics::chamfer_cm(
+            &mesh(&params[k]),
+            &mesh(t),
+            &troupe_geometry::metrics::SamplingOptions::default(),
+        )
+        .expect("chamfer");
+        cd += 0.5 * c.chamfer_cm;
+        let d: f64 = (0..3)
+            .map(|d| (params[k].translation[d] - t.translation[d]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        root += 0.5 * d * 100.0;
+    }
+    (cd, root)
 }
