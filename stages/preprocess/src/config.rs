@@ -23,6 +23,9 @@ pub struct PreprocessConfig {
     pub movenet_size: u32,
     /// People MoveNet scores below this are not detected.
     pub min_person_score: f32,
+    /// Of two MoveNet people whose boxes overlap by more than this IoU, the less confident is
+    /// dropped as a duplicate.
+    pub max_overlap: f32,
     /// At most this many people (the most confident; MoveNet finds at most 6).
     pub max_people: usize,
     /// People whose box is less tall than this (pixels) are skipped, with a reason.
@@ -37,6 +40,11 @@ pub struct PreprocessConfig {
     pub fit_iterations: usize,
     /// Weight of the pull of the 2D fit's pose and shape towards the inverse kinematics' result.
     pub fit_prior_weight: f64,
+    /// Target of the height prior of the inverse kinematics: Anny's `height` phenotype (0-1; 0.5 with
+    /// `prior_age` 0.65 is a standing height of about 1.65-1.7 m).
+    pub prior_height: f64,
+    /// Target of the age prior of the inverse kinematics: Anny's `age` phenotype (2/3 = young adult).
+    pub prior_age: f64,
     /// A mask pixel belongs to a person when BlazePose's probability is above this.
     pub mask_threshold: f32,
     /// ... and the selfie segmentation's probability is above this.
@@ -65,6 +73,7 @@ impl Default for PreprocessConfig {
             mesh_body: "models/body/anny_notoes.safetensors".into(),
             movenet_size: 256,
             min_person_score: 0.15,
+            max_overlap: 0.5,
             max_people: 6,
             min_person_height_px: 32.0,
             min_keypoint_score: 0.3,
@@ -72,6 +81,8 @@ impl Default for PreprocessConfig {
             ik_iterations: 15,
             fit_iterations: 15,
             fit_prior_weight: 1.0,
+            prior_height: 0.5,
+            prior_age: 0.65,
             mask_threshold: 0.5,
             selfie_threshold: 0.3,
             heatmap_size: 64,
@@ -102,6 +113,22 @@ impl PreprocessConfig {
         if self.heatmap_size == 0 || self.crop_size == 0 || self.threads == 0 || self.workers == 0 {
             return bad("heatmap_size, crop_size, threads and workers must be at least 1".into());
         }
+        for (name, v) in [
+            ("prior_height", self.prior_height),
+            ("prior_age", self.prior_age),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(format!(
+                    "{name} = {v} must be between 0 and 1 (an Anny phenotype)"
+                ));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.max_overlap) {
+            return bad(format!(
+                "max_overlap = {} must be between 0 and 1 (an IoU)",
+                self.max_overlap
+            ));
+        }
         if self.heatmap_sigma.is_nan() || self.heatmap_sigma <= 0.0 {
             return bad(format!(
                 "heatmap_sigma = {} must be positive",
@@ -109,5 +136,41 @@ impl PreprocessConfig {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn priors_and_overlap_outside_0_1_are_refused_by_name() {
+        assert!(PreprocessConfig::default().check().is_ok());
+        for (c, name) in [
+            (
+                PreprocessConfig {
+                    prior_height: 1.5,
+                    ..PreprocessConfig::default()
+                },
+                "prior_height",
+            ),
+            (
+                PreprocessConfig {
+                    prior_age: -0.1,
+                    ..PreprocessConfig::default()
+                },
+                "prior_age",
+            ),
+            (
+                PreprocessConfig {
+                    max_overlap: 2.0,
+                    ..PreprocessConfig::default()
+                },
+                "max_overlap",
+            ),
+        ] {
+            let e = c.check().expect_err(name).to_string();
+            assert!(e.contains(name), "{e}");
+        }
     }
 }

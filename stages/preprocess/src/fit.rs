@@ -44,6 +44,10 @@ pub struct FitOptions {
     pub min_landmark_visibility: f32,
     /// Weight of the 2D fit's pull towards the inverse kinematics' pose and shape.
     pub prior_weight: f64,
+    /// Target of the inverse kinematics' height prior (Anny's `height` phenotype, 0-1).
+    pub prior_height: f64,
+    /// Target of the inverse kinematics' age prior (Anny's `age` phenotype; 2/3 is a young adult).
+    pub prior_age: f64,
 }
 
 impl Default for FitOptions {
@@ -54,6 +58,8 @@ impl Default for FitOptions {
             min_keypoint_score: 0.3,
             min_landmark_visibility: 0.8,
             prior_weight: 1.0,
+            prior_height: 0.5,
+            prior_age: ADULT_AGE,
         }
     }
 }
@@ -310,7 +316,7 @@ impl Fitter {
             push_upright(&mut r, &mut j, x, cols, IK_UPRIGHT_PRIOR);
             Ok((r, j))
         };
-        let prior = diagonal_prior(cols, sc, None);
+        let prior = diagonal_prior(cols, sc, None, options);
         let x = levenberg_marquardt(
             params.to_vector(),
             options.ik_iterations,
@@ -411,7 +417,7 @@ impl Fitter {
         let x = if targets.is_empty() {
             params.to_vector()
         } else {
-            let prior = diagonal_prior(cols, sc, Some((&prior_x, w_prior)));
+            let prior = diagonal_prior(cols, sc, Some((&prior_x, w_prior)), options);
             levenberg_marquardt(
                 params.to_vector(),
                 options.fit_iterations,
@@ -467,7 +473,12 @@ impl Fitter {
 
 /// The diagonal prior: pose (and global rotation for the 2D fit) and shape towards `prior` (or
 /// towards zero pose / mean adult shape for the inverse kinematics, with the height prior).
-fn diagonal_prior(cols: usize, shape_column: usize, prior: Option<(&[f64], f64)>) -> DiagonalPrior {
+fn diagonal_prior(
+    cols: usize,
+    shape_column: usize,
+    prior: Option<(&[f64], f64)>,
+    options: &FitOptions,
+) -> DiagonalPrior {
     let mut weights = vec![0.0; cols];
     let mut targets = vec![0.0; cols];
     match prior {
@@ -477,8 +488,8 @@ fn diagonal_prior(cols: usize, shape_column: usize, prior: Option<(&[f64], f64)>
             }
             for q in 0..SHAPE_COUNT {
                 let (w, target) = match q {
-                    HEIGHT_PHENOTYPE => (IK_HEIGHT_PRIOR, 0.5),
-                    AGE_PHENOTYPE => (IK_AGE_PRIOR, ADULT_AGE),
+                    HEIGHT_PHENOTYPE => (IK_HEIGHT_PRIOR, options.prior_height),
+                    AGE_PHENOTYPE => (IK_AGE_PRIOR, options.prior_age),
                     GENDER_PHENOTYPE => (IK_GENDER_PRIOR, 0.5),
                     _ => (IK_SHAPE_PRIOR, 0.5),
                 };

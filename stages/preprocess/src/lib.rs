@@ -302,7 +302,7 @@ impl Preprocessor {
             MoveNetOptions {
                 size,
                 min_person_score: config.min_person_score,
-                ..MoveNetOptions::default()
+                max_overlap: config.max_overlap,
             },
             &session,
         )?;
@@ -333,6 +333,8 @@ impl Preprocessor {
             min_keypoint_score: self.config.min_keypoint_score,
             min_landmark_visibility: self.config.min_landmark_visibility,
             prior_weight: self.config.fit_prior_weight,
+            prior_height: self.config.prior_height,
+            prior_age: self.config.prior_age,
         }
     }
 
