@@ -46,7 +46,20 @@ fn a_good_graph_passes() {
 
 #[test]
 fn the_shipped_graphs_pass() {
-    for g in ["graph/graphs/image.toml"] {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../graph/graphs");
+    let mut graphs: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .map(|p| format!("graph/graphs/{}", p.file_name().unwrap().to_string_lossy()))
+        .collect();
+    graphs.sort();
+    assert!(
+        graphs.iter().any(|g| g.ends_with("image.toml")),
+        "{graphs:?}"
+    );
+    for g in &graphs {
         let r = run_troupe(&["check", g]);
         assert!(r.status.success(), "{g}: {}", r.stderr);
     }
