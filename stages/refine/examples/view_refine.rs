@@ -4,7 +4,7 @@
 //! ```text
 //! cargo run --release -p troupe-refine --example view_refine -- OUT.png [scene index] [lambda_p] [lambda_r]
 //! ```
-//! (default: the measured setting of the README). Columns: disturbed input, refined, ground truth.
+//! (default: the stage's defaults, the setting measured in the README). Columns: disturbed input, refined, ground truth.
 //! Rows: a view from the scene camera's side of the pair, and one turned 90 degrees.
 
 #[path = "../tests/common/mod.rs"]
@@ -14,7 +14,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use troupe_body::{BodyModel, BodyParams};
 use troupe_geometry::raster::{self, PinholeCamera, RenderOptions};
 use troupe_geometry::TriMesh;
-use troupe_refine::{refine_group, Objective, Topology};
+use troupe_refine::{refine_group, Topology};
 use troupe_synth::scene::Category;
 
 fn meshes(model: &BodyModel, params: &[BodyParams]) -> anyhow::Result<Vec<TriMesh>> {
@@ -50,6 +50,11 @@ fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
     let out = args.next().unwrap_or_else(|| "refine_view.png".into());
     let index: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(3);
+    let seed: u64 = std::env::var("REFINE_SEED")
+        .ok()
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(7);
     let mut config = common::measured_config();
     if let Some(p) = args.next() {
         config.weights.penetration = p.parse()?;
@@ -61,15 +66,14 @@ fn main() -> anyhow::Result<()> {
     let topology = Topology::new(&model);
     let generator = common::generator();
     let dir = tempfile::tempdir()?;
-    let truth = common::scene(&generator, Category::Close, 7, index, dir.path());
+    let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
     let initial = common::disturbed(&truth, 0.08, 0.05, index + 1);
-    let objective = Objective::new(
+    let objective = common::objective(
         &model,
         &topology,
-        None,
         initial.clone(),
         vec![common::truth_signature(&truth, 0, 1)],
-        config.weights,
+        &config,
     );
     let r = refine_group(&objective, &config.solve())?;
     let gt: Vec<BodyParams> = truth

@@ -264,8 +264,8 @@ impl Run<'_, '_> {
                         }
                         let step = -gs / (hs + damping * (hs + 1.0));
                         if step.is_finite() {
-                            for k in 0..3 {
-                                trial[p].translation[k] += step * u[k];
+                            for (t, uk) in trial[p].translation.iter_mut().zip(u) {
+                                *t += step * uk;
                             }
                         }
                         continue;

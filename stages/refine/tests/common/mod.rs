@@ -216,17 +216,17 @@ pub fn truth_errors(model: &BodyModel, truth: &SceneTruth, params: &[BodyParams]
     };
     let mut cd = 0.0;
     let mut root = 0.0;
-    for k in 0..2 {
+    for (k, p) in params.iter().enumerate().take(2) {
         let t = &truth.people[k].params_camera;
         let c = troupe_geometry::metrics::chamfer_cm(
-            &mesh(&params[k]),
+            &mesh(p),
             &mesh(t),
             &troupe_geometry::metrics::SamplingOptions::default(),
         )
         .expect("chamfer");
         cd += 0.5 * c.chamfer_cm;
         let d: f64 = (0..3)
-            .map(|d| (params[k].translation[d] - t.translation[d]).powi(2))
+            .map(|d| (p.translation[d] - t.translation[d]).powi(2))
             .sum::<f64>()
             .sqrt();
         root += 0.5 * d * 100.0;
