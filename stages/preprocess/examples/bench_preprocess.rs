@@ -1,6 +1,6 @@
 //! Per-part timing of the preprocess stage on `examples/basketball1.png`.
 //! Run (release, from the repository root): `taskset -c 0,1 cargo run --release -p troupe-preprocess
-//! --example bench_preprocess [-- RUNS [THREADS]]`. Prints the median over the runs (after one warm-up) of every
+//! --example bench_preprocess [-- RUNS [THREADS [second_pass]]]`. Prints the median over the runs (after one warm-up) of every
 //! part and of the total, in milliseconds.
 
 use std::path::Path;
@@ -26,12 +26,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .nth(2)
         .and_then(|a| a.parse().ok())
         .unwrap_or(PreprocessConfig::default().threads);
+    // a third argument `second_pass` turns MoveNet's second pass (at 512) on
+    let second_pass = std::env::args().nth(3).is_some_and(|a| a == "second_pass");
     let config = PreprocessConfig {
         threads,
+        second_pass,
         ..PreprocessConfig::default()
     };
     let mut pre = Preprocessor::load(config, &root)?;
-    println!("ONNX Runtime threads per session: {threads}");
+    println!("ONNX Runtime threads per session: {threads}; MoveNet second pass: {second_pass}");
     let warm = pre.process(img.as_raw(), w, h, camera)?;
     println!(
         "basketball1.png {w}x{h}: {} people, {} runs after one warm-up",

@@ -26,6 +26,12 @@ pub struct PreprocessConfig {
     /// Of two MoveNet people whose boxes overlap by more than this IoU, the less confident is
     /// dropped as a duplicate.
     pub max_overlap: f32,
+    /// MoveNet runs a second time at the other input size (512 when `movenet_size` is 256) and adds
+    /// the people it finds that the first pass did not (neither overlapping boxes nor the same
+    /// keypoints).
+    pub second_pass: bool,
+    /// People of the second pass need at least this score.
+    pub second_pass_min_score: f32,
     /// At most this many people (the most confident; MoveNet finds at most 6).
     pub max_people: usize,
     /// People whose box is less tall than this (pixels) are skipped, with a reason.
@@ -74,6 +80,8 @@ impl Default for PreprocessConfig {
             movenet_size: 256,
             min_person_score: 0.15,
             max_overlap: 0.5,
+            second_pass: false,
+            second_pass_min_score: 0.15,
             max_people: 6,
             min_person_height_px: 32.0,
             min_keypoint_score: 0.3,

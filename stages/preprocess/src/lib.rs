@@ -280,6 +280,8 @@ fn load_body(path: &Path) -> Result<BodyModel, PreprocessError> {
 pub struct Preprocessor {
     pub config: PreprocessConfig,
     movenet: MoveNet,
+    /// MoveNet at the other input size, for [`PreprocessConfig::second_pass`].
+    movenet_second: Option<MoveNet>,
     blazepose: BlazePose,
     selfie: SelfieSegmentation,
     pub fit_body: BodyModel,
@@ -306,6 +308,24 @@ impl Preprocessor {
             },
             &session,
         )?;
+        let movenet_second = if config.second_pass {
+            let other = if size == MoveNetSize::S512 {
+                MoveNetSize::S256
+            } else {
+                MoveNetSize::S512
+            };
+            Some(MoveNet::with_options(
+                root.join(&config.movenet),
+                MoveNetOptions {
+                    size: other,
+                    min_person_score: config.min_person_score,
+                    max_overlap: config.max_overlap,
+                },
+                &session,
+            )?)
+        } else {
+            None
+        };
         let blazepose = BlazePose::load(root.join(&config.blazepose), &session)?;
         let selfie = SelfieSegmentation::load(root.join(&config.selfie), &session)?;
         let fit_body = load_body(&root.join(&config.fit_body))?;
@@ -318,6 +338,7 @@ impl Preprocessor {
         Ok(Self {
             config,
             movenet,
+            movenet_second,
             blazepose,
             selfie,
             fit_body,
@@ -353,7 +374,12 @@ impl Preprocessor {
 
         // 1. people
         let t = Instant::now();
-        let detected = self.movenet.detect(image)?;
+        let mut detected = self.movenet.detect(image)?;
+        if let Some(second) = self.movenet_second.as_mut() {
+            let extra = merge_second_pass(&detected, second.detect(image)?, &self.config);
+            detected.extend(extra);
+            detected.sort_by(|a, b| b.score.total_cmp(&a.score));
+        }
         timings.movenet_ms = ms(t);
         let people = select_people(detected, &self.config, &mut warnings);
 
@@ -602,6 +628,46 @@ pub fn select_people(
     kept
 }
 
+/// Whether `a` and `b` are the same person: boxes overlapping by more than `max_overlap`, or the
+/// median distance of their keypoints confident in both under 15 % of the taller box.
+pub fn same_person(a: &Person, b: &Person, max_overlap: f32, min_keypoint_score: f32) -> bool {
+    if a.bbox.iou(&b.bbox) > max_overlap {
+        return true;
+    }
+    let mut d: Vec<f32> = a
+        .keypoints
+        .iter()
+        .zip(&b.keypoints)
+        .filter(|(p, q)| p.score >= min_keypoint_score && q.score >= min_keypoint_score)
+        .map(|(p, q)| (p.x - q.x).hypot(p.y - q.y))
+        .collect();
+    if d.len() < 3 {
+        return false;
+    }
+    d.sort_by(f32::total_cmp);
+    d[d.len() / 2] < 0.15 * a.bbox.height().max(b.bbox.height())
+}
+
+/// The people of MoveNet's second pass ([`PreprocessConfig::second_pass`]) that the first did not
+/// find ([`same_person`]) and that score at least `second_pass_min_score`.
+pub fn merge_second_pass(
+    first: &[Person],
+    second: Vec<Person>,
+    config: &PreprocessConfig,
+) -> Vec<Person> {
+    let mut extra: Vec<Person> = Vec::new();
+    for p in second {
+        let known = first
+            .iter()
+            .chain(&extra)
+            .any(|q| same_person(&p, q, config.max_overlap, config.min_keypoint_score));
+        if !known && p.score >= config.second_pass_min_score {
+            extra.push(p);
+        }
+    }
+    extra
+}
+
 /// MoveNet's keypoints for fitting: keypoints outside the image (a person cut by the border) get score
 /// 0, so that only keypoints seen in the image count.
 fn usable_keypoints(p: &Person, width: usize, height: usize) -> [[f32; 3]; 17] {
@@ -632,6 +698,38 @@ mod tests {
             }; 17],
             score,
         }
+    }
+
+    fn standing(x: f32, score: f32) -> Person {
+        // a 300 px tall person whose keypoints run down a vertical line at x
+        let mut p = person(score, 300.0);
+        p.bbox.x0 = x - 50.0;
+        p.bbox.x1 = x + 50.0;
+        for (k, kp) in p.keypoints.iter_mut().enumerate() {
+            *kp = Keypoint {
+                x,
+                y: 10.0 + 17.0 * k as f32,
+                score: 0.8,
+            };
+        }
+        p
+    }
+
+    #[test]
+    fn the_second_pass_adds_only_people_not_found_and_confident_enough() {
+        let config = PreprocessConfig::default();
+        let first = vec![standing(100.0, 0.9)];
+        // the same person again with a wider box (IoU under 0.5) but the same keypoints
+        let mut again = standing(100.0, 0.6);
+        again.bbox.x0 -= 120.0;
+        again.bbox.x1 += 120.0;
+        assert!(again.bbox.iou(&first[0].bbox) < config.max_overlap);
+        // someone else, overlapping the first's box a little; and a weak detection
+        let other = standing(170.0, 0.4);
+        let weak = standing(400.0, 0.1);
+        let extra = merge_second_pass(&first, vec![again, other.clone(), weak], &config);
+        assert_eq!(extra.len(), 1);
+        assert_eq!(extra[0].bbox, other.bbox);
     }
 
     #[test]

@@ -169,3 +169,23 @@ fn a_missing_model_file_names_the_file_and_the_command() {
         .to_string();
     assert!(e.contains("256 or 512"), "{e}");
 }
+
+#[test]
+fn the_second_movenet_pass_adds_no_duplicate_on_basketball1() {
+    // MoveNet at 512 finds the same two men as at 256: the second pass must recognise both
+    let img = open(&repo().join("examples/basketball1.png"));
+    let first = process(&img, 256);
+    let config = PreprocessConfig {
+        second_pass: true,
+        ..PreprocessConfig::default()
+    };
+    let mut pre = Preprocessor::load(config, &repo()).unwrap_or_else(|e| panic!("{e}"));
+    let r = pre
+        .process(&img.data, img.width, img.height, camera(&img))
+        .unwrap();
+    assert_eq!(first.persons.len(), 2);
+    assert_eq!(r.persons.len(), 2, "warnings {:?}", r.warnings);
+    for (a, b) in first.persons.iter().zip(&r.persons) {
+        assert_eq!(a.bbox, b.bbox);
+    }
+}
