@@ -60,7 +60,7 @@ impl Default for SolveOptions {
             translation: PhaseOptions::default(),
             joint: PhaseOptions {
                 iterations: 60,
-                tolerance: 3e-3,
+                tolerance: 1e-2,
                 ..PhaseOptions::default()
             },
             distance_floor_m: 0.005,
