@@ -2,7 +2,11 @@
 //!
 //! * `L_contact = sum_(r1, r2) C(r1, r2) D(r1, r2)`, `D(r1, r2) = sum_(f1 in r1) min_(f2 in r2)
 //!   |c(f1) - c(f2)| + sum_(f2 in r2) min_(f1 in r1) |c(f1) - c(f2)|`, `c(f)` the centre (mean of the
-//!   three corners) of face `f`, for each pair of people with a signature.
+//!   three corners) of face `f`, for each pair of people with a signature (the paper's form:
+//!   `contact_tolerance_m` 0, all face centres). Defaults of the stage: each summand hinged,
+//!   `max(0, |c(f1) - c(f2)| - tol)`, and C divided by the regions' face counts
+//!   ([`normalise_by_faces`]), so that D is a mean distance; optionally only the closest share of
+//!   each region's face centres ([`Objective::with_contact_share`]).
 //! * `L_penet = sum_(v of a inside b) depth_b(v) + sum_(v of b inside a) depth_a(v)`, the depth being
 //!   the distance to the closest point of the other surface (parry3d's inside test through
 //!   [`MeshSdf`], the distance itself recomputed in f64 on the closest triangle).
