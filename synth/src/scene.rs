@@ -560,18 +560,21 @@ impl Generator {
         })
     }
 
-    fn params(&self, rng: &mut Rng, pose: &PoseSpec, yaw: f64) -> BodyParams {
+    fn params(&self, rng: &mut Rng, pose: &PoseSpec, yaw: f64) -> Result<BodyParams, SynthError> {
         let mut p = self.model.neutral_params();
-        // Adult phenotypes: gender, age (Anny anchors: 1/3 child, 2/3 young adult, 1 old),
-        // muscle, weight, height, proportions.
+        // Adult phenotypes: gender (Anny: 0 male, 1 female), age (Anny anchors: 1/3 child, 2/3
+        // young adult, 1 old), muscle, weight, height, proportions. The height phenotype is then
+        // set so that the standing body has a stature drawn from adult statures.
         p.shape = vec![
             rng.unit(),
             rng.range(0.67, 0.95),
             rng.range(0.2, 0.8),
             rng.range(0.2, 0.8),
-            rng.range(0.25, 0.85),
+            0.5,
             rng.range(0.3, 0.7),
         ];
+        let target = adult_stature_m(p.shape[0], rng);
+        p.shape[4] = self.height_phenotype_for(&p.shape, target)?;
         for (bone, r) in pose {
             if let Some(&i) = self.bone_index.get(*bone) {
                 p.body_pose[i] = [
@@ -582,7 +585,41 @@ impl Generator {
             }
         }
         p.global_rotation = [0.0, 0.0, yaw];
-        p
+        Ok(p)
+    }
+
+    /// Standing height (rest pose, top of the head to the soles) of a shape.
+    fn stature_m(&self, shape: &[f64]) -> Result<f64, SynthError> {
+        let rest = self
+            .model
+            .rest(shape)
+            .map_err(|e| SynthError::Body(e.to_string()))?;
+        let (lo, hi) = rest
+            .vertices()
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v[2]), hi.max(v[2]))
+            });
+        Ok(hi - lo)
+    }
+
+    /// The height phenotype (in [0, 1]) that gives `shape` a stature of `target_m`: stature is
+    /// close to linear in it (about 1.1 m per unit), so two secant steps land within a millimetre.
+    fn height_phenotype_for(&self, shape: &[f64], target_m: f64) -> Result<f64, SynthError> {
+        let mut s = shape.to_vec();
+        let (mut h0, mut h1) = (0.25, 0.5);
+        s[4] = h0;
+        let mut f0 = self.stature_m(&s)? - target_m;
+        for _ in 0..3 {
+            s[4] = h1;
+            let f1 = self.stature_m(&s)? - target_m;
+            if f1.abs() < 5e-4 || (f1 - f0).abs() < 1e-9 {
+                break;
+            }
+            let h2 = (h1 - f1 * (h1 - h0) / (f1 - f0)).clamp(0.0, 1.0);
+            (h0, f0, h1) = (h1, f1, h2);
+        }
+        Ok(h1)
     }
 
     fn pose(&self, mut params: BodyParams) -> Result<Placed, SynthError> {
@@ -801,7 +838,7 @@ impl Generator {
             Category::Single | Category::Occluded => {
                 let pose = casual_pose(&mut rng);
                 let yaw = rng.range(-0.6, 0.6);
-                let p = self.params(&mut rng, &pose, yaw);
+                let p = self.params(&mut rng, &pose, yaw)?;
                 placed.push(self.pose(p)?);
             }
             Category::Interacting | Category::Three => {
@@ -837,7 +874,7 @@ impl Generator {
                         let towards = (-pos[1]).atan2(-pos[0]) + std::f64::consts::FRAC_PI_2;
                         (pos, towards + rng.normal(0.5))
                     };
-                    let p = self.params(&mut rng, &pose, yaw);
+                    let p = self.params(&mut rng, &pose, yaw)?;
                     let mut pl = self.pose(p)?;
                     pl.offset = [pos[0] as f32, pos[1] as f32, 0.0];
                     let len = (pos[0] * pos[0] + pos[1] * pos[1]).sqrt().max(1e-6);
@@ -849,8 +886,8 @@ impl Generator {
                 let t = close_template(&mut rng);
                 template_name = t.name;
                 let yaw0 = rng.range(-0.4, 0.4);
-                let a = self.params(&mut rng, &t.a, yaw0);
-                let b = self.params(&mut rng, &t.b, yaw0 + t.yaw);
+                let a = self.params(&mut rng, &t.a, yaw0)?;
+                let b = self.params(&mut rng, &t.b, yaw0 + t.yaw)?;
                 placed.push(self.pose(a)?);
                 let mut pb = self.pose(b)?;
                 let d = rot_z(yaw0, t.direction);
@@ -996,7 +1033,8 @@ impl Generator {
             .iter()
             .map(|v| v.map(|x| x as f32))
             .collect();
-        let female = params.shape[0] < 0.5;
+        // Anny's gender phenotype: 0 male, 1 female.
+        let female = params.shape[0] >= 0.5;
         let suits: Vec<&Garment> = w
             .suits
             .iter()
@@ -1229,6 +1267,14 @@ impl Solid {
 }
 
 /// Axis-aligned bounds of points.
+/// An adult stature in metres for Anny's gender phenotype (0 male, 1 female, mixed between):
+/// normal, mean 1.76 m for men and 1.63 m for women, standard deviation 7 cm, kept within 2.5
+/// standard deviations (roughly the adult statures of national surveys).
+fn adult_stature_m(gender: f64, rng: &mut Rng) -> f64 {
+    let mean = 1.76 - 0.13 * gender;
+    mean + rng.normal(0.07).clamp(-0.175, 0.175)
+}
+
 pub fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
