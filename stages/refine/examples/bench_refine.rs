@@ -76,6 +76,8 @@ fn main() -> anyhow::Result<()> {
     let mut totals = Vec::new();
     let mut passed = 0usize;
     let mut cds: Vec<(f64, f64, f64, f64)> = Vec::new();
+    let mut pair_shares: Vec<(f64, f64)> = Vec::new();
+    let mut met_flags: Vec<bool> = Vec::new();
     for index in 0..scenes {
         let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
         let initial = common::disturbed(&truth, towards, noise, index + 1);
@@ -121,14 +123,18 @@ fn main() -> anyhow::Result<()> {
         };
         let share_before = common::deep_share(&model, &initial, 0.005);
         let share_after = common::deep_share(&model, &r.params, 0.005);
-        let gap_truth = common::worst_truth_gap(&model, &truth, &initial);
-        let gap_before = common::worst_truth_gap(&model, &truth, &initial);
-        let gap_after = common::worst_truth_gap(&model, &truth, &r.params);
-        let _ = gap_truth;
+        let gaps_before = common::truth_gaps(&model, &truth, &initial);
+        let gaps_after = common::truth_gaps(&model, &truth, &r.params);
+        let gap_before = gaps_before.iter().copied().fold(0.0, f64::max);
+        let gap_after = gaps_after.iter().copied().fold(0.0, f64::max);
+        let within_before = common::share_within(&gaps_before, 0.02);
+        let within_after = common::share_within(&gaps_after, 0.02);
+        pair_shares.push((within_before, within_after));
         let (cd_before, root_before) = common::truth_errors(&model, &truth, &initial);
         let (cd_after, root_after) = common::truth_errors(&model, &truth, &r.params);
         let ok = share_after <= share_before / 10.0 && gap_after <= 0.02 && !r.kept_initial;
         passed += ok as usize;
+        met_flags.push(ok);
         cds.push((cd_before, cd_after, root_before, root_after));
         let t = &r.timings;
         let n1 = r
@@ -151,8 +157,9 @@ fn main() -> anyhow::Result<()> {
             if r.kept_initial { " KEPT INITIAL" } else { "" }
         );
         println!(
-            "  must-show {}; chamfer to truth {cd_before:.2} -> {cd_after:.2} cm, root error {root_before:.2} -> {root_after:.2} cm",
-            if ok { "MET" } else { "missed" }
+            "  must-show {}; truth pairs within 2 cm {within_before:.2} -> {within_after:.2} ({} pairs); chamfer to truth {cd_before:.2} -> {cd_after:.2} cm, root error {root_before:.2} -> {root_after:.2} cm",
+            if ok { "MET" } else { "missed" },
+            gaps_after.len()
         );
         println!(
             "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it + {n3} polish, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
@@ -190,8 +197,18 @@ fn main() -> anyhow::Result<()> {
     }
     let n = cds.len().max(1) as f64;
     let mean = |k: usize| cds.iter().map(|c| [c.0, c.1, c.2, c.3][k]).sum::<f64>() / n;
+    let pn = pair_shares.len().max(1) as f64;
     println!(
-        "must-show met on {passed} / {scenes}; mean chamfer {:.2} -> {:.2} cm, mean root error {:.2} -> {:.2} cm",
+        "truth region pairs within 2 cm (mean share over scenes): {:.2} -> {:.2}",
+        pair_shares.iter().map(|s| s.0).sum::<f64>() / pn,
+        pair_shares.iter().map(|s| s.1).sum::<f64>() / pn
+    );
+    let met: String = met_flags
+        .iter()
+        .map(|&m| if m { 'y' } else { '.' })
+        .collect();
+    println!(
+        "must-show met on {passed} / {scenes} ({met}); mean chamfer {:.2} -> {:.2} cm, mean root error {:.2} -> {:.2} cm",
         mean(0), mean(1), mean(2), mean(3)
     );
     totals.sort_by(|a, b| a.total_cmp(b));

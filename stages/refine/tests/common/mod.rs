@@ -137,13 +137,29 @@ pub fn region_gap(
 /// Largest, over the truth's contact region pairs of people 0 and 1, of the gap between the two
 /// regions of the posed bodies.
 pub fn worst_truth_gap(model: &BodyModel, truth: &SceneTruth, params: &[BodyParams]) -> f64 {
+    truth_gaps(model, truth, params)
+        .into_iter()
+        .fold(0.0, f64::max)
+}
+
+/// The gap (closest vertices, metres) of each of the truth's contact region pairs of people 0
+/// and 1 on the posed bodies, in the order of the truth signature's entries.
+pub fn truth_gaps(model: &BodyModel, truth: &SceneTruth, params: &[BodyParams]) -> Vec<f64> {
     let va = model.pose(&params[0]).expect("pose").vertices;
     let vb = model.pose(&params[1]).expect("pose").vertices;
     let sig = truth_signature(truth, 0, 1);
     sig.entries
         .iter()
         .map(|e| region_gap(model, &va, e.region_a as usize, &vb, e.region_b as usize))
-        .fold(0.0, f64::max)
+        .collect()
+}
+
+/// Share of `gaps` at most `within` metres (1 when there are none).
+pub fn share_within(gaps: &[f64], within: f64) -> f64 {
+    if gaps.is_empty() {
+        return 1.0;
+    }
+    gaps.iter().filter(|&&g| g <= within).count() as f64 / gaps.len() as f64
 }
 
 /// Share of the vertices of people 0 and 1 more than `depth` metres inside the other, measured
