@@ -94,7 +94,8 @@ fn main() -> anyhow::Result<()> {
             config.weights,
         )
         .with_contact_tolerance(config.contact_tolerance_m)
-        .with_contact_share(config.contact_share);
+        .with_contact_share(config.contact_share)
+        .with_contact_closest(config.contact_closest);
         let fine_topology;
         let fine;
         let r = if polish > 0 {
@@ -112,7 +113,8 @@ fn main() -> anyhow::Result<()> {
                 config.weights,
             )
             .with_contact_tolerance(config.contact_tolerance_m)
-            .with_contact_share(config.contact_share);
+            .with_contact_share(config.contact_share)
+            .with_contact_closest(config.contact_closest);
             let opts = troupe_refine::PhaseOptions {
                 iterations: polish,
                 ..config.joint
@@ -121,6 +123,30 @@ fn main() -> anyhow::Result<()> {
         } else {
             refine_group(&objective, &config.solve())?
         };
+        if std::env::var_os("REFINE_CHECK").is_some() {
+            // The result's terms by a fresh objective (no snapshots of earlier evaluations).
+            let mut sig = common::truth_signature(&truth, 0, 1);
+            if mean_contact {
+                troupe_refine::normalise_by_faces(&fit, &mut sig.entries);
+            }
+            let fresh = Objective::new(
+                &fit,
+                &topology,
+                None,
+                initial.clone(),
+                vec![sig],
+                config.weights,
+            )
+            .with_contact_tolerance(config.contact_tolerance_m)
+            .with_contact_share(config.contact_share)
+            .with_contact_closest(config.contact_closest);
+            let f = fresh.terms(&r.params)?;
+            let again = objective.terms(&r.params)?;
+            println!(
+                "  check: penet reported {:.5}, same objective again {:.5}, fresh objective {:.5}",
+                r.after.penetration, again.penetration, f.penetration
+            );
+        }
         let share_before = common::deep_share(&model, &initial, 0.005);
         let share_after = common::deep_share(&model, &r.params, 0.005);
         let gaps_before = common::truth_gaps(&model, &truth, &initial);

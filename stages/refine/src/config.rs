@@ -46,6 +46,9 @@ pub struct RefineConfig {
     /// Share of each region's face centres that D sums over (the closest to the other region,
     /// reweighted so that the sum keeps its scale); 1: all of them (the paper).
     pub contact_share: f64,
+    /// Weight of each region pair's closest face-centre distance next to D (both directions,
+    /// hinged; [`crate::Objective::contact_closest`]); 0: D alone (the paper).
+    pub contact_closest: f64,
     /// Phase 1: translations alone by L_contact (the paper's first equation).
     pub translation: PhaseOptions,
     /// Phase 2: pose, shape and translation by L_opt.
@@ -71,6 +74,7 @@ impl RefineConfig {
             contact_mean: false,
             contact_tolerance_m: 0.0,
             contact_share: 1.0,
+            contact_closest: 0.0,
             ..Self::default()
         }
     }
@@ -101,6 +105,7 @@ impl Default for RefineConfig {
             contact_mean: true,
             contact_tolerance_m: DEFAULT_CONTACT_TOLERANCE_M,
             contact_share: 1.0,
+            contact_closest: 0.0,
             translation: d.translation,
             joint: d.joint,
             distance_floor_m: d.distance_floor_m,

@@ -351,7 +351,8 @@ impl Refiner {
                 self.config.weights,
             )
             .with_contact_tolerance(self.config.contact_tolerance_m)
-            .with_contact_share(self.config.contact_share);
+            .with_contact_share(self.config.contact_share)
+            .with_contact_closest(self.config.contact_closest);
             let result = refine_group(&objective, &solve)
                 .map_err(|source| RefineError::Objective { group: gi, source })?;
             if !result.kept_initial {

@@ -388,6 +388,11 @@ pub struct Objective<'a> {
     /// other region, each weighted `n / kept` (so that with `contact_mean` D stays a mean
     /// distance). 1 (default) sums over every face centre (the paper).
     pub contact_share: f64,
+    /// Weight of each region pair's closest face-centre distance (hinged), added to D in each
+    /// direction as `contact_closest * n * max(0, min_f d(f) - tol)` with `n` the region's face
+    /// count, so that with `contact_mean` it is about `contact_closest` x the mean of the two
+    /// directions' closest distances, whatever the regions' sizes. 0 (default): the paper's D.
+    pub contact_closest: f64,
     topology: &'a Topology,
     /// One parry3d mesh per person, refitted to each evaluated pose (a refit costs a
     /// thirtieth of a rebuild).
@@ -408,6 +413,15 @@ struct Snapshot {
     /// Inside the other at the reference (always queried).
     inside: Vec<bool>,
 }
+
+/// A vertex is skipped only when it was more than `moved + SKIP_MARGIN_M` outside at the snapshot
+/// (metres). The distance bound alone (margin 0) is exact for a closed, non-self-intersecting
+/// surface, but posed bodies self-intersect (armpits, crotch, crossed limbs), where the closest
+/// feature's pseudo-normal can call a point outside and, after a motion of a few millimetres,
+/// inside 2-3 cm deep. Measured (bench seed 7, every skipped vertex re-queried): margin 0 and 3 cm
+/// skipped such vertices (L_penet under-counted by up to 15 %, phase 2 then rejected every step),
+/// 6 cm none, with results equal to querying every vertex.
+const SKIP_MARGIN_M: f64 = 0.06;
 
 /// Refresh a snapshot when the bodies have moved more than this since it (metres).
 const SNAPSHOT_MOVE_M: f64 = 0.02;
@@ -512,6 +526,7 @@ impl<'a> Objective<'a> {
             weights,
             contact_tolerance_m: DEFAULT_CONTACT_TOLERANCE_M,
             contact_share: 1.0,
+            contact_closest: 0.0,
             topology,
             meshes: Mutex::new((0..n).map(|_| None).collect()),
             snapshots: Mutex::new(HashMap::new()),
@@ -528,6 +543,13 @@ impl<'a> Objective<'a> {
     /// (clamped to (0, 1]; 1: every face centre, the paper).
     pub fn with_contact_share(mut self, share: f64) -> Self {
         self.contact_share = if share > 0.0 { share.min(1.0) } else { 1.0 };
+        self
+    }
+
+    /// The same objective with each region pair's closest distance weighted `weight` in D (see
+    /// [`Objective::contact_closest`]; negative values are 0).
+    pub fn with_contact_closest(mut self, weight: f64) -> Self {
+        self.contact_closest = weight.max(0.0);
         self
     }
 
@@ -605,6 +627,16 @@ impl<'a> Objective<'a> {
                     });
                 }
             }
+            let closest = if self.contact_closest > 0.0 {
+                out.iter()
+                    .min_by(|a, b| a.distance.total_cmp(&b.distance))
+                    .map(|c| Correspondence {
+                        weight: c.weight * self.contact_closest * out.len() as f64,
+                        ..c.clone()
+                    })
+            } else {
+                None
+            };
             if self.contact_share < 1.0 && !out.is_empty() {
                 let n = out.len();
                 let kept = ((self.contact_share * n as f64).ceil() as usize).clamp(1, n);
@@ -615,6 +647,7 @@ impl<'a> Objective<'a> {
                     c.weight *= scale;
                 }
             }
+            out.extend(closest);
             out
         });
         parts.into_iter().flatten().collect()
@@ -688,7 +721,7 @@ impl<'a> Objective<'a> {
                 match previous {
                     Some(s) => {
                         let k = v as usize;
-                        if !s.inside[k] && s.lower[k] > moved {
+                        if !s.inside[k] && s.lower[k] > moved + SKIP_MARGIN_M {
                             continue;
                         }
                         let upper = s.upper[k] + moved;

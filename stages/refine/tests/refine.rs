@@ -48,8 +48,11 @@ fn gradients_match_finite_differences() {
     let generator = common::generator();
     let dir = tempfile::tempdir().unwrap();
     let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
-    // Disturbed into each other: both contact and penetration terms are active.
-    let params = common::disturbed(&truth, 0.08, 0.05, 4);
+    // Disturbed into each other: both contact and penetration terms are active. (Disturbance 4
+    // puts a vertex where the other body self-intersects: its inside test flips under a 1e-6 m
+    // shift, a jump of L_penet, not a gradient error; README "Not done / limits". With 5 a term
+    // is 0.)
+    let params = common::disturbed(&truth, 0.08, 0.05, 6);
     let mut initial = params.clone();
     for p in &mut initial {
         p.body_pose[3][0] -= 0.1;
@@ -61,13 +64,14 @@ fn gradients_match_finite_differences() {
     let columns = [0usize, 2, 10, 31, 50, 70, 72, 75, 78, 79, 80];
     let mut mean_sig = sig.clone();
     troupe_refine::normalise_by_faces(&model, &mut mean_sig.entries);
-    // (name, weights, hinge tolerance, share of face centres, signature)
-    for (name, w, tolerance, share, signature) in [
+    // (name, weights, hinge tolerance, share of face centres, closest weight, signature)
+    for (name, w, tolerance, share, closest, signature) in [
         (
             "L_contact (paper: no hinge)",
             weights(1.0, 0.0, 0.0, 0.0),
             0.0,
             1.0,
+            0.0,
             &sig,
         ),
         (
@@ -75,6 +79,7 @@ fn gradients_match_finite_differences() {
             weights(1.0, 0.0, 0.0, 0.0),
             0.01,
             1.0,
+            0.0,
             &sig,
         ),
         (
@@ -82,6 +87,7 @@ fn gradients_match_finite_differences() {
             weights(1.0, 0.0, 0.0, 0.0),
             0.01,
             1.0,
+            0.0,
             &mean_sig,
         ),
         (
@@ -89,11 +95,20 @@ fn gradients_match_finite_differences() {
             weights(1.0, 0.0, 0.0, 0.0),
             0.02,
             0.3,
+            0.0,
             &mean_sig,
         ),
-        ("L_penet", weights(0.0, 1.0, 0.0, 0.0), 0.01, 1.0, &sig),
-        ("L_gmm", weights(0.0, 0.0, 1.0, 0.0), 0.01, 1.0, &sig),
-        ("L_reg", weights(0.0, 0.0, 0.0, 1.0), 0.01, 1.0, &sig),
+        (
+            "L_contact (mean, 1 cm hinge, closest distance x3)",
+            weights(1.0, 0.0, 0.0, 0.0),
+            0.01,
+            1.0,
+            3.0,
+            &mean_sig,
+        ),
+        ("L_penet", weights(0.0, 1.0, 0.0, 0.0), 0.01, 1.0, 0.0, &sig),
+        ("L_gmm", weights(0.0, 0.0, 1.0, 0.0), 0.01, 1.0, 0.0, &sig),
+        ("L_reg", weights(0.0, 0.0, 0.0, 1.0), 0.01, 1.0, 0.0, &sig),
     ] {
         let objective = Objective::new(
             &model,
@@ -104,7 +119,8 @@ fn gradients_match_finite_differences() {
             w,
         )
         .with_contact_tolerance(tolerance)
-        .with_contact_share(share);
+        .with_contact_share(share)
+        .with_contact_closest(closest);
         let (terms, gradient) = objective.value_and_gradient(&params).unwrap();
         let value = |p: &[BodyParams]| objective.terms(p).unwrap().total(&w);
         assert!(terms.total(&w) > 0.0, "{name} is 0 at the test point");
@@ -191,6 +207,40 @@ fn must_show(seed: u64, scenes: &[u64]) {
             last[k] = it.objective;
         }
     }
+}
+
+/// The optimiser's final terms are the objective's exact value: a fresh objective (no snapshots
+/// of earlier evaluations, every vertex queried) gives the same L_penet. Seed 7 scene 3 is where
+/// skipping vertices by the distance bound alone under-counted it by 15 % (README).
+#[test]
+fn reported_terms_equal_a_fresh_evaluation() {
+    let model = BodyModel::load(common::notoes_path()).unwrap();
+    let topology = Topology::new(&model);
+    let generator = common::generator();
+    let dir = tempfile::tempdir().unwrap();
+    let config = common::measured_config();
+    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let initial = common::disturbed(&truth, 0.08, 0.05, 4);
+    let make = || {
+        common::objective(
+            &model,
+            &topology,
+            initial.clone(),
+            vec![common::truth_signature(&truth, 0, 1)],
+            &config,
+        )
+    };
+    let objective = make();
+    let r = refine_group(&objective, &config.solve()).unwrap();
+    let fresh = make().terms(&r.params).unwrap();
+    assert!(r.after.penetration > 0.0 || fresh.penetration == 0.0);
+    assert!(
+        (fresh.penetration - r.after.penetration).abs() <= 1e-9 * fresh.penetration.max(1.0),
+        "reported L_penet {} but a fresh evaluation gives {}",
+        r.after.penetration,
+        fresh.penetration
+    );
+    assert!((fresh.contact - r.after.contact).abs() <= 1e-12 * fresh.contact.max(1.0));
 }
 
 /// Seed 7 (the tuning seed), synthetic data of the adult-stature generator: scene 0 meets the
