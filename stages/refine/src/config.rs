@@ -105,7 +105,7 @@ impl Default for RefineConfig {
             contact_mean: true,
             contact_tolerance_m: DEFAULT_CONTACT_TOLERANCE_M,
             contact_share: 1.0,
-            contact_closest: 0.0,
+            contact_closest: 3.0,
             translation: d.translation,
             joint: d.joint,
             distance_floor_m: d.distance_floor_m,

@@ -45,12 +45,16 @@ pub struct Weights {
     /// Weight of the shape part of L_reg relative to the pose part: L_reg = |theta - theta_0|^2 +
     /// shape_regularisation |beta - beta_0|^2 (1: the paper's L_reg).
     pub shape_regularisation: f64,
+    /// Weight of a translation part of L_reg, `|t - t_0|^2` (metres squared) per person, relative
+    /// to the pose part; 0: translation free (the paper).
+    pub translation_regularisation: f64,
 }
 
 impl Default for Weights {
     /// The measured defaults (README): the paper's lambda_c = 500, lambda_g = 0.001 and
     /// lambda_r = 100, lambda_p = 1000 instead of the paper's 10, the shape part of L_reg weighted
-    /// 25 (for L_contact with D a mean distance, `contact_mean`, and the 1 cm hinge).
+    /// 25, a translation part weighted 100 (for L_contact with D a mean distance,
+    /// `contact_mean`, the 1 cm hinge and the closest-distance term `contact_closest` 3).
     fn default() -> Self {
         Self {
             contact: 500.0,
@@ -58,6 +62,7 @@ impl Default for Weights {
             prior: 0.001,
             regularisation: 100.0,
             shape_regularisation: 25.0,
+            translation_regularisation: 100.0,
         }
     }
 }
@@ -71,6 +76,7 @@ impl Weights {
             prior: 0.001,
             regularisation: 100.0,
             shape_regularisation: 1.0,
+            translation_regularisation: 0.0,
         }
     }
 }
@@ -853,10 +859,24 @@ impl<'a> Objective<'a> {
                 .map(|(s, p0)| {
                     let a = reg_values(&s.params);
                     let b = reg_values(p0);
+                    let shape = self.model.shape_column();
                     a.iter()
                         .zip(&b)
-                        .map(|(x, y)| (x - y) * (x - y))
+                        .enumerate()
+                        .map(|(k, (x, y))| {
+                            // The shape part weighted as in the gradient.
+                            let f = if k >= shape {
+                                self.weights.shape_regularisation
+                            } else {
+                                1.0
+                            };
+                            f * (x - y) * (x - y)
+                        })
                         .sum::<f64>()
+                        + self.weights.translation_regularisation
+                            * (0..3)
+                                .map(|d| (s.params.translation[d] - p0.translation[d]).powi(2))
+                                .sum::<f64>()
                 })
                 .sum();
         }
@@ -978,6 +998,18 @@ impl<'a> Objective<'a> {
                     };
                     g[k] += w.regularisation * f * 2.0 * (values[c] - initial[c]);
                     h[k * m + k] += w.regularisation * f * 2.0;
+                }
+                let tc = self.model.translation_column();
+                if mask.regularisation
+                    && w.translation_regularisation > 0.0
+                    && (tc..tc + 3).contains(&c)
+                {
+                    let d = c - tc;
+                    let f = w.regularisation * w.translation_regularisation;
+                    g[k] += f
+                        * 2.0
+                        * (states[p].params.translation[d] - self.initial[p].translation[d]);
+                    h[k * m + k] += f * 2.0;
                 }
                 if let Some((grad, residuals)) = &prior {
                     if (3..3 + grad.len()).contains(&c) {
