@@ -6,13 +6,15 @@
 //!   `contact_tolerance_m` 0, all face centres). Defaults of the stage: each summand hinged,
 //!   `max(0, |c(f1) - c(f2)| - tol)`, and C divided by the regions' face counts
 //!   ([`normalise_by_faces`]), so that D is a mean distance; optionally only the closest share of
-//!   each region's face centres ([`Objective::with_contact_share`]).
+//!   each region's face centres ([`Objective::with_contact_share`]); each region pair's closest
+//!   distance added with weight `contact_closest` ([`Objective::with_contact_closest`]).
 //! * `L_penet = sum_(v of a inside b) depth_b(v) + sum_(v of b inside a) depth_a(v)`, the depth being
 //!   the distance to the closest point of the other surface (parry3d's inside test through
 //!   [`MeshSdf`], the distance itself recomputed in f64 on the closest triangle).
 //! * `L_gmm = PosePrior::energy(body pose)` (through [`PoseEnergy`]).
-//! * `L_reg = |theta - theta_init|^2 + |beta - beta_init|^2`, theta = global rotation and the 23 body
-//!   bones (SMPL's 72 pose values), beta = the 6 phenotypes.
+//! * `L_reg = |theta - theta_init|^2 + s |beta - beta_init|^2 + s_t |t - t_init|^2`, theta = global
+//!   rotation and the 23 body bones (SMPL's 72 pose values), beta = the 6 phenotypes, t the
+//!   translation (s = 1, s_t = 0: the paper; [`Weights`]).
 
 use parry3d::math::Vector as ParryVector;
 use parry3d::query::PointQueryWithLocation;
