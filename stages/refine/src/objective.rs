@@ -640,7 +640,7 @@ impl<'a> Objective<'a> {
                     .min_by(|a, b| a.distance.total_cmp(&b.distance))
                     .map(|c| Correspondence {
                         weight: c.weight * self.contact_closest * out.len() as f64,
-                        ..c.clone()
+                        ..*c
                     })
             } else {
                 None
