@@ -70,6 +70,20 @@ impl PinholeCamera {
     }
 }
 
+/// Display colour (RGBA) of the `i`-th person of a frame: one palette for every stage's meshes and
+/// logs, so that a person keeps its colour from stage to stage in the viewer.
+pub fn person_color(i: usize) -> [u8; 4] {
+    const PALETTE: [[u8; 4]; 6] = [
+        [230, 97, 60, 255],
+        [60, 140, 230, 255],
+        [90, 190, 90, 255],
+        [220, 180, 50, 255],
+        [170, 90, 200, 255],
+        [60, 200, 200, 255],
+    ];
+    PALETTE[i % PALETTE.len()]
+}
+
 fn pod_bytes<T: Pod>(s: &[T]) -> &[u8] {
     bytemuck::cast_slice(s)
 }

@@ -120,18 +120,7 @@ pub struct FrameResult {
     pub timings: Timings,
 }
 
-/// Display colour of person `i` (RGBA).
-pub fn person_color(i: usize) -> [u8; 4] {
-    const PALETTE: [[u8; 4]; 6] = [
-        [230, 97, 60, 255],
-        [60, 140, 230, 255],
-        [90, 190, 90, 255],
-        [220, 180, 50, 255],
-        [170, 90, 200, 255],
-        [60, 200, 200, 255],
-    ];
-    PALETTE[i % PALETTE.len()]
-}
+pub use troupe_schemas::person_color;
 
 /// Owned buffers of a [`People`] message.
 #[derive(Debug, Clone, Default)]

@@ -97,18 +97,7 @@ pub struct Refiner {
     root_from_translation: Matrix3<f64>,
 }
 
-/// Display colour of person `i` (RGBA), the palette of the preprocess stage.
-pub fn person_color(i: usize) -> [u8; 4] {
-    const PALETTE: [[u8; 4]; 6] = [
-        [230, 97, 60, 255],
-        [60, 140, 230, 255],
-        [90, 190, 90, 255],
-        [220, 180, 50, 255],
-        [170, 90, 200, 255],
-        [60, 200, 200, 255],
-    ];
-    PALETTE[i % PALETTE.len()]
-}
+pub use troupe_schemas::person_color;
 
 impl Refiner {
     /// Loads the model named by `config` (paths relative to `root`) and uses `prior` for L_gmm
