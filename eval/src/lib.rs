@@ -1461,3 +1461,25 @@ pub fn load_model(path: &Path) -> Result<BodyModel, EvalError> {
         ),
     })
 }
+
+/// The exit status of an eval command: 0 done, 2 bad command line, 1 any other error (printed
+/// once, prefixed with the command's name).
+pub fn exit_code(command: &str, result: Result<(), EvalError>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{command}: {e}");
+            if matches!(e, EvalError::Usage(_)) {
+                std::process::ExitCode::from(2)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+/// Writes to standard output, ignoring a closed pipe (`troupe eval ... | head`).
+pub fn say(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stdout().write_all(text.as_bytes());
+}

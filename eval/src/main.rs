@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use troupe_eval::{evaluate, load_model, tables, EvalError, EvalOptions, Evaluation};
+use troupe_eval::{
+    evaluate, exit_code, load_model, say, tables, EvalError, EvalOptions, Evaluation,
+};
 
 const USAGE: &str = "usage: troupe eval --graph FILE --dataset DIR [--out DIR (out/eval)] [--samples N (10000)]
        [--seed S (0)] [--workers N (all cores)] [--rerun off|save (off)] [--set stage.key=value ...]
@@ -75,21 +77,5 @@ fn run() -> Result<(), EvalError> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e @ EvalError::Usage(_)) => {
-            eprintln!("troupe eval: {e}");
-            ExitCode::from(2)
-        }
-        Err(e) => {
-            eprintln!("troupe eval: {e}");
-            ExitCode::FAILURE
-        }
-    }
-}
-
-/// Writes to standard output, ignoring a closed pipe (`troupe eval ... | head`).
-fn say(text: &str) {
-    use std::io::Write;
-    let _ = std::io::stdout().write_all(text.as_bytes());
+    exit_code("troupe eval", run())
 }

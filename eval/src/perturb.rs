@@ -6,7 +6,9 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use troupe_eval::{evaluate, load_model, EvalError, EvalOptions, Evaluation, Summary};
+use troupe_eval::{
+    evaluate, exit_code, load_model, say, EvalError, EvalOptions, Evaluation, Summary,
+};
 
 const USAGE: &str =
     "usage: troupe perturb --dataset DIR [--levels 0.05,0.1,0.2] [--out DIR (out/perturb)]
@@ -234,21 +236,5 @@ fn run() -> Result<(), EvalError> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e @ EvalError::Usage(_)) => {
-            eprintln!("troupe perturb: {e}");
-            ExitCode::from(2)
-        }
-        Err(e) => {
-            eprintln!("troupe perturb: {e}");
-            ExitCode::FAILURE
-        }
-    }
-}
-
-/// Writes to standard output, ignoring a closed pipe (`troupe eval ... | head`).
-fn say(text: &str) {
-    use std::io::Write;
-    let _ = std::io::stdout().write_all(text.as_bytes());
+    exit_code("troupe perturb", run())
 }

@@ -145,3 +145,13 @@ impl Drop for Recorder {
         }
     }
 }
+
+/// A frame-sized `u8` label image (0 = background) as a half-transparent Rerun segmentation
+/// image, the way every stage logs masks and part masks over `world/camera/image`.
+pub fn segmentation_image(ids: Vec<u8>, size: [u32; 2]) -> rerun::SegmentationImage {
+    rerun::SegmentationImage::new(
+        ids,
+        rerun::datatypes::ImageFormat::segmentation(size, rerun::datatypes::ChannelDatatype::U8),
+    )
+    .with_opacity(0.5)
+}

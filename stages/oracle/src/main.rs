@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context as _;
-use troupe_graph::recording::rerun;
+use troupe_graph::recording::{rerun, segmentation_image};
 use troupe_graph::stage::{self, Port, StageSpec};
 use troupe_oracle::{Oracle, OracleConfig, OracleFrame};
 use troupe_preprocess::log::COCO_SKELETON;
@@ -147,16 +147,7 @@ impl Logged {
         rec.log_static("world", &rerun::ViewCoordinates::RDF()).ok();
         let image = "world/camera/image";
         let size = [self.width, self.height];
-        let seg = |ids: Vec<u8>| {
-            rerun::SegmentationImage::new(
-                ids,
-                rerun::datatypes::ImageFormat::segmentation(
-                    size,
-                    rerun::datatypes::ChannelDatatype::U8,
-                ),
-            )
-            .with_opacity(0.5)
-        };
+        let seg = |ids: Vec<u8>| segmentation_image(ids, size);
         rec.log(format!("{image}/masks"), &seg(self.mask_ids)).ok();
         rec.log(format!("{image}/part_masks"), &seg(self.part_ids))
             .ok();

@@ -2,7 +2,7 @@
 //! person, masks and part masks as segmentation images, keypoint heatmaps, BlazePose's 3D landmarks,
 //! and the posed bodies in `world/` (the camera frame, seen through the source's `world/camera`).
 
-use troupe_graph::recording::rerun;
+use troupe_graph::recording::{rerun, segmentation_image};
 use troupe_schemas::MeshesBuf;
 
 use crate::{person_color, FrameResult};
@@ -162,16 +162,7 @@ impl Logged {
     pub fn log(self, rec: &rerun::RecordingStream) {
         let image = "world/camera/image";
         let size = [self.width, self.height];
-        let seg = |ids: Vec<u8>| {
-            rerun::SegmentationImage::new(
-                ids,
-                rerun::datatypes::ImageFormat::segmentation(
-                    size,
-                    rerun::datatypes::ChannelDatatype::U8,
-                ),
-            )
-            .with_opacity(0.5)
-        };
+        let seg = |ids: Vec<u8>| segmentation_image(ids, size);
         rec.log(format!("{image}/masks"), &seg(self.mask_ids)).ok();
         rec.log(format!("{image}/part_masks"), &seg(self.part_ids))
             .ok();
