@@ -85,17 +85,14 @@ fn main() -> anyhow::Result<()> {
         if mean_contact {
             troupe_refine::normalise_by_faces(&fit, &mut signature.entries);
         }
-        let objective = Objective::new(
+        let objective = config.configure(Objective::new(
             &fit,
             &topology,
             None,
             initial.clone(),
             vec![signature],
             config.weights,
-        )
-        .with_contact_tolerance(config.contact_tolerance_m)
-        .with_contact_share(config.contact_share)
-        .with_contact_closest(config.contact_closest);
+        ));
         let fine_topology;
         let fine;
         let r = if polish > 0 {
@@ -104,17 +101,14 @@ fn main() -> anyhow::Result<()> {
             if mean_contact {
                 troupe_refine::normalise_by_faces(&model, &mut sig.entries);
             }
-            fine = Objective::new(
+            fine = config.configure(Objective::new(
                 &model,
                 &fine_topology,
                 None,
                 initial.clone(),
                 vec![sig],
                 config.weights,
-            )
-            .with_contact_tolerance(config.contact_tolerance_m)
-            .with_contact_share(config.contact_share)
-            .with_contact_closest(config.contact_closest);
+            ));
             let opts = troupe_refine::PhaseOptions {
                 iterations: polish,
                 ..config.joint
@@ -129,17 +123,14 @@ fn main() -> anyhow::Result<()> {
             if mean_contact {
                 troupe_refine::normalise_by_faces(&fit, &mut sig.entries);
             }
-            let fresh = Objective::new(
+            let fresh = config.configure(Objective::new(
                 &fit,
                 &topology,
                 None,
                 initial.clone(),
                 vec![sig],
                 config.weights,
-            )
-            .with_contact_tolerance(config.contact_tolerance_m)
-            .with_contact_share(config.contact_share)
-            .with_contact_closest(config.contact_closest);
+            ));
             let f = fresh.terms(&r.params)?;
             let again = objective.terms(&r.params)?;
             println!(

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::objective::{Weights, DEFAULT_CONTACT_TOLERANCE_M};
+use crate::objective::{Objective, Weights, DEFAULT_CONTACT_TOLERANCE_M};
 use crate::solve::{PhaseOptions, SolveOptions};
 
 /// How signature entries weight L_contact's region pairs.
@@ -49,6 +49,9 @@ pub struct RefineConfig {
     /// Weight of each region pair's closest face-centre distance next to D (both directions,
     /// hinged; [`crate::Objective::contact_closest`]); 0: D alone (the paper).
     pub contact_closest: f64,
+    /// Penetration depth along each vertex's own inward normal instead of to the closest surface
+    /// point ([`crate::Objective::penetration_along_normal`]).
+    pub penetration_along_normal: bool,
     /// Phase 1: translations alone by L_contact (the paper's first equation).
     pub translation: PhaseOptions,
     /// Phase 2: pose, shape and translation by L_opt.
@@ -63,6 +66,9 @@ pub struct RefineConfig {
     /// Phase 1 moves each person's root along its camera ray only (one depth value per person,
     /// keeping the image alignment) instead of a free 3D translation.
     pub translation_ray: bool,
+    /// After an accepted step, up to this many tries of twice the step, kept while L_opt (or
+    /// phase 1's objective) keeps falling.
+    pub step_expansions: usize,
 }
 
 impl RefineConfig {
@@ -75,8 +81,19 @@ impl RefineConfig {
             contact_tolerance_m: 0.0,
             contact_share: 1.0,
             contact_closest: 0.0,
+            penetration_along_normal: false,
             ..Self::default()
         }
+    }
+
+    /// `objective` with this config's L_contact and L_penet options (hinge, share, closest term,
+    /// penetration direction); the signature normalisation of `contact_mean` is the caller's.
+    pub fn configure<'a>(&self, objective: Objective<'a>) -> Objective<'a> {
+        objective
+            .with_contact_tolerance(self.contact_tolerance_m)
+            .with_contact_share(self.contact_share)
+            .with_contact_closest(self.contact_closest)
+            .with_penetration_along_normal(self.penetration_along_normal)
     }
 
     /// The optimiser's options.
@@ -88,6 +105,7 @@ impl RefineConfig {
             initial_damping: self.initial_damping,
             translation_penetration: self.translation_penetration,
             translation_ray: self.translation_ray,
+            step_expansions: self.step_expansions,
         }
     }
 }
@@ -105,13 +123,15 @@ impl Default for RefineConfig {
             contact_mean: true,
             contact_tolerance_m: DEFAULT_CONTACT_TOLERANCE_M,
             contact_share: 1.0,
-            contact_closest: 3.0,
+            contact_closest: 10.0,
+            penetration_along_normal: true,
             translation: d.translation,
             joint: d.joint,
             distance_floor_m: d.distance_floor_m,
             initial_damping: d.initial_damping,
             translation_penetration: d.translation_penetration,
             translation_ray: d.translation_ray,
+            step_expansions: d.step_expansions,
         }
     }
 }

@@ -331,17 +331,14 @@ impl Refiner {
         let mut outcomes = Vec::new();
         let solve = self.config.solve();
         for (gi, group) in groups.into_iter().enumerate() {
-            let objective = Objective::new(
+            let objective = self.config.configure(Objective::new(
                 &self.model,
                 &self.topology,
                 self.prior.as_deref(),
                 group.members.iter().map(|&m| initial[m].clone()).collect(),
                 group.pairs.clone(),
                 self.config.weights,
-            )
-            .with_contact_tolerance(self.config.contact_tolerance_m)
-            .with_contact_share(self.config.contact_share)
-            .with_contact_closest(self.config.contact_closest);
+            ));
             let result = refine_group(&objective, &solve)
                 .map_err(|source| RefineError::Objective { group: gi, source })?;
             if !result.kept_initial {

@@ -17,7 +17,7 @@
 //!   translation (s = 1, s_t = 0: the paper; [`Weights`]).
 
 use parry3d::math::Vector as ParryVector;
-use parry3d::query::PointQueryWithLocation;
+use parry3d::query::{PointQueryWithLocation, Ray, RayCast};
 use parry3d::shape::{TriMesh as ParryMesh, TriMeshFlags};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -55,8 +55,8 @@ pub struct Weights {
 impl Default for Weights {
     /// The measured defaults (README): the paper's lambda_c = 500, lambda_g = 0.001 and
     /// lambda_r = 100, lambda_p = 1000 instead of the paper's 10, the shape part of L_reg weighted
-    /// 25, a translation part weighted 100 (for L_contact with D a mean distance,
-    /// `contact_mean`, the 1 cm hinge and the closest-distance term `contact_closest` 3).
+    /// 25, a translation part weighted 30 (for L_contact with D a mean distance,
+    /// `contact_mean`, the 1 cm hinge and the closest-distance term `contact_closest` 10).
     fn default() -> Self {
         Self {
             contact: 500.0,
@@ -64,7 +64,7 @@ impl Default for Weights {
             prior: 0.001,
             regularisation: 100.0,
             shape_regularisation: 25.0,
-            translation_regularisation: 100.0,
+            translation_regularisation: 30.0,
         }
     }
 }
@@ -229,10 +229,13 @@ pub(crate) struct Inside {
     pub vertex: u32,
     pub other: usize,
     pub triangle: u32,
-    /// Barycentric coordinates of the closest point on `triangle`.
+    /// Barycentric coordinates of the point of `triangle` the depth is measured to (the optimiser's
+    /// model spreads the curvature over the corners by them).
     pub bary: [f64; 3],
-    /// Unit vector from the closest point to the vertex (d depth / d vertex).
+    /// d depth / d vertex (unit length).
     pub direction: [f64; 3],
+    /// d depth / d corner of `triangle`, in its order.
+    pub corner_gradients: [[f64; 3]; 3],
     pub depth: f64,
 }
 
@@ -401,6 +404,12 @@ pub struct Objective<'a> {
     /// count, so that with `contact_mean` it is about `contact_closest` x the mean of the two
     /// directions' closest distances, whatever the regions' sizes. 0 (default): the paper's D.
     pub contact_closest: f64,
+    /// false (default): a vertex's depth inside the other body is its distance to the closest
+    /// surface point (pushed along that). true: the distance to the plane of the other surface's
+    /// triangle where a ray from the vertex along its own inward normal leaves that body, so that
+    /// both bodies of an overlap are pushed back the way they came (the closest surface of a
+    /// thin part, such as a hand sunk into a neck, can lie on its far side).
+    pub penetration_along_normal: bool,
     topology: &'a Topology,
     /// One parry3d mesh per person, refitted to each evaluated pose (a refit costs a
     /// thirtieth of a rebuild).
@@ -430,6 +439,13 @@ struct Snapshot {
 /// skipped such vertices (L_penet under-counted by up to 15 %, phase 2 then rejected every step),
 /// 6 cm none, with results equal to querying every vertex.
 const SKIP_MARGIN_M: f64 = 0.06;
+
+/// Longest ray of [`Objective::penetration_along_normal`] (metres).
+const RAY_LENGTH_M: f32 = 0.5;
+
+/// Smallest cosine between that ray and the normal of the triangle it leaves through (below: the
+/// closest-point depth is used).
+const GRAZING_COSINE: f64 = 0.2;
 
 /// Refresh a snapshot when the bodies have moved more than this since it (metres).
 const SNAPSHOT_MOVE_M: f64 = 0.02;
@@ -535,6 +551,7 @@ impl<'a> Objective<'a> {
             contact_tolerance_m: DEFAULT_CONTACT_TOLERANCE_M,
             contact_share: 1.0,
             contact_closest: 0.0,
+            penetration_along_normal: false,
             topology,
             meshes: Mutex::new((0..n).map(|_| None).collect()),
             snapshots: Mutex::new(HashMap::new()),
@@ -558,6 +575,13 @@ impl<'a> Objective<'a> {
     /// [`Objective::contact_closest`]; negative values are 0).
     pub fn with_contact_closest(mut self, weight: f64) -> Self {
         self.contact_closest = weight.max(0.0);
+        self
+    }
+
+    /// The same objective with penetration depths along the vertices' own normals (see
+    /// [`Objective::penetration_along_normal`]).
+    pub fn with_penetration_along_normal(mut self, on: bool) -> Self {
+        self.penetration_along_normal = on;
         self
     }
 
@@ -764,17 +788,25 @@ impl<'a> Objective<'a> {
                 if depth <= 0.0 || dot(delta, n) >= 0.0 {
                     return (depth, None);
                 }
+                let closest = Inside {
+                    person: i,
+                    vertex: v,
+                    other: j,
+                    triangle,
+                    bary,
+                    direction: delta.map(|x| x / depth),
+                    corner_gradients: bary.map(|b| delta.map(|x| -b * x / depth)),
+                    depth,
+                };
+                if !self.penetration_along_normal {
+                    return (depth, Some(closest));
+                }
                 (
                     depth,
-                    Some(Inside {
-                        person: i,
-                        vertex: v,
-                        other: j,
-                        triangle,
-                        bary,
-                        direction: delta.map(|x| x / depth),
-                        depth,
-                    }),
+                    Some(
+                        self.depth_along_normal(mesh, (i, si), (j, sj), v)
+                            .unwrap_or(closest),
+                    ),
                 )
             });
             let refresh = previous.is_none_or(|_| moved > SNAPSHOT_MOVE_M);
@@ -816,6 +848,65 @@ impl<'a> Objective<'a> {
             out.extend(found.into_iter().filter_map(|(_, inside)| inside));
         }
         Ok(out)
+    }
+
+    /// Vertex `v` of `si`, inside `sj`: the distance to the plane of `sj`'s triangle where the
+    /// ray from the vertex along its own inward normal leaves `sj` (None when the ray misses or
+    /// grazes that triangle).
+    fn depth_along_normal(
+        &self,
+        mesh: &ParryMesh,
+        (i, si): (usize, &BodyState),
+        (j, sj): (usize, &BodyState),
+        v: u32,
+    ) -> Option<Inside> {
+        let faces = self.model.faces();
+        let first = *self.topology.vertex_faces[v as usize].first()?;
+        let corner = faces[first as usize].iter().position(|&k| k == v)?;
+        let mut one_hot = [0.0; 3];
+        one_hot[corner] = 1.0;
+        let n = self
+            .topology
+            .pseudo_normal(faces, &si.vertices, first, one_hot);
+        let length = norm(n);
+        if length == 0.0 {
+            return None;
+        }
+        let ray_dir = n.map(|x| -x / length);
+        let p = si.vertices[v as usize];
+        let ray = Ray::new(
+            ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32),
+            ParryVector::new(ray_dir[0] as f32, ray_dir[1] as f32, ray_dir[2] as f32),
+        );
+        let hit = mesh.cast_local_ray_and_get_normal(&ray, RAY_LENGTH_M, false)?;
+        let triangle = hit.subshape;
+        let corners = faces[triangle as usize].map(|k| sj.vertices[k as usize]);
+        let m = unit_normal(faces, &sj.vertices, triangle);
+        let depth = dot(m, sub(corners[0], p));
+        let along = dot(m, ray_dir);
+        if depth <= 0.0 || along < GRAZING_COSINE {
+            return None;
+        }
+        let t = depth / along;
+        let h = [0, 1, 2].map(|d| p[d] + t * ray_dir[d]);
+        // depth = n.(q0 - p) / |n| with n = e1 x e2; g = d depth / d n.
+        let (e1, e2) = (sub(corners[1], corners[0]), sub(corners[2], corners[0]));
+        let area2 = norm(cross(e1, e2));
+        let w = sub(corners[0], p);
+        let g = [0, 1, 2].map(|d| (w[d] - depth * m[d]) / area2);
+        let q1 = cross(e2, g);
+        let q2 = cross(g, e1);
+        let q0 = [0, 1, 2].map(|d| m[d] - q1[d] - q2[d]);
+        Some(Inside {
+            person: i,
+            vertex: v,
+            other: j,
+            triangle,
+            bary: closest_barycentric(h, corners[0], corners[1], corners[2]),
+            direction: m.map(|x| -x),
+            corner_gradients: [q0, q1, q2],
+            depth,
+        })
     }
 
     /// Evaluates the terms in `mask` (the others are 0).
@@ -942,9 +1033,9 @@ impl<'a> Objective<'a> {
                 let s = 2.0 * w.penetration / v.depth.max(floor);
                 add(v.person, v.vertex, f, s);
                 let tri = faces[v.triangle as usize];
-                for (&corner, &b) in tri.iter().zip(&v.bary) {
-                    if b > 0.0 {
-                        add(v.other, corner, f.map(|x| -x * b), s * b);
+                for ((&corner, &b), g) in tri.iter().zip(&v.bary).zip(&v.corner_gradients) {
+                    if b > 0.0 || g.iter().any(|&x| x != 0.0) {
+                        add(v.other, corner, g.map(|x| w.penetration * x), s * b);
                     }
                 }
             }

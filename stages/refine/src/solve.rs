@@ -52,6 +52,9 @@ pub struct SolveOptions {
     /// Phase 1 moves each root along its camera ray only (the translation scaled:
     /// `t <- (1 + s) t`, one value per person) instead of freely in 3D.
     pub translation_ray: bool,
+    /// After an accepted step, up to this many tries of twice the step (kept while the exact
+    /// objective keeps falling); 0: plain Levenberg-Marquardt.
+    pub step_expansions: usize,
 }
 
 impl Default for SolveOptions {
@@ -67,6 +70,7 @@ impl Default for SolveOptions {
             initial_damping: 1e-3,
             translation_penetration: true,
             translation_ray: false,
+            step_expansions: 3,
         }
     }
 }
@@ -144,6 +148,48 @@ pub struct GroupResult {
     pub timings: Timings,
 }
 
+/// Each person's damped Levenberg-Marquardt step over `columns` (gradient and model Hessian per
+/// person, row-major m x m). `ray`: the columns are the translation and the step is along the
+/// person's camera ray (`dt = s t`).
+fn damped_steps(
+    derivatives: &[(Vec<f64>, Vec<f64>)],
+    params: &[BodyParams],
+    columns: &[usize],
+    damping: f64,
+    ray: bool,
+) -> Vec<Vec<f64>> {
+    let m = columns.len();
+    derivatives
+        .iter()
+        .zip(params)
+        .map(|((g, h), p)| {
+            if ray {
+                let u = p.translation;
+                let gs: f64 = (0..3).map(|k| g[k] * u[k]).sum();
+                let mut hs = 0.0;
+                for r in 0..3 {
+                    for c in 0..3 {
+                        hs += u[r] * h[r * m + c] * u[c];
+                    }
+                }
+                let step = -gs / (hs + damping * (hs + 1.0));
+                let step = if step.is_finite() { step } else { 0.0 };
+                return u.iter().map(|uk| step * uk).collect();
+            }
+            let mut a = DMatrix::from_row_slice(m, m, h);
+            for k in 0..m {
+                a[(k, k)] += damping * (h[k * m + k] + 1.0);
+            }
+            let b = -DVector::from_column_slice(g);
+            let dx = match a.clone().cholesky() {
+                Some(c) => c.solve(&b),
+                None => a.lu().solve(&b).unwrap_or_else(|| DVector::zeros(m)),
+            };
+            dx.iter().copied().collect()
+        })
+        .collect()
+}
+
 /// Accepted steps over which the stopping gain is measured.
 const STALL_WINDOW: usize = 3;
 
@@ -212,6 +258,42 @@ impl Run<'_, '_> {
         v
     }
 
+    /// Moves `params` by `scale` x `steps` (columns of each person) and keeps the move, with its
+    /// states and evaluation, when it lowers the phase's exact objective below `current`.
+    #[allow(clippy::too_many_arguments)]
+    fn try_step(
+        &mut self,
+        params: &mut Vec<BodyParams>,
+        states: &mut Vec<BodyState>,
+        eval: &mut Evaluation,
+        steps: &[Vec<f64>],
+        scale: f64,
+        columns: &[usize],
+        mask: TermMask,
+        current: f64,
+    ) -> Result<Option<f64>, ObjectiveError> {
+        let mut trial = params.clone();
+        for (p, step) in trial.iter_mut().zip(steps) {
+            let mut x = p.to_vector();
+            for (&c, d) in columns.iter().zip(step) {
+                x[c] += scale * d;
+            }
+            *p = BodyParams::from_vector(&x, p.body_pose.len(), p.shape.len())?;
+        }
+        let mut trial_states = self.states(&trial, Some(states))?;
+        let trial_eval = self.evaluate(&mut trial_states, mask)?;
+        let value = self.value(&trial_eval.terms, mask);
+        if value < current {
+            // The states clamp the shape: keep their parameters.
+            *params = trial_states.iter().map(|s| s.params.clone()).collect();
+            *states = trial_states;
+            *eval = trial_eval;
+            Ok(Some(value))
+        } else {
+            Ok(None)
+        }
+    }
+
     /// Minimises the phase objective over `columns` of every person's parameters.
     #[allow(clippy::too_many_arguments)]
     fn phase(
@@ -228,7 +310,6 @@ impl Run<'_, '_> {
         let mut current = self.value(&eval.terms, mask);
         let mut history = vec![current];
         let mut damping = self.options.initial_damping;
-        let m = columns.len();
         let tc = self.objective.model.translation_column();
         let ray = phase == Phase::Translation
             && self.options.translation_ray
@@ -250,56 +331,41 @@ impl Run<'_, '_> {
                     break None;
                 }
                 let t = Instant::now();
-                let mut trial = params.clone();
-                for (p, (g, h)) in derivatives.iter().enumerate() {
-                    if ray {
-                        // Along the camera ray: dt = s t, so g_s = g . t and h_s = t^T H t.
-                        let u = trial[p].translation;
-                        let gs: f64 = (0..3).map(|k| g[k] * u[k]).sum();
-                        let mut hs = 0.0;
-                        for r in 0..3 {
-                            for c in 0..3 {
-                                hs += u[r] * h[r * m + c] * u[c];
-                            }
-                        }
-                        let step = -gs / (hs + damping * (hs + 1.0));
-                        if step.is_finite() {
-                            for (t, uk) in trial[p].translation.iter_mut().zip(u) {
-                                *t += step * uk;
-                            }
-                        }
-                        continue;
-                    }
-                    let mut a = DMatrix::from_row_slice(m, m, h);
-                    for k in 0..m {
-                        a[(k, k)] += damping * (h[k * m + k] + 1.0);
-                    }
-                    let b = -DVector::from_column_slice(g);
-                    let dx = match a.clone().cholesky() {
-                        Some(c) => c.solve(&b),
-                        None => a.lu().solve(&b).unwrap_or_else(|| DVector::zeros(m)),
-                    };
-                    let mut x = trial[p].to_vector();
-                    for (k, &c) in columns.iter().enumerate() {
-                        x[c] += dx[k];
-                    }
-                    let bones = trial[p].body_pose.len();
-                    let shapes = trial[p].shape.len();
-                    trial[p] = BodyParams::from_vector(&x, bones, shapes)?;
-                }
+                let steps = damped_steps(&derivatives, params, columns, damping, ray);
                 self.timings.solve_ms += ms(t);
-                let mut trial_states = self.states(&trial, Some(states))?;
-                let trial_eval = self.evaluate(&mut trial_states, mask)?;
-                let value = self.value(&trial_eval.terms, mask);
-                if value < current {
-                    // The states clamp the shape: keep their parameters.
-                    *params = trial_states.iter().map(|s| s.params.clone()).collect();
-                    *states = trial_states;
-                    *eval = trial_eval;
-                    break Some(value);
+                let Some(value) =
+                    self.try_step(params, states, eval, &steps, 1.0, columns, mask, current)?
+                else {
+                    rejected += 1;
+                    damping *= 4.0;
+                    continue;
+                };
+                // The majoriser's steps are short (every L1 term and coupling bounded from
+                // above): while the full step is accepted, try it longer.
+                let mut value = value;
+                let mut scale = 1.0;
+                let mut from = params.clone();
+                for _ in 0..self.options.step_expansions {
+                    scale *= 2.0;
+                    // A step of `scale` from the original point = `scale / 2` more from here.
+                    match self.try_step(
+                        &mut from,
+                        states,
+                        eval,
+                        &steps,
+                        scale / 2.0,
+                        columns,
+                        mask,
+                        value,
+                    )? {
+                        Some(v) => {
+                            value = v;
+                            *params = from.clone();
+                        }
+                        None => break,
+                    }
                 }
-                rejected += 1;
-                damping *= 4.0;
+                break Some(value);
             };
             let Some(value) = accepted else {
                 break;

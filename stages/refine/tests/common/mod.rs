@@ -215,10 +215,14 @@ pub fn objective<'a>(
             troupe_refine::normalise_by_faces(model, &mut pair.entries);
         }
     }
-    troupe_refine::Objective::new(model, topology, None, initial, pairs, config.weights)
-        .with_contact_tolerance(config.contact_tolerance_m)
-        .with_contact_share(config.contact_share)
-        .with_contact_closest(config.contact_closest)
+    config.configure(troupe_refine::Objective::new(
+        model,
+        topology,
+        None,
+        initial,
+        pairs,
+        config.weights,
+    ))
 }
 
 /// Chamfer distance (cm, both bodies together, `troupe_geometry::metrics::chamfer_cm` per person,
