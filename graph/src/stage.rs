@@ -363,23 +363,13 @@ impl Stage {
                         // a second message for one key on one input replaces the first
                         input.ack(1)?;
                     }
-                }
-                // `latest`: keep only the newest `depth` waiting messages of this input
-                if input.policy() == QueuePolicy::Latest {
-                    let waiting: Vec<FrameKey> = pending
-                        .iter()
-                        .filter(|(_, s)| s[i].is_some())
-                        .map(|(k, _)| *k)
-                        .collect();
-                    for k in waiting
-                        .iter()
-                        .take(waiting.len().saturating_sub(input.depth()))
-                    {
-                        if let Some(s) = pending.get_mut(k) {
-                            s[i] = None;
-                            input.ack(1)?;
-                            stale += 1;
-                        }
+                    // `latest`: keep only the newest `depth` waiting messages of this input,
+                    // at once: a fast producer refills the queue while it is drained, and every
+                    // message kept counts against the subscriber's borrow limit (depth + 2).
+                    if input.policy() == QueuePolicy::Latest {
+                        let dropped = drop_oldest(&mut pending, i, input.depth());
+                        input.ack(dropped)?;
+                        stale += dropped;
                     }
                 }
             }
@@ -623,6 +613,28 @@ fn run_id_number(run_id: &str) -> u64 {
             (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
         })
     })
+}
+
+/// Drops (releases) the oldest waiting messages of input `i` beyond the newest `keep`; returns
+/// how many.
+fn drop_oldest(
+    pending: &mut BTreeMap<FrameKey, Vec<Option<Received>>>,
+    i: usize,
+    keep: usize,
+) -> u64 {
+    let waiting = pending.values().filter(|s| s[i].is_some()).count();
+    let mut excess = waiting.saturating_sub(keep);
+    let mut dropped = 0;
+    for s in pending.values_mut() {
+        if excess == 0 {
+            break;
+        }
+        if s[i].take().is_some() {
+            excess -= 1;
+            dropped += 1;
+        }
+    }
+    dropped
 }
 
 #[cfg(test)]
