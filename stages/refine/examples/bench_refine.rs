@@ -5,8 +5,8 @@
 //! cargo run --release -p troupe-refine --example bench_refine -- [--scenes N] [--seed S]
 //!     [--towards M] [--noise RAD] [--set key=value ...]
 //! ```
-//! `--fit-model models/body/anny_notoes_collapse10pc.safetensors` optimises on that body instead
-//! (shares and gaps are still measured on the 12k body).
+//! Phase 1 runs on the config's `translation_body_model` (the 1,229-vertex body by default;
+//! `--set translation_body_model=null`: on the 12k body).
 //! `--set` takes the refine stage's config keys (`weights.contact=50`, `joint.iterations=10`, ...).
 //! Prints per scene: penetration share (> 5 mm) before -> after, the worst truth region-pair gap,
 //! L_opt and each term before -> after, iterations, and the time per phase, iteration and term.
@@ -15,7 +15,7 @@
 mod common;
 
 use troupe_body::BodyModel;
-use troupe_refine::{refine_group, Objective, RefineConfig, Topology};
+use troupe_refine::{refine_group_with, Objective, RefineConfig, Topology};
 use troupe_synth::scene::Category;
 
 fn main() -> anyhow::Result<()> {
@@ -24,8 +24,6 @@ fn main() -> anyhow::Result<()> {
     let mut towards = 0.06;
     let mut noise = 0.05;
     let mut mean_contact = false;
-    let mut fit_model: Option<String> = None;
-    let mut polish = 0usize;
     let mut config = serde_json::to_value(RefineConfig::default())?;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -39,8 +37,6 @@ fn main() -> anyhow::Result<()> {
             "--towards" => towards = value()?.parse()?,
             "--noise" => noise = value()?.parse()?,
             "--mean-contact" => mean_contact = true,
-            "--fit-model" => fit_model = Some(value()?),
-            "--polish" => polish = value()?.parse()?,
             "--set" => {
                 let kv = value()?;
                 let (k, v) = kv
@@ -60,13 +56,15 @@ fn main() -> anyhow::Result<()> {
     let config: RefineConfig = serde_json::from_value(config)?;
     let mean_contact = mean_contact || config.contact_mean;
     let model = BodyModel::load(common::notoes_path())?;
-    // The model the optimisation runs on (default: the 12k notoes body itself); the shares and gaps
-    // are always measured on the notoes body.
-    let fit = match &fit_model {
-        Some(path) => BodyModel::load(path)?,
-        None => BodyModel::load(common::notoes_path())?,
+    let topology = Topology::new(&model);
+    let coarse = match &config.translation_body_model {
+        Some(path) => {
+            let m = BodyModel::load(common::repo_root().join(path))?;
+            let t = Topology::new(&m);
+            Some((m, t))
+        }
+        None => None,
     };
-    let topology = Topology::new(&fit);
     let generator = common::generator();
     let dir = tempfile::tempdir()?;
     println!(
@@ -81,56 +79,13 @@ fn main() -> anyhow::Result<()> {
     for index in 0..scenes {
         let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
         let initial = common::disturbed(&truth, towards, noise, index + 1);
-        let mut signature = common::truth_signature(&truth, 0, 1);
-        if mean_contact {
-            troupe_refine::normalise_by_faces(&fit, &mut signature.entries);
-        }
-        let objective = config.configure(Objective::new(
-            &fit,
-            &topology,
-            None,
-            initial.clone(),
-            vec![signature],
-            config.weights,
-        ));
-        let fine_topology;
-        let fine;
-        let r = if polish > 0 {
-            fine_topology = Topology::new(&model);
-            let mut sig = common::truth_signature(&truth, 0, 1);
-            if mean_contact {
-                troupe_refine::normalise_by_faces(&model, &mut sig.entries);
-            }
-            fine = config.configure(Objective::new(
-                &model,
-                &fine_topology,
-                None,
-                initial.clone(),
-                vec![sig],
-                config.weights,
-            ));
-            let opts = troupe_refine::PhaseOptions {
-                iterations: polish,
-                ..config.joint
-            };
-            troupe_refine::refine_group_coarse_to_fine(&fine, &objective, &config.solve(), opts)?
-        } else {
-            refine_group(&objective, &config.solve())?
-        };
+        let objective_on = |m, t| pair_objective(m, t, &truth, &initial, &config, mean_contact);
+        let objective = objective_on(&model, &topology);
+        let coarse_objective = coarse.as_ref().map(|(m, t)| objective_on(m, t));
+        let r = refine_group_with(&objective, coarse_objective.as_ref(), &config.solve())?;
         if std::env::var_os("REFINE_CHECK").is_some() {
             // The result's terms by a fresh objective (no snapshots of earlier evaluations).
-            let mut sig = common::truth_signature(&truth, 0, 1);
-            if mean_contact {
-                troupe_refine::normalise_by_faces(&fit, &mut sig.entries);
-            }
-            let fresh = config.configure(Objective::new(
-                &fit,
-                &topology,
-                None,
-                initial.clone(),
-                vec![sig],
-                config.weights,
-            ));
+            let fresh = objective_on(&model, &topology);
             let f = fresh.terms(&r.params)?;
             let again = objective.terms(&r.params)?;
             println!(
@@ -159,12 +114,7 @@ fn main() -> anyhow::Result<()> {
             .iter()
             .filter(|i| i.phase == troupe_refine::Phase::Translation)
             .count();
-        let n3 = r
-            .iterations
-            .iter()
-            .filter(|i| i.phase == troupe_refine::Phase::Polish)
-            .count();
-        let n2 = r.iterations.len() - n1 - n3;
+        let n2 = r.iterations.len() - n1;
         println!(
             "scene {index} ({} pairs): deep share {:.4} -> {:.4}, worst gap {:.1} -> {:.1} cm, L_opt {:.1} -> {:.1} (contact {:.3} -> {:.3}, penet {:.4} -> {:.4}, reg {:.5} -> {:.5}){}",
             objective.pairs[0].entries.len(),
@@ -179,7 +129,7 @@ fn main() -> anyhow::Result<()> {
             gaps_after.len()
         );
         println!(
-            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it + {n3} polish, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
+            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
             t.total_ms, t.translation_ms, t.joint_ms,
             if n2 > 0 { t.joint_ms / n2 as f64 } else { 0.0 },
             t.posing_ms, t.contact_ms, t.penetration_ms, t.derivatives_ms, t.solve_ms, t.evaluations
@@ -237,4 +187,28 @@ fn main() -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The objective of the scene's pair on body `model` (truth signature, normalised to `model`'s
+/// region sizes when `mean_contact`), with `config`'s options.
+fn pair_objective<'a>(
+    model: &'a BodyModel,
+    topology: &'a Topology,
+    truth: &troupe_synth::truth::SceneTruth,
+    initial: &[troupe_body::BodyParams],
+    config: &RefineConfig,
+    mean_contact: bool,
+) -> Objective<'a> {
+    let mut signature = common::truth_signature(truth, 0, 1);
+    if mean_contact {
+        troupe_refine::normalise_by_faces(model, &mut signature.entries);
+    }
+    config.configure(Objective::new(
+        model,
+        topology,
+        None,
+        initial.to_vec(),
+        vec![signature],
+        config.weights,
+    ))
 }

@@ -25,6 +25,11 @@ pub enum SignatureWeighting {
 pub struct RefineConfig {
     /// Body model of the refinement and of the emitted meshes (the 12,272-vertex `notoes`).
     pub body_model: PathBuf,
+    /// Body model of phase 1 (translations alone), e.g. the 1,229-vertex
+    /// `models/body/anny_notoes_collapse10pc.safetensors`: a coarser topology of the same model,
+    /// whose translations start phase 2 on `body_model`. Faster, less accurate (README); None
+    /// (default): phase 1 on `body_model`.
+    pub translation_body_model: Option<PathBuf>,
     /// GMM pose prior (`troupe_body::prior::PosePrior`); L_gmm is 0 when the file is missing
     /// (a warning says so).
     pub prior: PathBuf,
@@ -115,6 +120,7 @@ impl Default for RefineConfig {
         let d = SolveOptions::default();
         Self {
             body_model: "models/body/anny_notoes.safetensors".into(),
+            translation_body_model: None,
             prior: "models/prior/pose_gmm.safetensors".into(),
             weights: Weights::default(),
             pair_threshold: 0.5,

@@ -13,7 +13,7 @@ use crate::objective::{
     normalise_by_faces, Objective, ObjectiveError, PairSignature, PoseEnergy, SignatureEntry,
     Topology, REGION_COUNT,
 };
-use crate::solve::{refine_group, GroupResult};
+use crate::solve::{refine_group_with, GroupResult};
 
 /// The command that makes the body model files (from the repository root).
 pub const BODY_MODEL_COMMAND: &str = "tools/export_body_model.py (see models/body/README.md)";
@@ -33,6 +33,12 @@ pub enum RefineError {
         path: PathBuf,
         found: String,
         vertices: usize,
+    },
+    #[error("translation body model {}: {why}. Fix: point refine.translation_body_model at a coarser topology of {} (e.g. models/body/anny_notoes_collapse10pc.safetensors), or set it to null", path.display(), body.display())]
+    TranslationBody {
+        path: PathBuf,
+        body: PathBuf,
+        why: String,
     },
     #[error("config: {0}")]
     Config(String),
@@ -93,6 +99,8 @@ pub struct Refiner {
     pub model: BodyModel,
     pub topology: Topology,
     pub prior: Option<Box<dyn PoseEnergy>>,
+    /// Phase 1's body (`translation_body_model`) and its topology.
+    pub translation_body: Option<(BodyModel, Topology)>,
     /// d root joint / d translation parameter (the root joint is PersonRecord::translation).
     root_from_translation: Matrix3<f64>,
 }
@@ -150,6 +158,34 @@ impl Refiner {
         let block = jac.jacobian.point(0);
         let root_from_translation = Matrix3::from_fn(|r, c| block[r * cols + tc + c]);
         let topology = Topology::new(&model);
+        let translation_body = match &config.translation_body_model {
+            None => None,
+            Some(name) => {
+                let coarse_path = root.join(name);
+                let fail = |why: String| RefineError::TranslationBody {
+                    path: coarse_path.clone(),
+                    body: path.clone(),
+                    why,
+                };
+                if !coarse_path.is_file() {
+                    return Err(fail(format!("not found ({BODY_MODEL_COMMAND} makes it)")));
+                }
+                let coarse = BodyModel::load(&coarse_path).map_err(|e| fail(e.to_string()))?;
+                if coarse.parameter_count() != model.parameter_count()
+                    || coarse.regions().len() != model.regions().len()
+                {
+                    return Err(fail(format!(
+                        "{} parameters and {} regions, the body has {} and {}",
+                        coarse.parameter_count(),
+                        coarse.regions().len(),
+                        model.parameter_count(),
+                        model.regions().len()
+                    )));
+                }
+                let coarse_topology = Topology::new(&coarse);
+                Some((coarse, coarse_topology))
+            }
+        };
         let prior = match prior {
             PriorSource::Given(p) => p,
             PriorSource::FromConfig(notes) => {
@@ -163,6 +199,7 @@ impl Refiner {
             model,
             topology,
             prior,
+            translation_body,
             root_from_translation,
         })
     }
@@ -193,6 +230,22 @@ impl Refiner {
             out.shape[k] = *s as f32;
         }
         out
+    }
+
+    /// `pairs` (normalised to `self.model`'s region sizes when `contact_mean`) normalised to
+    /// `other`'s instead.
+    fn renormalised(&self, pairs: &[PairSignature], other: &BodyModel) -> Vec<PairSignature> {
+        let faces = |m: &BodyModel, e: &SignatureEntry| {
+            let r = m.regions();
+            (r[e.region_a as usize].faces.len() + r[e.region_b as usize].faces.len()).max(1) as f64
+        };
+        let mut pairs = pairs.to_vec();
+        if self.config.contact_mean {
+            for e in pairs.iter_mut().flat_map(|p| p.entries.iter_mut()) {
+                e.weight *= faces(&self.model, e) / faces(other, e);
+            }
+        }
+        pairs
     }
 
     /// Signature entries of pair `i` after the threshold and weighting.
@@ -339,7 +392,17 @@ impl Refiner {
                 group.pairs.clone(),
                 self.config.weights,
             ));
-            let result = refine_group(&objective, &solve)
+            let translation_objective = self.translation_body.as_ref().map(|(coarse, topology)| {
+                self.config.configure(Objective::new(
+                    coarse,
+                    topology,
+                    self.prior.as_deref(),
+                    group.members.iter().map(|&m| initial[m].clone()).collect(),
+                    self.renormalised(&group.pairs, coarse),
+                    self.config.weights,
+                ))
+            });
+            let result = refine_group_with(&objective, translation_objective.as_ref(), &solve)
                 .map_err(|source| RefineError::Objective { group: gi, source })?;
             if !result.kept_initial {
                 for (k, &m) in group.members.iter().enumerate() {

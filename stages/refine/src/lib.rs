@@ -20,6 +20,6 @@ pub use objective::{
     Terms, Topology, Weights, DEFAULT_CONTACT_TOLERANCE_M, REGION_COUNT,
 };
 pub use solve::{
-    refine_group, refine_group_coarse_to_fine, GroupResult, IterationRecord, Phase, PhaseOptions,
+    refine_group, refine_group_with, GroupResult, IterationRecord, Phase, PhaseOptions,
     SolveOptions, Timings, DEEP_M,
 };

@@ -50,7 +50,7 @@ impl Logged {
                 "L_opt",
                 &|it| match it.phase {
                     Phase::Translation => f64::NAN,
-                    Phase::Joint | Phase::Polish => it.terms.total(weights),
+                    Phase::Joint => it.terms.total(weights),
                 },
                 r.l_opt_before,
             );

@@ -55,7 +55,7 @@ pub struct Weights {
 impl Default for Weights {
     /// The measured defaults (README): the paper's lambda_c = 500, lambda_g = 0.001 and
     /// lambda_r = 100, lambda_p = 1000 instead of the paper's 10, the shape part of L_reg weighted
-    /// 25, a translation part weighted 30 (for L_contact with D a mean distance,
+    /// 25, a translation part weighted 100 (for L_contact with D a mean distance,
     /// `contact_mean`, the 1 cm hinge and the closest-distance term `contact_closest` 10).
     fn default() -> Self {
         Self {
@@ -64,7 +64,7 @@ impl Default for Weights {
             prior: 0.001,
             regularisation: 100.0,
             shape_regularisation: 25.0,
-            translation_regularisation: 30.0,
+            translation_regularisation: 100.0,
         }
     }
 }

@@ -83,8 +83,6 @@ pub enum Phase {
     Translation,
     /// Everything, by L_opt.
     Joint,
-    /// Everything, by L_opt on the output body after phases 1 and 2 ran on a coarser body.
-    Polish,
 }
 
 /// One accepted (or final, rejected) iteration.
@@ -123,6 +121,18 @@ pub struct Timings {
     pub solve_ms: f64,
     /// Objective evaluations (initial and trial points).
     pub evaluations: usize,
+}
+
+impl Timings {
+    /// Adds `other`'s work (not its phase and total times).
+    fn add(&mut self, other: &Timings) {
+        self.posing_ms += other.posing_ms;
+        self.contact_ms += other.contact_ms;
+        self.penetration_ms += other.penetration_ms;
+        self.derivatives_ms += other.derivatives_ms;
+        self.solve_ms += other.solve_ms;
+        self.evaluations += other.evaluations;
+    }
 }
 
 /// The result of refining one group.
@@ -401,6 +411,20 @@ pub fn refine_group(
     objective: &Objective,
     options: &SolveOptions,
 ) -> Result<GroupResult, ObjectiveError> {
+    refine_group_with(objective, None, options)
+}
+
+/// [`refine_group`] with phase 1 on `translation_body`: the same people, signatures and weights on
+/// a coarser topology of the same body model (e.g. the 1,229-vertex `collapse10pc`), whose
+/// translations start phase 2 on `objective`'s body. Translations alone barely depend on the
+/// surface's resolution, and the coarse body's evaluations cost a tenth. Before/after, the
+/// shares and the never-worse guarantee are `objective`'s; phase 1's records are the coarse
+/// objective's.
+pub fn refine_group_with(
+    objective: &Objective,
+    translation_body: Option<&Objective>,
+    options: &SolveOptions,
+) -> Result<GroupResult, ObjectiveError> {
     let start = Instant::now();
     let mut run = Run {
         objective,
@@ -421,20 +445,51 @@ pub fn refine_group(
     let tc = objective.model.translation_column();
     let mut eval = initial_eval;
     if options.translation.iterations > 0 && !objective.pairs.is_empty() {
-        run.phase(
-            Phase::Translation,
-            options.translation,
-            if options.translation_penetration {
-                TermMask::CONTACT_PENETRATION
-            } else {
-                TermMask::CONTACT
-            },
-            &[tc, tc + 1, tc + 2],
-            &mut params,
-            &mut states,
-            &mut eval,
-            &mut log,
-        )?;
+        let mask = if options.translation_penetration {
+            TermMask::CONTACT_PENETRATION
+        } else {
+            TermMask::CONTACT
+        };
+        match translation_body {
+            None => {
+                run.phase(
+                    Phase::Translation,
+                    options.translation,
+                    mask,
+                    &[tc, tc + 1, tc + 2],
+                    &mut params,
+                    &mut states,
+                    &mut eval,
+                    &mut log,
+                )?;
+            }
+            Some(coarse) => {
+                let mut coarse_run = Run {
+                    objective: coarse,
+                    options,
+                    timings: Timings::default(),
+                };
+                let mut coarse_params = params.clone();
+                let mut coarse_states = coarse_run.states(&coarse_params, None)?;
+                let mut coarse_eval = coarse_run.evaluate(&mut coarse_states, mask)?;
+                let ctc = coarse.model.translation_column();
+                coarse_run.phase(
+                    Phase::Translation,
+                    options.translation,
+                    mask,
+                    &[ctc, ctc + 1, ctc + 2],
+                    &mut coarse_params,
+                    &mut coarse_states,
+                    &mut coarse_eval,
+                    &mut log,
+                )?;
+                for (p, c) in params.iter_mut().zip(&coarse_params) {
+                    p.translation = c.translation;
+                }
+                states = run.states(&params, Some(&states))?;
+                run.timings.add(&coarse_run.timings);
+            }
+        }
         eval = run.evaluate(&mut states, TermMask::ALL)?;
     }
     run.timings.translation_ms = ms(t);
@@ -481,89 +536,5 @@ pub fn refine_group(
         iterations: log,
         kept_initial,
         timings: run.timings,
-    })
-}
-
-/// Coarse to fine: phases 1 and 2 on `coarse` (the same people, signatures and weights on a
-/// coarser topology of the same body model, e.g. the 1,229-vertex `collapse10pc`), then
-/// `polish` iterations of phase 2 on `objective`'s body. Before/after, the shares and the
-/// never-worse guarantee are those of `objective` (L_opt on the output body).
-pub fn refine_group_coarse_to_fine(
-    objective: &Objective,
-    coarse: &Objective,
-    options: &SolveOptions,
-    polish: PhaseOptions,
-) -> Result<GroupResult, ObjectiveError> {
-    let start = Instant::now();
-    let coarse_result = refine_group(coarse, options)?;
-    let mut run = Run {
-        objective,
-        options,
-        timings: Timings::default(),
-    };
-    let people = objective.initial.len();
-    let vertices = objective.model.vertex_count();
-    let mut states = run.states(&objective.initial, None)?;
-    let initial_eval = run.evaluate(&mut states, TermMask::ALL)?;
-    let before = initial_eval.terms;
-    let l_opt_before = before.total(&objective.weights);
-    let deep_share_before = deep_share(&initial_eval, people, vertices);
-    let mut params = coarse_result.params.clone();
-    let mut states = run.states(&params, None)?;
-    let mut eval = run.evaluate(&mut states, TermMask::ALL)?;
-    let mut log = coarse_result.iterations.clone();
-    let t = Instant::now();
-    let all: Vec<usize> = (0..objective.model.parameter_count()).collect();
-    if polish.iterations > 0 {
-        run.phase(
-            Phase::Polish,
-            polish,
-            TermMask::ALL,
-            &all,
-            &mut params,
-            &mut states,
-            &mut eval,
-            &mut log,
-        )?;
-    }
-    let polish_ms = ms(t);
-    let mut after = eval.terms;
-    let mut l_opt_after = after.total(&objective.weights);
-    let mut deep_share_after = deep_share(&eval, people, vertices);
-    // NaN counts as worse.
-    let kept_initial = !matches!(
-        l_opt_after.partial_cmp(&l_opt_before),
-        Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
-    );
-    if kept_initial {
-        params = objective.initial.clone();
-        after = before;
-        l_opt_after = l_opt_before;
-        deep_share_after = deep_share_before;
-    }
-    let c = coarse_result.timings;
-    let f = run.timings;
-    let timings = Timings {
-        total_ms: ms(start),
-        translation_ms: c.translation_ms,
-        joint_ms: c.joint_ms + polish_ms,
-        posing_ms: c.posing_ms + f.posing_ms,
-        contact_ms: c.contact_ms + f.contact_ms,
-        penetration_ms: c.penetration_ms + f.penetration_ms,
-        derivatives_ms: c.derivatives_ms + f.derivatives_ms,
-        solve_ms: c.solve_ms + f.solve_ms,
-        evaluations: c.evaluations + f.evaluations,
-    };
-    Ok(GroupResult {
-        params,
-        before,
-        after,
-        l_opt_before,
-        l_opt_after,
-        deep_share_before,
-        deep_share_after,
-        iterations: log,
-        kept_initial,
-        timings,
     })
 }

@@ -6,7 +6,7 @@ mod common;
 
 use troupe_body::{BodyModel, BodyParams};
 use troupe_refine::{
-    refine_group, Objective, PairSignature, Phase, PoseEnergy, RefineConfig, Refiner,
+    refine_group, FrameOutput, Objective, PairSignature, Phase, PoseEnergy, RefineConfig, Refiner,
     SignatureEntry, Topology, Weights, REGION_COUNT,
 };
 use troupe_schemas::{Contacts, PairRecord, People, PeopleInfo, PersonRecord, PinholeCamera};
@@ -566,4 +566,104 @@ fn three_people_are_optimised_jointly() {
     for k in 0..3 {
         assert_ne!(r.params[k], params[k], "person {k} did not move");
     }
+}
+
+/// Refines a frame of two people with `signature` (75 x 75, person 0's regions first) predicted at
+/// probability 0.9.
+fn refine_pair(refiner: &Refiner, params: &[BodyParams], signature: Vec<f32>) -> FrameOutput {
+    let persons: Vec<PersonRecord> = params
+        .iter()
+        .enumerate()
+        .map(|(i, p)| record(10 + i as u32, refiner, p))
+        .collect();
+    let bones: Vec<f32> = params
+        .iter()
+        .flat_map(|p| p.body_pose.iter().flatten().map(|&v| v as f32))
+        .collect();
+    let info = PeopleInfo {
+        person_count: 2,
+        keypoint_2d_count: 0,
+        keypoint_3d_count: 0,
+        bone_count: 23,
+        mask_width: 0,
+        mask_height: 0,
+        heatmap_size: 0,
+        crop_size: 0,
+        camera: PinholeCamera::from_fov(512, 512, 60.0),
+    };
+    let people = People {
+        info,
+        persons: &persons,
+        keypoints_2d: &[],
+        keypoints_3d: &[],
+        bone_rotations: &bones,
+        masks: &[],
+        part_masks: &[],
+        heatmaps: &[],
+        crops: &[],
+    };
+    let pairs = [PairRecord {
+        person_a: 10,
+        person_b: 11,
+        probability: 0.9,
+        reserved: 0,
+    }];
+    let segmentation = vec![0.0f32; 2 * REGION_COUNT];
+    let contacts = Contacts {
+        pairs: &pairs,
+        segmentation: &segmentation,
+        signature: &signature,
+    };
+    refiner.refine(&people, &contacts).unwrap()
+}
+
+/// `translation_body_model`: phase 1 runs on the 1,229-vertex body and phase 2 on the 12k body
+/// (seed 11 scene 1, which meets the must-show this way in the bench); a missing file is a clear
+/// error.
+#[test]
+fn phase_one_on_a_coarser_body() {
+    let generator = common::generator();
+    let dir = tempfile::tempdir().unwrap();
+    let truth = common::scene(&generator, Category::Close, 11, 1, dir.path());
+    let initial = common::disturbed(&truth, 0.08, 0.05, 2);
+    let coarse = "models/body/anny_notoes_collapse10pc.safetensors";
+    let config = RefineConfig {
+        translation_body_model: Some(coarse.into()),
+        ..common::measured_config()
+    };
+    let refiner = Refiner::new(config, &common::repo_root(), None).unwrap();
+    let (model, _) = refiner.translation_body.as_ref().expect("loaded");
+    assert_eq!(model.vertex_count(), 1229);
+    let out = refine_pair(&refiner, &initial, truth.signature(0, 1));
+    let r = &out.groups[0].result;
+    assert!(r.iterations.iter().any(|it| it.phase == Phase::Translation));
+    assert!(r.iterations.iter().any(|it| it.phase == Phase::Joint));
+    assert!(!r.kept_initial && r.l_opt_after < r.l_opt_before);
+    let model = BodyModel::load(common::notoes_path()).unwrap();
+    let refined: Vec<BodyParams> = (0..2)
+        .map(|i| {
+            let bones = &out.bone_rotations[i * 69..(i + 1) * 69];
+            refiner.params_of(
+                &out.persons[i],
+                &bones
+                    .chunks(3)
+                    .map(|b| [b[0], b[1], b[2]])
+                    .collect::<Vec<_>>(),
+            )
+        })
+        .collect();
+    let before = common::deep_share(&model, &initial, 0.005);
+    let after = common::deep_share(&model, &refined, 0.005);
+    assert!(after <= before / 10.0, "share {before} -> {after}");
+    assert!(common::worst_truth_gap(&model, &truth, &refined) <= 0.02);
+
+    let missing = RefineConfig {
+        translation_body_model: Some("models/body/nope.safetensors".into()),
+        ..common::measured_config()
+    };
+    let e = Refiner::new(missing, &common::repo_root(), None)
+        .err()
+        .expect("an error")
+        .to_string();
+    assert!(e.contains("nope.safetensors") && e.contains("Fix"), "{e}");
 }
