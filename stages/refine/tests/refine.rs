@@ -298,37 +298,8 @@ fn separated_people_are_untouched() {
     let mut far = params[0].clone();
     far.translation[0] += 3.0;
     params.push(far);
-    let persons: Vec<PersonRecord> = params
-        .iter()
-        .enumerate()
-        .map(|(i, p)| record(10 + i as u32, &refiner, p))
-        .collect();
-    let bones: Vec<f32> = params
-        .iter()
-        .flat_map(|p| p.body_pose.iter().flatten().map(|&v| v as f32))
-        .collect();
-    let info = PeopleInfo {
-        person_count: 3,
-        keypoint_2d_count: 0,
-        keypoint_3d_count: 0,
-        bone_count: 23,
-        mask_width: 0,
-        mask_height: 0,
-        heatmap_size: 0,
-        crop_size: 0,
-        camera: PinholeCamera::from_fov(512, 512, 60.0),
-    };
-    let people = People {
-        info,
-        persons: &persons,
-        keypoints_2d: &[],
-        keypoints_3d: &[],
-        bone_rotations: &bones,
-        masks: &[],
-        part_masks: &[],
-        heatmaps: &[],
-        crops: &[],
-    };
+    let frame = Frame::new(&refiner, &params);
+    let (persons, bones, people) = (&frame.persons, &frame.bones, frame.people());
     let sig = truth.signature(0, 1);
     let mut signature = sig.clone();
     signature.extend(vec![1.0f32; 2 * REGION_COUNT * REGION_COUNT]);
@@ -386,8 +357,8 @@ fn separated_people_are_untouched() {
     };
     let out = refiner.refine(&people, &contacts).unwrap();
     assert!(out.groups.is_empty());
-    assert_eq!(out.persons, persons);
-    assert_eq!(out.bone_rotations, bones);
+    assert_eq!(&out.persons, persons);
+    assert_eq!(&out.bone_rotations, bones);
     assert_eq!(out.vertices_after, out.vertices_before);
 }
 
@@ -568,40 +539,56 @@ fn three_people_are_optimised_jointly() {
     }
 }
 
+/// The People message of `params` (records and bone rotations, no images), person ids from 10.
+struct Frame {
+    persons: Vec<PersonRecord>,
+    bones: Vec<f32>,
+}
+
+impl Frame {
+    fn new(refiner: &Refiner, params: &[BodyParams]) -> Self {
+        Self {
+            persons: params
+                .iter()
+                .enumerate()
+                .map(|(i, p)| record(10 + i as u32, refiner, p))
+                .collect(),
+            bones: params
+                .iter()
+                .flat_map(|p| p.body_pose.iter().flatten().map(|&v| v as f32))
+                .collect(),
+        }
+    }
+
+    fn people(&self) -> People<'_> {
+        People {
+            info: PeopleInfo {
+                person_count: self.persons.len() as u32,
+                keypoint_2d_count: 0,
+                keypoint_3d_count: 0,
+                bone_count: 23,
+                mask_width: 0,
+                mask_height: 0,
+                heatmap_size: 0,
+                crop_size: 0,
+                camera: PinholeCamera::from_fov(512, 512, 60.0),
+            },
+            persons: &self.persons,
+            keypoints_2d: &[],
+            keypoints_3d: &[],
+            bone_rotations: &self.bones,
+            masks: &[],
+            part_masks: &[],
+            heatmaps: &[],
+            crops: &[],
+        }
+    }
+}
+
 /// Refines a frame of two people with `signature` (75 x 75, person 0's regions first) predicted at
 /// probability 0.9.
 fn refine_pair(refiner: &Refiner, params: &[BodyParams], signature: Vec<f32>) -> FrameOutput {
-    let persons: Vec<PersonRecord> = params
-        .iter()
-        .enumerate()
-        .map(|(i, p)| record(10 + i as u32, refiner, p))
-        .collect();
-    let bones: Vec<f32> = params
-        .iter()
-        .flat_map(|p| p.body_pose.iter().flatten().map(|&v| v as f32))
-        .collect();
-    let info = PeopleInfo {
-        person_count: 2,
-        keypoint_2d_count: 0,
-        keypoint_3d_count: 0,
-        bone_count: 23,
-        mask_width: 0,
-        mask_height: 0,
-        heatmap_size: 0,
-        crop_size: 0,
-        camera: PinholeCamera::from_fov(512, 512, 60.0),
-    };
-    let people = People {
-        info,
-        persons: &persons,
-        keypoints_2d: &[],
-        keypoints_3d: &[],
-        bone_rotations: &bones,
-        masks: &[],
-        part_masks: &[],
-        heatmaps: &[],
-        crops: &[],
-    };
+    let frame = Frame::new(refiner, params);
     let pairs = [PairRecord {
         person_a: 10,
         person_b: 11,
@@ -614,7 +601,7 @@ fn refine_pair(refiner: &Refiner, params: &[BodyParams], signature: Vec<f32>) ->
         segmentation: &segmentation,
         signature: &signature,
     };
-    refiner.refine(&people, &contacts).unwrap()
+    refiner.refine(&frame.people(), &contacts).unwrap()
 }
 
 /// `translation_body_model`: phase 1 runs on the 1,229-vertex body and phase 2 on the 12k body
