@@ -39,8 +39,19 @@ const PARALLEL_MIN_PIXELS: usize = 128 * 128;
 /// Meshes with fewer triangles are set up on one thread.
 const SETUP_MIN_TRIANGLES: usize = 2048;
 
-/// Pinhole intrinsics and image size.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A pinhole camera: intrinsics in pixels and the image size. The one camera type of the project:
+/// messages carry it as it is (`troupe_schemas` re-exports it; `repr(C)` plain data).
+#[repr(C)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+    serde::Serialize,
+    serde::Deserialize,
+)]
 pub struct PinholeCamera {
     /// Focal length along x, in pixels.
     pub fx: f32,
@@ -57,15 +68,26 @@ pub struct PinholeCamera {
 }
 
 impl PinholeCamera {
-    /// Projects a camera-space point to pixel coordinates; `None` behind the camera (z ≤ 0).
-    pub fn project(&self, point_in_camera: &Point3<f32>) -> Option<[f32; 2]> {
-        let z = point_in_camera.z;
-        (z > 0.0).then(|| {
-            [
-                self.fx * point_in_camera.x / z + self.cx,
-                self.fy * point_in_camera.y / z + self.cy,
-            ]
-        })
+    /// Square pixels, principal point at the image centre, `fov_deg` across the larger side.
+    pub fn from_fov(width: u32, height: u32, fov_deg: f32) -> Self {
+        let side = width.max(height) as f32;
+        let f = 0.5 * side / (0.5 * fov_deg.to_radians()).tan();
+        Self {
+            fx: f,
+            fy: f,
+            cx: 0.5 * width as f32,
+            cy: 0.5 * height as f32,
+            width,
+            height,
+        }
+    }
+
+    /// Pixel of a point in the camera frame (z > 0 in front of the camera; not checked).
+    pub fn project(&self, p: [f32; 3]) -> [f32; 2] {
+        [
+            self.fx * p[0] / p[2] + self.cx,
+            self.fy * p[1] / p[2] + self.cy,
+        ]
     }
 }
 

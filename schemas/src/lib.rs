@@ -34,41 +34,8 @@ pub const REGION_COUNT: usize = 75;
 /// COCO keypoints per person in [`People::keypoints_2d`].
 pub const KEYPOINT_2D_COUNT: usize = 17;
 
-/// A pinhole camera: focal lengths and principal point in pixels, for an image of `width` x `height`.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, serde::Serialize, serde::Deserialize)]
-pub struct PinholeCamera {
-    pub fx: f32,
-    pub fy: f32,
-    pub cx: f32,
-    pub cy: f32,
-    pub width: u32,
-    pub height: u32,
-}
-
-impl PinholeCamera {
-    /// Square pixels, principal point at the image centre, `fov_deg` across the larger side.
-    pub fn from_fov(width: u32, height: u32, fov_deg: f32) -> Self {
-        let side = width.max(height) as f32;
-        let f = 0.5 * side / (0.5 * fov_deg.to_radians()).tan();
-        Self {
-            fx: f,
-            fy: f,
-            cx: 0.5 * width as f32,
-            cy: 0.5 * height as f32,
-            width,
-            height,
-        }
-    }
-
-    /// Pixel of a point in the camera frame.
-    pub fn project(&self, p: [f32; 3]) -> [f32; 2] {
-        [
-            self.fx * p[0] / p[2] + self.cx,
-            self.fy * p[1] / p[2] + self.cy,
-        ]
-    }
-}
+/// The camera of frames and people (defined with the rasteriser that draws through it).
+pub use troupe_geometry::raster::PinholeCamera;
 
 /// Display colour (RGBA) of the `i`-th person of a frame: one palette for every stage's meshes and
 /// logs, so that a person keeps its colour from stage to stage in the viewer.

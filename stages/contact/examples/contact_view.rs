@@ -63,14 +63,7 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     let refs: Vec<&TriMesh> = meshes.iter().collect();
-    let cam = raster::PinholeCamera {
-        fx: camera.fx,
-        fy: camera.fy,
-        cx: camera.cx,
-        cy: camera.cy,
-        width: camera.width,
-        height: camera.height,
-    };
+    let cam = camera;
     let front = raster::render(
         &cam,
         &Isometry3::identity(),

@@ -235,14 +235,7 @@ pub fn render_overlay(
     meshes: &[TriMesh],
 ) -> Result<Vec<u8>, String> {
     use troupe_geometry::raster::{self, RenderOptions};
-    let cam = raster::PinholeCamera {
-        fx: camera.fx,
-        fy: camera.fy,
-        cx: camera.cx,
-        cy: camera.cy,
-        width: camera.width,
-        height: camera.height,
-    };
+    let cam = *camera;
     let refs: Vec<&TriMesh> = meshes.iter().collect();
     let mut out = pixels.to_vec();
     if !refs.is_empty() {
