@@ -144,69 +144,70 @@ pub fn write_obj(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteErro
     })
 }
 
-/// Writes a binary little-endian PLY file: vertex `x y z` floats, `red green blue alpha` uchars
-/// when the mesh has colours, a `label` ushort when it has labels, and faces as
-/// `list uchar int vertex_indices` (plus a `label` ushort when it has face labels).
+/// Writes a binary little-endian PLY file ([`ply_bytes`]) atomically.
 pub fn write_ply(path: impl AsRef<Path>, mesh: &TriMesh) -> Result<(), WriteError> {
     let path = path.as_ref();
     check(path, "mesh", mesh)?;
+    let bytes = ply_bytes(mesh).map_err(|message| WriteError::Encode {
+        path: path.to_path_buf(),
+        message,
+    })?;
+    write_bytes_atomically(path, &bytes)
+}
+
+/// A binary little-endian PLY file of a valid mesh: vertex `x y z` floats, `red green blue alpha`
+/// uchars when the mesh has colours, a `label` ushort when it has labels, and faces as
+/// `list uchar int vertex_indices` (plus a `label` ushort when it has face labels). Err: more
+/// vertices than PLY int indices hold.
+pub fn ply_bytes(mesh: &TriMesh) -> Result<Vec<u8>, String> {
     if mesh.positions.len() > i32::MAX as usize {
-        return Err(WriteError::Encode {
-            path: path.to_path_buf(),
-            message: format!(
-                "{} vertices do not fit PLY int indices",
-                mesh.positions.len()
-            ),
-        });
+        return Err(format!(
+            "{} vertices do not fit PLY int indices",
+            mesh.positions.len()
+        ));
     }
-    write_atomically(path, |w| {
-        let e = io_error(path);
-        let mut header = String::from(
-            "ply\nformat binary_little_endian 1.0\ncomment written by troupe-geometry\n",
-        );
-        header += &format!("element vertex {}\n", mesh.positions.len());
-        header += "property float x\nproperty float y\nproperty float z\n";
-        if mesh.colors.is_some() {
-            header += "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n";
+    let mut header =
+        String::from("ply\nformat binary_little_endian 1.0\ncomment written by troupe-geometry\n");
+    header += &format!("element vertex {}\n", mesh.positions.len());
+    header += "property float x\nproperty float y\nproperty float z\n";
+    if mesh.colors.is_some() {
+        header +=
+            "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n";
+    }
+    if mesh.labels.is_some() {
+        header += "property ushort label\n";
+    }
+    header += &format!("element face {}\n", mesh.triangles.len());
+    header += "property list uchar int vertex_indices\n";
+    if mesh.face_labels.is_some() {
+        header += "property ushort label\n";
+    }
+    header += "end_header\n";
+    let mut b =
+        Vec::with_capacity(header.len() + mesh.positions.len() * 18 + mesh.triangles.len() * 15);
+    b.extend_from_slice(header.as_bytes());
+    for i in 0..mesh.positions.len() {
+        for c in mesh.positions[i] {
+            b.extend_from_slice(&c.to_le_bytes());
         }
-        if mesh.labels.is_some() {
-            header += "property ushort label\n";
+        if let Some(colors) = &mesh.colors {
+            b.extend_from_slice(&colors[i]);
         }
-        header += &format!("element face {}\n", mesh.triangles.len());
-        header += "property list uchar int vertex_indices\n";
-        if mesh.face_labels.is_some() {
-            header += "property ushort label\n";
+        if let Some(labels) = &mesh.labels {
+            b.extend_from_slice(&labels[i].to_le_bytes());
         }
-        header += "end_header\n";
-        w.write_all(header.as_bytes()).map_err(&e)?;
-        let mut record = Vec::with_capacity(18);
-        for i in 0..mesh.positions.len() {
-            record.clear();
-            for c in mesh.positions[i] {
-                record.extend_from_slice(&c.to_le_bytes());
-            }
-            if let Some(colors) = &mesh.colors {
-                record.extend_from_slice(&colors[i]);
-            }
-            if let Some(labels) = &mesh.labels {
-                record.extend_from_slice(&labels[i].to_le_bytes());
-            }
-            w.write_all(&record).map_err(&e)?;
+    }
+    for (i, t) in mesh.triangles.iter().enumerate() {
+        b.push(3u8);
+        for &v in t {
+            // In range: checked against the vertex count above.
+            b.extend_from_slice(&(v as i32).to_le_bytes());
         }
-        for (i, t) in mesh.triangles.iter().enumerate() {
-            record.clear();
-            record.push(3u8);
-            for &v in t {
-                // In range: checked against the vertex count above.
-                record.extend_from_slice(&(v as i32).to_le_bytes());
-            }
-            if let Some(labels) = &mesh.face_labels {
-                record.extend_from_slice(&labels[i].to_le_bytes());
-            }
-            w.write_all(&record).map_err(&e)?;
+        if let Some(labels) = &mesh.face_labels {
+            b.extend_from_slice(&labels[i].to_le_bytes());
         }
-        Ok(())
-    })
+    }
+    Ok(b)
 }
 
 /// Why a mesh file could not be read.

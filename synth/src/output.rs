@@ -22,44 +22,14 @@ fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), SynthError> {
     std::fs::write(path, bytes).map_err(|e| io(path)(e.to_string()))
 }
 
-/// Binary little-endian PLY, the layout of `troupe_geometry::io::write_ply` (x, y, z float;
-/// optional red, green, blue, alpha uchar; optional label ushort; faces as uchar-int lists).
+/// A PLY file (`troupe_geometry::io::ply_bytes`), written without the atomic rename and sync of
+/// `troupe_geometry::io::write_ply` (see [`write_bytes`]).
 fn write_ply(path: &Path, mesh: &Mesh) -> Result<(), SynthError> {
     mesh.validate().map_err(|e| io(path)(e.to_string()))?;
-    let mut header =
-        String::from("ply\nformat binary_little_endian 1.0\ncomment written by troupe-synth\n");
-    header += &format!("element vertex {}\n", mesh.positions.len());
-    header += "property float x\nproperty float y\nproperty float z\n";
-    if mesh.colors.is_some() {
-        header +=
-            "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n";
-    }
-    if mesh.labels.is_some() {
-        header += "property ushort label\n";
-    }
-    header += &format!("element face {}\n", mesh.triangles.len());
-    header += "property list uchar int vertex_indices\nend_header\n";
-    let mut b =
-        Vec::with_capacity(header.len() + mesh.positions.len() * 18 + mesh.triangles.len() * 13);
-    b.extend_from_slice(header.as_bytes());
-    for i in 0..mesh.positions.len() {
-        for c in mesh.positions[i] {
-            b.extend_from_slice(&c.to_le_bytes());
-        }
-        if let Some(colors) = &mesh.colors {
-            b.extend_from_slice(&colors[i]);
-        }
-        if let Some(labels) = &mesh.labels {
-            b.extend_from_slice(&labels[i].to_le_bytes());
-        }
-    }
-    for t in &mesh.triangles {
-        b.push(3);
-        for &v in t {
-            b.extend_from_slice(&(v as i32).to_le_bytes());
-        }
-    }
-    write_bytes(path, &b)
+    write_bytes(
+        path,
+        &troupe_geometry::io::ply_bytes(mesh).map_err(io(path))?,
+    )
 }
 
 fn png<P: image::Pixel<Subpixel = S> + image::PixelWithColorType, S: image::Primitive>(
