@@ -918,6 +918,19 @@ impl BodyModel {
         })
     }
 
+    /// Standing height (metres) of a shape: the extent of its rest body along the body's up axis
+    /// (Z), top of the head to the soles.
+    pub fn standing_height(&self, shape: &[f64]) -> Result<f64, ParamsError> {
+        let rest = self.rest(shape)?;
+        let (lo, hi) = rest
+            .vertices()
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v[2]), hi.max(v[2]))
+            });
+        Ok(hi - lo)
+    }
+
     // ------------------------------------------------------------------------------------------
     // Pose
     // ------------------------------------------------------------------------------------------

@@ -590,17 +590,9 @@ impl Generator {
 
     /// Standing height (rest pose, top of the head to the soles) of a shape.
     fn stature_m(&self, shape: &[f64]) -> Result<f64, SynthError> {
-        let rest = self
-            .model
-            .rest(shape)
-            .map_err(|e| SynthError::Body(e.to_string()))?;
-        let (lo, hi) = rest
-            .vertices()
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-                (lo.min(v[2]), hi.max(v[2]))
-            });
-        Ok(hi - lo)
+        self.model
+            .standing_height(shape)
+            .map_err(|e| SynthError::Body(e.to_string()))
     }
 
     /// The height phenotype (in [0, 1]) that gives `shape` a stature of `target_m`: stature is

@@ -63,9 +63,8 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     let refs: Vec<&TriMesh> = meshes.iter().collect();
-    let cam = camera;
     let front = raster::render(
-        &cam,
+        &camera,
         &Isometry3::identity(),
         &refs,
         &RenderOptions::default(),
@@ -85,7 +84,7 @@ fn main() -> anyhow::Result<()> {
         * turn
         * Translation3::from(-Vector3::new(c.x, c.y, c.z));
     let side_from_cam = Isometry3::from_parts(side_from_cam.translation, side_from_cam.rotation);
-    let side = raster::render(&cam, &side_from_cam, &refs, &RenderOptions::default())?;
+    let side = raster::render(&camera, &side_from_cam, &refs, &RenderOptions::default())?;
     let (sig, side_px) = pairs
         .first()
         .map(|p| signature_image(&p.signature, 4))

@@ -235,12 +235,11 @@ pub fn render_overlay(
     meshes: &[TriMesh],
 ) -> Result<Vec<u8>, String> {
     use troupe_geometry::raster::{self, RenderOptions};
-    let cam = *camera;
     let refs: Vec<&TriMesh> = meshes.iter().collect();
     let mut out = pixels.to_vec();
     if !refs.is_empty() {
         let r = raster::render(
-            &cam,
+            camera,
             &nalgebra::Isometry3::identity(),
             &refs,
             &RenderOptions::default(),

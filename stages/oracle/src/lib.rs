@@ -414,7 +414,9 @@ impl Oracle {
                 0.25,
                 cs,
             );
-            let height_m = troupe_preprocess::fit::standing_height(&self.model, &params.shape)
+            let height_m = self
+                .model
+                .standing_height(&params.shape)
                 .map_err(|e| pose_error(e.to_string()))? as f32;
             persons.push(OraclePerson {
                 truth: person.params_camera.clone(),

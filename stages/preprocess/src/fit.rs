@@ -459,7 +459,7 @@ impl Fitter {
                 projected[11][1] as f32,
             ]);
         Ok(BodyFit {
-            height_m: standing_height(model, &params.shape)?,
+            height_m: model.standing_height(&params.shape)?,
             ik_params: ik,
             params,
             weak_camera,
@@ -577,18 +577,6 @@ fn weak_perspective_about_origin(
     }
     let x = a.try_inverse()? * b;
     (x[0] > 1e-6 && x[0].is_finite()).then_some((x[0], x[1], x[2]))
-}
-
-/// Standing height of a shape: the extent of its rest body along the body's up axis (Z).
-pub fn standing_height(model: &BodyModel, shape: &[f64]) -> Result<f64, ParamsError> {
-    let rest = model.rest(shape)?;
-    let (lo, hi) = rest
-        .vertices()
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(v[2]), hi.max(v[2]))
-        });
-    Ok(hi - lo)
 }
 
 /// The body's up direction (+Z of the body) in the camera frame for a global rotation.

@@ -15,7 +15,7 @@
 mod common;
 
 use troupe_body::BodyModel;
-use troupe_refine::{refine_group_with, Objective, RefineConfig, Topology};
+use troupe_refine::{refine_group_with, RefineConfig, Topology};
 use troupe_synth::scene::Category;
 
 fn main() -> anyhow::Result<()> {
@@ -23,7 +23,6 @@ fn main() -> anyhow::Result<()> {
     let mut seed = 7u64;
     let mut towards = 0.06;
     let mut noise = 0.05;
-    let mut mean_contact = false;
     let mut config = serde_json::to_value(RefineConfig::default())?;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -36,7 +35,7 @@ fn main() -> anyhow::Result<()> {
             "--seed" => seed = value()?.parse()?,
             "--towards" => towards = value()?.parse()?,
             "--noise" => noise = value()?.parse()?,
-            "--mean-contact" => mean_contact = true,
+            "--mean-contact" => config["contact_mean"] = serde_json::Value::Bool(true),
             "--set" => {
                 let kv = value()?;
                 let (k, v) = kv
@@ -54,7 +53,6 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let config: RefineConfig = serde_json::from_value(config)?;
-    let mean_contact = mean_contact || config.contact_mean;
     let model = BodyModel::load(common::notoes_path())?;
     let topology = Topology::new(&model);
     let coarse = match &config.translation_body_model {
@@ -79,7 +77,15 @@ fn main() -> anyhow::Result<()> {
     for index in 0..scenes {
         let truth = common::scene(&generator, Category::Close, seed, index, dir.path());
         let initial = common::disturbed(&truth, towards, noise, index + 1);
-        let objective_on = |m, t| pair_objective(m, t, &truth, &initial, &config, mean_contact);
+        let objective_on = |m, t| {
+            common::objective(
+                m,
+                t,
+                initial.clone(),
+                vec![common::truth_signature(&truth, 0, 1)],
+                &config,
+            )
+        };
         let objective = objective_on(&model, &topology);
         let coarse_objective = coarse.as_ref().map(|(m, t)| objective_on(m, t));
         let r = refine_group_with(&objective, coarse_objective.as_ref(), &config.solve())?;
@@ -187,28 +193,4 @@ fn main() -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// The objective of the scene's pair on body `model` (truth signature, normalised to `model`'s
-/// region sizes when `mean_contact`), with `config`'s options.
-fn pair_objective<'a>(
-    model: &'a BodyModel,
-    topology: &'a Topology,
-    truth: &troupe_synth::truth::SceneTruth,
-    initial: &[troupe_body::BodyParams],
-    config: &RefineConfig,
-    mean_contact: bool,
-) -> Objective<'a> {
-    let mut signature = common::truth_signature(truth, 0, 1);
-    if mean_contact {
-        troupe_refine::normalise_by_faces(model, &mut signature.entries);
-    }
-    config.configure(Objective::new(
-        model,
-        topology,
-        None,
-        initial.to_vec(),
-        vec![signature],
-        config.weights,
-    ))
 }

@@ -10,8 +10,8 @@ use troupe_schemas::{Contacts, MeshKind, MeshesBuf, People, PersonRecord};
 
 use crate::config::{RefineConfig, SignatureWeighting};
 use crate::objective::{
-    normalise_by_faces, Objective, ObjectiveError, PairSignature, PoseEnergy, SignatureEntry,
-    Topology, REGION_COUNT,
+    normalise_by_faces, region_pair_faces, Objective, ObjectiveError, PairSignature, PoseEnergy,
+    SignatureEntry, Topology, REGION_COUNT,
 };
 use crate::solve::{refine_group_with, GroupResult};
 
@@ -235,14 +235,13 @@ impl Refiner {
     /// `pairs` (normalised to `self.model`'s region sizes when `contact_mean`) normalised to
     /// `other`'s instead.
     fn renormalised(&self, pairs: &[PairSignature], other: &BodyModel) -> Vec<PairSignature> {
-        let faces = |m: &BodyModel, e: &SignatureEntry| {
-            let r = m.regions();
-            (r[e.region_a as usize].faces.len() + r[e.region_b as usize].faces.len()).max(1) as f64
-        };
         let mut pairs = pairs.to_vec();
         if self.config.contact_mean {
-            for e in pairs.iter_mut().flat_map(|p| p.entries.iter_mut()) {
-                e.weight *= faces(&self.model, e) / faces(other, e);
+            for p in &mut pairs {
+                for e in &mut p.entries {
+                    e.weight *= region_pair_faces(&self.model, e);
+                }
+                normalise_by_faces(other, &mut p.entries);
             }
         }
         pairs
@@ -384,24 +383,26 @@ impl Refiner {
         let mut outcomes = Vec::new();
         let solve = self.config.solve();
         for (gi, group) in groups.into_iter().enumerate() {
-            let objective = self.config.configure(Objective::new(
-                &self.model,
-                &self.topology,
-                self.prior.as_deref(),
-                group.members.iter().map(|&m| initial[m].clone()).collect(),
-                group.pairs.clone(),
-                self.config.weights,
-            ));
+            let members: Vec<BodyParams> =
+                group.members.iter().map(|&m| initial[m].clone()).collect();
             let translation_objective = self.translation_body.as_ref().map(|(coarse, topology)| {
                 self.config.configure(Objective::new(
                     coarse,
                     topology,
                     self.prior.as_deref(),
-                    group.members.iter().map(|&m| initial[m].clone()).collect(),
+                    members.clone(),
                     self.renormalised(&group.pairs, coarse),
                     self.config.weights,
                 ))
             });
+            let objective = self.config.configure(Objective::new(
+                &self.model,
+                &self.topology,
+                self.prior.as_deref(),
+                members,
+                group.pairs.clone(),
+                self.config.weights,
+            ));
             let result = refine_group_with(&objective, translation_objective.as_ref(), &solve)
                 .map_err(|source| RefineError::Objective { group: gi, source })?;
             if !result.kept_initial {

@@ -121,11 +121,17 @@ pub struct PairSignature {
 /// Divides each entry's weight by the number of face centres its D sums over
 /// (`|faces of r1| + |faces of r2|`): D becomes a mean distance instead of the paper's sum.
 pub fn normalise_by_faces(model: &BodyModel, entries: &mut [SignatureEntry]) {
-    let regions = model.regions();
     for e in entries {
-        let n = regions[e.region_a as usize].faces.len() + regions[e.region_b as usize].faces.len();
-        e.weight /= n.max(1) as f64;
+        e.weight /= region_pair_faces(model, e);
     }
+}
+
+/// The number of faces of an entry's two regions on `model` (at least 1): the divisor of
+/// [`normalise_by_faces`].
+pub fn region_pair_faces(model: &BodyModel, e: &SignatureEntry) -> f64 {
+    let regions = model.regions();
+    (regions[e.region_a as usize].faces.len() + regions[e.region_b as usize].faces.len()).max(1)
+        as f64
 }
 
 /// A pose prior over the 69 body-pose values (23 bones x 3, `BodyParams::body_pose` flattened).
@@ -1012,8 +1018,8 @@ impl<'a> Objective<'a> {
         };
         if mask.contact {
             for c in &eval.correspondences {
-                // Inside the hinge's tolerance the summand is 0 and so is its derivative.
-                if c.distance <= 0.0 || c.distance <= self.contact_tolerance_m {
+                // Inside the hinge's tolerance (>= 0) the summand is 0 and so is its derivative.
+                if c.distance <= self.contact_tolerance_m {
                     continue;
                 }
                 let u = c.delta.map(|x| w.contact * c.weight * x / c.distance / 3.0);

@@ -343,7 +343,7 @@ impl Run<'_, '_> {
                 let t = Instant::now();
                 let steps = damped_steps(&derivatives, params, columns, damping, ray);
                 self.timings.solve_ms += ms(t);
-                let Some(value) =
+                let Some(mut value) =
                     self.try_step(params, states, eval, &steps, 1.0, columns, mask, current)?
                 else {
                     rejected += 1;
@@ -351,26 +351,14 @@ impl Run<'_, '_> {
                     continue;
                 };
                 // The majoriser's steps are short (every L1 term and coupling bounded from
-                // above): while the full step is accepted, try it longer.
-                let mut value = value;
-                let mut scale = 1.0;
-                let mut from = params.clone();
+                // above): while the full step is accepted, try it longer (2x, 4x, ... in all:
+                // each try adds as much again as the step has gone so far).
+                let mut more = 1.0;
                 for _ in 0..self.options.step_expansions {
-                    scale *= 2.0;
-                    // A step of `scale` from the original point = `scale / 2` more from here.
-                    match self.try_step(
-                        &mut from,
-                        states,
-                        eval,
-                        &steps,
-                        scale / 2.0,
-                        columns,
-                        mask,
-                        value,
-                    )? {
+                    match self.try_step(params, states, eval, &steps, more, columns, mask, value)? {
                         Some(v) => {
                             value = v;
-                            *params = from.clone();
+                            more *= 2.0;
                         }
                         None => break,
                     }
