@@ -5,8 +5,9 @@
 //! cargo run --release -p troupe-refine --example bench_refine -- [--scenes N] [--seed S]
 //!     [--towards M] [--noise RAD] [--set key=value ...]
 //! ```
-//! Phase 1 runs on the config's `translation_body_model` (the 1,229-vertex body by default;
-//! `--set translation_body_model=null`: on the 12k body).
+//! Phase 1 runs on the config's `translation_body_model` (none by default: on the 12k body;
+//! `--set translation_body_model=models/body/anny_notoes_collapse10pc.safetensors`: on the
+//! 1,229-vertex body).
 //! `--set` takes the refine stage's config keys (`weights.contact=50`, `joint.iterations=10`, ...).
 //! Prints per scene: penetration share (> 5 mm) before -> after, the worst truth region-pair gap,
 //! L_opt and each term before -> after, iterations, and the time per phase, iteration and term.
@@ -135,10 +136,10 @@ fn main() -> anyhow::Result<()> {
             gaps_after.len()
         );
         println!(
-            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations",
+            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations ({} cut short, {:.0} ms)",
             t.total_ms, t.translation_ms, t.joint_ms,
             if n2 > 0 { t.joint_ms / n2 as f64 } else { 0.0 },
-            t.posing_ms, t.contact_ms, t.penetration_ms, t.derivatives_ms, t.solve_ms, t.evaluations
+            t.posing_ms, t.contact_ms, t.penetration_ms, t.derivatives_ms, t.solve_ms, t.evaluations, t.cut_short, t.cut_short_ms
         );
         if std::env::var_os("REFINE_TRACE").is_some() {
             for it in &r.iterations {

@@ -446,6 +446,9 @@ struct Snapshot {
 /// 6 cm none, with results equal to querying every vertex.
 const SKIP_MARGIN_M: f64 = 0.06;
 
+/// Candidate vertices queried between checks of an evaluation's L_penet budget.
+const PENETRATION_BLOCK: usize = 1024;
+
 /// Longest ray of [`Objective::penetration_along_normal`] (metres).
 const RAY_LENGTH_M: f32 = 0.5;
 
@@ -455,6 +458,84 @@ const GRAZING_COSINE: f64 = 0.2;
 
 /// Refresh a snapshot when the bodies have moved more than this since it (metres).
 const SNAPSHOT_MOVE_M: f64 = 0.02;
+
+/// Brute-force nearest neighbour among a region's face centres (a few hundred), laid out so that
+/// the compiler vectorises the scan: coordinates relative to the first point, in f32, LANES at a
+/// time. The chosen index is exact up to f32 ties; the caller measures the distance in f64.
+struct Nearest {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    origin: [f64; 3],
+    len: usize,
+}
+
+const LANES: usize = 8;
+
+impl Nearest {
+    fn new(points: &[[f64; 3]]) -> Self {
+        let origin = points.first().copied().unwrap_or([0.0; 3]);
+        // Padded to whole lanes with points that are never nearest.
+        let padded = points.len().div_ceil(LANES) * LANES;
+        let mut x = vec![f32::INFINITY; padded];
+        let mut y = vec![f32::INFINITY; padded];
+        let mut z = vec![f32::INFINITY; padded];
+        for (k, p) in points.iter().enumerate() {
+            x[k] = (p[0] - origin[0]) as f32;
+            y[k] = (p[1] - origin[1]) as f32;
+            z[k] = (p[2] - origin[2]) as f32;
+        }
+        Self {
+            x,
+            y,
+            z,
+            origin,
+            len: points.len(),
+        }
+    }
+
+    /// Index of the point nearest to `p` (the first of equals); None when there are no points.
+    fn index(&self, p: [f64; 3]) -> Option<usize> {
+        if self.len == 0 {
+            return None;
+        }
+        let (px, py, pz) = (
+            (p[0] - self.origin[0]) as f32,
+            (p[1] - self.origin[1]) as f32,
+            (p[2] - self.origin[2]) as f32,
+        );
+        let mut best = [f32::INFINITY; LANES];
+        let mut best_chunk = [0u32; LANES];
+        let chunks = self
+            .x
+            .chunks_exact(LANES)
+            .zip(self.y.chunks_exact(LANES))
+            .zip(self.z.chunks_exact(LANES));
+        for (chunk, ((xs, ys), zs)) in chunks.enumerate() {
+            for k in 0..LANES {
+                let (dx, dy, dz) = (xs[k] - px, ys[k] - py, zs[k] - pz);
+                let d2 = dx * dx + dy * dy + dz * dz;
+                if d2 < best[k] {
+                    best[k] = d2;
+                    best_chunk[k] = chunk as u32;
+                }
+            }
+        }
+        let mut index = None;
+        let mut least = f32::INFINITY;
+        for k in 0..LANES {
+            let j = best_chunk[k] as usize * LANES + k;
+            if j < self.len
+                && (best[k] < least || (best[k] == least && index.is_some_and(|i| j < i)))
+            {
+                least = best[k];
+                index = Some(j);
+            }
+        }
+        // Every distance infinite or NaN: fall back to the first point.
+        Some(index.unwrap_or(0))
+    }
+}
 
 fn max_move(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     a.iter()
@@ -637,31 +718,20 @@ impl<'a> Objective<'a> {
             let fp = &regions[rp].faces;
             let fq = &regions[rq].faces;
             let cq: Vec<[f64; 3]> = fq.iter().map(|&f| states[q].centres[f as usize]).collect();
+            let nearest = Nearest::new(&cq);
             let mut out = Vec::with_capacity(fp.len());
             for &f in fp {
                 let c = states[p].centres[f as usize];
-                let mut best = f64::INFINITY;
-                let mut best_j = 0;
-                for (j, o) in cq.iter().enumerate() {
-                    let dx = c[0] - o[0];
-                    let dy = c[1] - o[1];
-                    let dz = c[2] - o[2];
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    if d2 < best {
-                        best = d2;
-                        best_j = j;
-                    }
-                }
-                if best.is_finite() {
-                    let delta = sub(c, cq[best_j]);
+                if let Some(j) = nearest.index(c) {
+                    let delta = sub(c, cq[j]);
                     out.push(Correspondence {
                         person: p,
                         face: f,
                         other: q,
-                        other_face: fq[best_j],
+                        other_face: fq[j],
                         weight,
                         delta,
-                        distance: best.sqrt(),
+                        distance: norm(delta),
                     });
                 }
             }
@@ -691,8 +761,14 @@ impl<'a> Objective<'a> {
         parts.into_iter().flatten().collect()
     }
 
-    /// Vertices of each person of a pair inside the other, both ways.
-    fn penetration(&self, states: &[BodyState]) -> Result<Vec<Inside>, ObjectiveError> {
+    /// Vertices of each person of a pair inside the other, both ways; None as soon as their
+    /// depths sum to more than `budget` (checked after each block of candidates; the snapshot of
+    /// a pair cut short is left as it was).
+    fn penetration(
+        &self,
+        states: &[BodyState],
+        budget: f64,
+    ) -> Result<Option<Vec<Inside>>, ObjectiveError> {
         let mut ordered = Vec::new();
         for pair in &self.pairs {
             if states[pair.a].overlaps(&states[pair.b]) {
@@ -737,6 +813,7 @@ impl<'a> Objective<'a> {
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
         let mut out = Vec::new();
+        let mut total = 0.0;
         for (i, j) in ordered {
             let (si, sj) = (&states[i], &states[j]);
             let Some(mesh) = meshes[j].as_ref() else {
@@ -768,7 +845,12 @@ impl<'a> Objective<'a> {
                     None => candidates.push((v, None)),
                 }
             }
-            let found = par_map(&candidates, 256, |&(v, bound)| {
+            if let Some(s) = previous {
+                // Vertices inside at the snapshot first: a trial step that is rejected for its
+                // L_penet usually passes the budget within the first block.
+                candidates.sort_by_key(|&(v, _)| !s.inside[v as usize]);
+            }
+            let query = |&(v, bound): &(u32, Option<f32>)| {
                 let p = si.vertices[v as usize];
                 let q = ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32);
                 let located = bound
@@ -814,7 +896,19 @@ impl<'a> Objective<'a> {
                             .unwrap_or(closest),
                     ),
                 )
-            });
+            };
+            let mut found = Vec::with_capacity(candidates.len());
+            for block in candidates.chunks(PENETRATION_BLOCK) {
+                let part = par_map(block, 256, query);
+                total += part
+                    .iter()
+                    .filter_map(|(_, inside)| inside.as_ref().map(|v| v.depth))
+                    .sum::<f64>();
+                found.extend(part);
+                if total > budget {
+                    return Ok(None);
+                }
+            }
             let refresh = previous.is_none_or(|_| moved > SNAPSHOT_MOVE_M);
             if refresh {
                 // Bounds relative to the new reference: exact where queried, widened by the
@@ -853,7 +947,7 @@ impl<'a> Objective<'a> {
             }
             out.extend(found.into_iter().filter_map(|(_, inside)| inside));
         }
-        Ok(out)
+        Ok(Some(out))
     }
 
     /// Vertex `v` of `si`, inside `sj`: the distance to the plane of `sj`'s triangle where the
@@ -921,6 +1015,22 @@ impl<'a> Objective<'a> {
         states: &mut [BodyState],
         mask: TermMask,
     ) -> Result<Evaluation, ObjectiveError> {
+        match self.evaluate_below(states, mask, f64::INFINITY)? {
+            Some(eval) => Ok(eval),
+            // Nothing (not even NaN) compares above infinity.
+            None => unreachable!("an evaluation without a limit is never cut short"),
+        }
+    }
+
+    /// [`Objective::evaluate`], or None when the weighted sum of the terms in `mask` is above
+    /// `limit`: the cheap terms come first, and L_penet (never negative) stops as soon as it
+    /// would pass the rest of `limit`, so that a rejected trial step rarely pays for all of it.
+    pub(crate) fn evaluate_below(
+        &self,
+        states: &mut [BodyState],
+        mask: TermMask,
+        limit: f64,
+    ) -> Result<Option<Evaluation>, ObjectiveError> {
         let mut terms = Terms::default();
         let t = std::time::Instant::now();
         let correspondences = if mask.contact {
@@ -928,21 +1038,13 @@ impl<'a> Objective<'a> {
         } else {
             Vec::new()
         };
+        // `+ 0.0`: an empty float sum is -0.0.
         terms.contact = correspondences
             .iter()
             .map(|c| c.weight * self.hinge(c.distance))
             .sum::<f64>()
             + 0.0;
         let contact_ms = t.elapsed().as_secs_f64() * 1e3;
-        let t = std::time::Instant::now();
-        let inside = if mask.penetration {
-            self.penetration(states)?
-        } else {
-            Vec::new()
-        };
-        // `+ 0.0`: an empty float sum is -0.0.
-        terms.penetration = inside.iter().map(|v| v.depth).sum::<f64>() + 0.0;
-        let penetration_ms = t.elapsed().as_secs_f64() * 1e3;
         if mask.prior {
             if let Some(prior) = self.prior {
                 terms.prior = states
@@ -979,13 +1081,36 @@ impl<'a> Objective<'a> {
                 })
                 .sum();
         }
-        Ok(Evaluation {
+        let w = &self.weights;
+        let cheap = w.contact * terms.contact
+            + w.prior * terms.prior
+            + w.regularisation * terms.regularisation;
+        if cheap > limit {
+            return Ok(None);
+        }
+        let t = std::time::Instant::now();
+        let inside = if mask.penetration {
+            let budget = if w.penetration > 0.0 {
+                (limit - cheap) / w.penetration
+            } else {
+                f64::INFINITY
+            };
+            match self.penetration(states, budget)? {
+                Some(inside) => inside,
+                None => return Ok(None),
+            }
+        } else {
+            Vec::new()
+        };
+        terms.penetration = inside.iter().map(|v| v.depth).sum::<f64>() + 0.0;
+        let penetration_ms = t.elapsed().as_secs_f64() * 1e3;
+        Ok(Some(Evaluation {
             terms,
             correspondences,
             inside,
             contact_ms,
             penetration_ms,
-        })
+        }))
     }
 
     /// Gradient of the weighted objective (terms in `mask`) and a Gauss-Newton-type majoriser
@@ -1157,5 +1282,110 @@ impl Objective<'_> {
     pub fn terms(&self, params: &[BodyParams]) -> Result<Terms, ObjectiveError> {
         let mut states = self.states(params, None)?;
         Ok(self.evaluate(&mut states, TermMask::ALL)?.terms)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic points in a 40 cm cube around (1, 2, 3) m.
+    fn points(n: usize, seed: u64) -> Vec<[f64; 3]> {
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        (0..n)
+            .map(|_| [1.0 + 0.4 * next(), 2.0 + 0.4 * next(), 3.0 + 0.4 * next()])
+            .collect()
+    }
+
+    #[test]
+    fn nearest_is_the_brute_force_nearest() {
+        assert_eq!(Nearest::new(&[]).index([0.0; 3]), None);
+        // Sizes below, at and between whole lanes.
+        for n in [1, 3, LANES, LANES + 1, 37, 300] {
+            let cloud = points(n, n as u64);
+            let nearest = Nearest::new(&cloud);
+            for q in points(200, 1000 + n as u64) {
+                let d = |j: usize| norm(sub(q, cloud[j]));
+                let brute = (0..n).min_by(|&a, &b| d(a).total_cmp(&d(b))).unwrap();
+                let found = nearest.index(q).unwrap();
+                // The same point, or one as near within f32 rounding.
+                assert!(
+                    found == brute || (d(found) - d(brute)).abs() < 1e-6,
+                    "n {n}: found {found} at {} m, nearest {brute} at {} m",
+                    d(found),
+                    d(brute)
+                );
+            }
+        }
+        // The first of equal points.
+        let twice = [[0.5, 0.5, 0.5], [0.0; 3], [0.5, 0.5, 0.5]];
+        assert_eq!(Nearest::new(&twice).index([0.4, 0.4, 0.4]), Some(0));
+    }
+
+    /// Two neutral bodies 10 cm apart (overlapping), with one signature entry.
+    fn overlapping_pair(model: &BodyModel) -> (Vec<BodyParams>, Vec<PairSignature>) {
+        let a = model.neutral_params();
+        let mut b = a.clone();
+        b.translation[0] += 0.1;
+        let pairs = vec![PairSignature {
+            a: 0,
+            b: 1,
+            entries: vec![SignatureEntry {
+                region_a: 3,
+                region_b: 7,
+                weight: 1.0,
+            }],
+        }];
+        (vec![a, b], pairs)
+    }
+
+    #[test]
+    fn an_evaluation_is_cut_short_exactly_when_it_passes_its_limit() {
+        let model = BodyModel::load("../../models/body/anny_notoes.safetensors").expect("model");
+        let topology = Topology::new(&model);
+        let (params, pairs) = overlapping_pair(&model);
+        let fresh = || {
+            Objective::new(
+                &model,
+                &topology,
+                None,
+                params.clone(),
+                pairs.clone(),
+                Weights::default(),
+            )
+            .with_penetration_along_normal(true)
+        };
+        let objective = fresh();
+        let mut states = objective.states(&params, None).expect("states");
+        let full = objective
+            .evaluate(&mut states, TermMask::ALL)
+            .expect("evaluate");
+        let value = full.terms.total(&objective.weights);
+        assert!(full.terms.penetration > 0.0, "the bodies overlap");
+        let cheap = value - objective.weights.penetration * full.terms.penetration;
+        // Below the limit: the same terms as without one.
+        let objective = fresh();
+        let within = objective
+            .evaluate_below(&mut states, TermMask::ALL, value * 1.000001)
+            .expect("evaluate")
+            .expect("within its limit");
+        assert_eq!(within.terms, full.terms);
+        assert_eq!(within.inside.len(), full.inside.len());
+        // Above it: cut short, whether by the cheap terms or within L_penet.
+        for limit in [cheap * 0.5, cheap + 0.5 * (value - cheap), value * 0.999999] {
+            let objective = fresh();
+            let cut = objective
+                .evaluate_below(&mut states, TermMask::ALL, limit)
+                .expect("evaluate");
+            assert!(cut.is_none(), "limit {limit} under the value {value}");
+        }
     }
 }

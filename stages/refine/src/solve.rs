@@ -121,6 +121,10 @@ pub struct Timings {
     pub solve_ms: f64,
     /// Objective evaluations (initial and trial points).
     pub evaluations: usize,
+    /// Of those, trial points rejected before all of L_penet was computed, and their time (their
+    /// contact and penetration work, not in `contact_ms` and `penetration_ms`).
+    pub cut_short: usize,
+    pub cut_short_ms: f64,
 }
 
 impl Timings {
@@ -132,6 +136,8 @@ impl Timings {
         self.derivatives_ms += other.derivatives_ms;
         self.solve_ms += other.solve_ms;
         self.evaluations += other.evaluations;
+        self.cut_short += other.cut_short;
+        self.cut_short_ms += other.cut_short_ms;
     }
 }
 
@@ -250,6 +256,29 @@ impl Run<'_, '_> {
         Ok(e)
     }
 
+    /// [`Objective::evaluate_below`], timed.
+    fn evaluate_below(
+        &mut self,
+        states: &mut [BodyState],
+        mask: TermMask,
+        limit: f64,
+    ) -> Result<Option<Evaluation>, ObjectiveError> {
+        self.timings.evaluations += 1;
+        let t = Instant::now();
+        let e = self.objective.evaluate_below(states, mask, limit)?;
+        match &e {
+            Some(e) => {
+                self.timings.contact_ms += e.contact_ms;
+                self.timings.penetration_ms += e.penetration_ms;
+            }
+            None => {
+                self.timings.cut_short += 1;
+                self.timings.cut_short_ms += ms(t);
+            }
+        }
+        Ok(e)
+    }
+
     fn value(&self, terms: &Terms, mask: TermMask) -> f64 {
         let w = &self.objective.weights;
         let mut v = 0.0;
@@ -291,7 +320,9 @@ impl Run<'_, '_> {
             *p = BodyParams::from_vector(&x, p.body_pose.len(), p.shape.len())?;
         }
         let mut trial_states = self.states(&trial, Some(states))?;
-        let trial_eval = self.evaluate(&mut trial_states, mask)?;
+        let Some(trial_eval) = self.evaluate_below(&mut trial_states, mask, current)? else {
+            return Ok(None);
+        };
         let value = self.value(&trial_eval.terms, mask);
         if value < current {
             // The states clamp the shape: keep their parameters.
@@ -353,12 +384,12 @@ impl Run<'_, '_> {
                 // The majoriser's steps are short (every L1 term and coupling bounded from
                 // above): while the full step is accepted, try it longer (2x, 4x, ... in all:
                 // each try adds as much again as the step has gone so far).
-                let mut more = 1.0;
+                let mut gone = 1.0;
                 for _ in 0..self.options.step_expansions {
-                    match self.try_step(params, states, eval, &steps, more, columns, mask, value)? {
+                    match self.try_step(params, states, eval, &steps, gone, columns, mask, value)? {
                         Some(v) => {
                             value = v;
-                            more *= 2.0;
+                            gone *= 2.0;
                         }
                         None => break,
                     }
