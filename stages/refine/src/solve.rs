@@ -351,6 +351,8 @@ impl Run<'_, '_> {
         let mut current = self.value(&eval.terms, mask);
         let mut history = vec![current];
         let mut damping = self.options.initial_damping;
+        // Length of an iteration's first trial step, in multiples of the damped step.
+        let mut reach = 1.0;
         let tc = self.objective.model.translation_column();
         let ray = phase == Phase::Translation
             && self.options.translation_ray
@@ -375,16 +377,21 @@ impl Run<'_, '_> {
                 let steps = damped_steps(&derivatives, params, columns, damping, ray);
                 self.timings.solve_ms += ms(t);
                 let Some(mut value) =
-                    self.try_step(params, states, eval, &steps, 1.0, columns, mask, current)?
+                    self.try_step(params, states, eval, &steps, reach, columns, mask, current)?
                 else {
                     rejected += 1;
-                    damping *= 4.0;
+                    if reach > 1.0 {
+                        reach = 1.0;
+                    } else {
+                        damping *= 4.0;
+                    }
                     continue;
                 };
                 // The majoriser's steps are short (every L1 term and coupling bounded from
-                // above): while the full step is accepted, try it longer (2x, 4x, ... in all:
-                // each try adds as much again as the step has gone so far).
-                let mut gone = 1.0;
+                // above): while the step is accepted, try it longer (2x, 4x, ... in all: each
+                // try adds as much again as the step has gone so far). The next iteration
+                // starts at half the length reached (at least the plain step).
+                let mut gone = reach;
                 for _ in 0..self.options.step_expansions {
                     match self.try_step(params, states, eval, &steps, gone, columns, mask, value)? {
                         Some(v) => {
@@ -394,6 +401,7 @@ impl Run<'_, '_> {
                         None => break,
                     }
                 }
+                reach = (gone / 2.0).max(1.0);
                 break Some(value);
             };
             let Some(value) = accepted else {
