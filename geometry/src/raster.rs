@@ -5,9 +5,9 @@
 //!   points with z > [`RenderOptions::near`].
 //! - **Projection**: a world point is first mapped by `camera_from_world`, then
 //!   `u = fx·x/z + cx`, `v = fy·y/z + cy`, in pixels.
-//! - **Pixels**: as in OpenCV, pixel `(u, v)` has its centre at the integer coordinates
-//!   `(u, v)`; coverage is sampled at pixel centres only (no anti-aliasing). Images are
-//!   row-major: pixel `(u, v)` is element `v·width + u`.
+//! - **Pixels**: the convention of [`PinholeCamera`]: pixel `(u, v)` covers `[u, u + 1) x
+//!   [v, v + 1)` and its centre is at `(u + 0.5, v + 0.5)`; coverage is sampled at pixel centres
+//!   only (no anti-aliasing). Images are row-major: pixel `(u, v)` is element `v·width + u`.
 //! - **Fill rule**: top-left, evaluated exactly in fixed point (1/256 pixel): a pixel centre on
 //!   an edge shared by two triangles is drawn by exactly one of them, so closed surfaces have
 //!   neither cracks nor double-drawn pixels.
@@ -41,6 +41,11 @@ const SETUP_MIN_TRIANGLES: usize = 2048;
 
 /// A pinhole camera: intrinsics in pixels and the image size. The one camera type of the project:
 /// messages carry it as it is (`troupe_schemas` re-exports it; `repr(C)` plain data).
+///
+/// Pixel coordinates are continuous: pixel `(i, j)` covers `[i, i + 1) x [j, j + 1)`, so its
+/// centre is at `(i + 0.5, j + 0.5)` and the image centre at `(width / 2, height / 2)` (as in
+/// keypoint detectors and OpenGL; an OpenCV calibration's principal point, which puts pixel centres
+/// at integers, is 0.5 less on each axis).
 #[repr(C)]
 #[derive(
     Debug,
@@ -221,6 +226,13 @@ fn render_with_threads(
     threads: Option<usize>,
 ) -> Result<Rendering, RenderError> {
     check_camera(camera, options)?;
+    // Inside, pixel centres are at integer coordinates.
+    let centred = PinholeCamera {
+        cx: camera.cx - 0.5,
+        cy: camera.cy - 0.5,
+        ..*camera
+    };
+    let camera = &centred;
     if meshes.len() >= u16::MAX as usize {
         return Err(RenderError::TooManyMeshes(meshes.len()));
     }
@@ -868,9 +880,14 @@ mod tests {
 
     #[test]
     fn square_covers_expected_pixels_at_expected_depth() {
-        let cam = camera(100, 100);
-        // Corners project to u, v = 50 ± 100·0.1/1 = 40 and 60: exactly on pixel centres, so the
-        // top-left rule takes columns and rows 40..=59.
+        // Principal point 50.5: corners project to u, v = 50.5 ± 100·0.1/1 = 40.5 and 60.5,
+        // exactly on the centres of pixels 40 and 60, so the top-left rule takes columns and rows
+        // 40..=59.
+        let cam = PinholeCamera {
+            cx: 50.5,
+            cy: 50.5,
+            ..camera(100, 100)
+        };
         let sq = square(0.1, 1.0);
         let r = render(
             &cam,
@@ -1094,8 +1111,9 @@ mod tests {
         )
         .unwrap();
         for (u, v) in [(50u32, 50u32), (50, 20), (50, 80), (30, 70), (70, 35)] {
-            // Ray direction (x/z, y/z) = ((u-50)/100, (v-50)/100); z = 2 + y = 2 + z·dy.
-            let dy = (v as f32 - 50.0) / 100.0;
+            // Through the pixel's centre (u + 0.5, v + 0.5): ray direction (x/z, y/z) =
+            // ((u + 0.5 - 50)/100, (v + 0.5 - 50)/100); z = 2 + y = 2 + z·dy.
+            let dy = (v as f32 + 0.5 - 50.0) / 100.0;
             let expected = 2.0 / (1.0 - dy);
             let got = r.depth[r.index(u, v)];
             assert!(
@@ -1126,9 +1144,9 @@ mod tests {
             &RenderOptions::default(),
         )
         .unwrap();
-        // Floor at y = 0.3: pixel row v sees it at z = 100·0.3/(v - 50).
+        // Floor at y = 0.3: pixel row v (centre v + 0.5) sees it at z = 100·0.3/(v + 0.5 - 50).
         for v in [60u32, 70, 90, 99] {
-            let expected = 30.0 / (v as f32 - 50.0);
+            let expected = 30.0 / (v as f32 + 0.5 - 50.0);
             let i = r.index(50, v);
             assert_eq!(r.instance[i], 1, "row {v}");
             assert!(

@@ -131,7 +131,7 @@ pub fn write_scene(
         "camera": {
             "width": c.width, "height": c.height, "fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy,
             "camera_from_world": rows,
-            "convention": "OpenCV: x right, y down, z forward; world: metres, Z up, floor z = 0",
+            "convention": "OpenCV axes: x right, y down, z forward; pixel (i, j) centred at (i + 0.5, j + 0.5); world: metres, Z up, floor z = 0",
         },
         "people": scene.people,
         "occluder": scene.occluder.as_ref().map(|o| o.kind),

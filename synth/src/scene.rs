@@ -1390,8 +1390,8 @@ fn make_camera(
     let camera = PinholeCamera {
         fx: f,
         fy: f,
-        cx: 0.5 * w as f32 - 0.5,
-        cy: 0.5 * h as f32 - 0.5,
+        cx: 0.5 * w as f32,
+        cy: 0.5 * h as f32,
         width: w,
         height: h,
     };

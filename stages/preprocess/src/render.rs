@@ -4,7 +4,7 @@
 
 use troupe_body::BodyModel;
 use troupe_geometry::raster::RenderError;
-use troupe_geometry::raster::{render, PinholeCamera as RasterCamera, RenderOptions, NO_LABEL};
+use troupe_geometry::raster::{render, RenderOptions, NO_LABEL};
 use troupe_geometry::TriMesh;
 use troupe_schemas::PinholeCamera;
 
@@ -27,18 +27,9 @@ pub fn part_masks(camera: &PinholeCamera, meshes: &[TriMesh]) -> Result<Vec<Vec<
     if meshes.is_empty() {
         return Ok(out);
     }
-    let cam = RasterCamera {
-        fx: camera.fx,
-        fy: camera.fy,
-        // the rasteriser puts pixel centres at integer coordinates, the frame's camera at i + 0.5
-        cx: camera.cx - 0.5,
-        cy: camera.cy - 0.5,
-        width: camera.width,
-        height: camera.height,
-    };
     let refs: Vec<&TriMesh> = meshes.iter().collect();
     let rendering = render(
-        &cam,
+        camera,
         &nalgebra::Isometry3::identity(),
         &refs,
         &RenderOptions::default(),
