@@ -14,6 +14,7 @@ use std::process::Command;
 
 use troupe_body::BodyModel;
 use troupe_geometry::metrics::{self, BinaryScores, Penetration, SamplingOptions};
+use troupe_geometry::raster::{self, PinholeCamera};
 use troupe_geometry::TriMesh;
 use troupe_synth::truth::{region_contacts, signature_of, ContactTruth, SceneTruth, REGIONS};
 
@@ -475,7 +476,9 @@ pub struct PersonScores {
     pub truth: usize,
     pub predicted_id: u32,
     pub kind: String,
-    /// Distance between the projected roots that matched them (pixels).
+    /// Their similarity ([`similarities`]).
+    pub match_similarity: f64,
+    /// Distance between their projected roots (pixels).
     pub match_px: f64,
     pub chamfer_cm: f64,
     pub p2s_cm: f64,
@@ -535,88 +538,174 @@ pub struct SceneScores {
     pub truth_contacts_as_written: bool,
 }
 
-/// Best assignment of predicted to ground-truth people by the smallest total image distance of
-/// the projected roots (brute force over injective assignments; greedy, closest pairs first, when
-/// either side has more than 9 people). Returns (truth, predicted, distance) triples.
-pub fn match_people(truth: &[[f32; 2]], predicted: &[[f32; 2]]) -> Vec<(usize, usize, f64)> {
-    let dist = |t: usize, p: usize| -> f64 {
-        let (a, b) = (truth[t], predicted[p]);
-        (((a[0] - b[0]) as f64).powi(2) + ((a[1] - b[1]) as f64).powi(2)).sqrt()
+/// Where `mesh` (camera frame) covers the image of `camera`, rendered alone (row-major).
+pub fn silhouette(camera: &PinholeCamera, mesh: &TriMesh) -> Result<Vec<bool>, String> {
+    let r = raster::render(
+        camera,
+        &nalgebra::Isometry3::identity(),
+        &[mesh],
+        &raster::RenderOptions::default(),
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(r.instance.iter().map(|&i| i > 0).collect())
+}
+
+/// Intersection over union of two silhouettes of one image (0 when both are empty).
+pub fn silhouette_iou(a: &[bool], b: &[bool]) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (&x, &y) in a.iter().zip(b) {
+        inter += (x && y) as usize;
+        union += (x || y) as usize;
+    }
+    if union > 0 {
+        inter as f64 / union as f64
+    } else {
+        0.0
+    }
+}
+
+/// How well prediction `p` covers ground-truth person `t` in the image, `[t][p]` in [0, 1]. A
+/// prediction with the body model's topology (as many vertices as the ground-truth body) is
+/// compared vertex by vertex: `1 - d / h`, `d` the mean image distance of corresponding vertices,
+/// `h` the ground-truth body's image height; any other mesh by the IoU of the two silhouettes.
+pub fn similarities(
+    camera: &PinholeCamera,
+    truth_bodies: &[TriMesh],
+    predicted: &[TriMesh],
+) -> Result<Vec<Vec<f64>>, String> {
+    let project = |m: &TriMesh| -> Vec<Option<[f32; 2]>> {
+        m.positions
+            .iter()
+            .map(|p| (p[2] > 1e-3).then(|| camera.project(*p)))
+            .collect()
     };
-    let k = truth.len().min(predicted.len());
-    if truth.len().max(predicted.len()) > 9 {
-        // Crowds: brute force would take too long; pair the closest remaining couples greedily.
+    let truth_points: Vec<_> = truth_bodies.iter().map(project).collect();
+    let pred_points: Vec<_> = predicted.iter().map(project).collect();
+    let silhouettes = |meshes: &[TriMesh], whose: &str| -> Result<Vec<Vec<bool>>, String> {
+        meshes
+            .iter()
+            .enumerate()
+            .map(|(k, m)| {
+                silhouette(camera, m).map_err(|e| format!("silhouette of {whose} person {k}: {e}"))
+            })
+            .collect()
+    };
+    let dense = |p: usize| {
+        predicted[p].positions.len() == truth_bodies.first().map_or(0, |t| t.positions.len())
+    };
+    let need_silhouettes = (0..predicted.len()).any(|p| !dense(p));
+    let (truth_masks, pred_masks) = if need_silhouettes {
+        (
+            silhouettes(truth_bodies, "ground-truth")?,
+            silhouettes(predicted, "predicted")?,
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    Ok((0..truth_bodies.len())
+        .map(|t| {
+            (0..predicted.len())
+                .map(|p| {
+                    if !dense(p) {
+                        return silhouette_iou(&truth_masks[t], &pred_masks[p]);
+                    }
+                    let (lo, hi) = truth_points[t]
+                        .iter()
+                        .flatten()
+                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), q| {
+                            (lo.min(q[1]), hi.max(q[1]))
+                        });
+                    let height = (hi - lo).max(1.0) as f64;
+                    let (mut sum, mut count) = (0.0, 0usize);
+                    for (a, b) in truth_points[t].iter().zip(&pred_points[p]) {
+                        if let (Some(a), Some(b)) = (a, b) {
+                            sum += ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64);
+                            count += 1;
+                        }
+                    }
+                    if count == 0 {
+                        return 0.0;
+                    }
+                    (1.0 - sum / count as f64 / height).max(0.0)
+                })
+                .collect()
+        })
+        .collect())
+}
+
+/// Smallest similarity ([`similarities`]) for a predicted and a ground-truth person to be paired.
+pub const MIN_MATCH_SIMILARITY: f64 = 0.3;
+
+/// Best assignment of predicted to ground-truth people: the largest total similarity
+/// (`similarity[t][p]`, [`similarities`]) over pairs of at least [`MIN_MATCH_SIMILARITY`] (brute
+/// force over injective assignments; greedy, most similar first, when either side has more than 9
+/// people). Image similarity, not root distance: two people who overlap in the image at different
+/// depths can have nearly the same projected root. Returns (truth, predicted, similarity) triples.
+pub fn match_people(similarity: &[Vec<f64>], predicted: usize) -> Vec<(usize, usize, f64)> {
+    let truth = similarity;
+    let iou = |t: usize, p: usize| -> Option<f64> {
+        let v = truth[t].get(p).copied().unwrap_or(0.0);
+        (v >= MIN_MATCH_SIMILARITY).then_some(v)
+    };
+    if truth.len().max(predicted) > 9 {
+        // Crowds: brute force would take too long; pair the best remaining couples greedily.
         let mut pairs: Vec<(f64, usize, usize)> = (0..truth.len())
-            .flat_map(|t| (0..predicted.len()).map(move |p| (t, p)))
-            .map(|(t, p)| (dist(t, p), t, p))
+            .flat_map(|t| (0..predicted).map(move |p| (t, p)))
+            .filter_map(|(t, p)| iou(t, p).map(|v| (v, t, p)))
             .collect();
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let (mut ut, mut up) = (vec![false; truth.len()], vec![false; predicted.len()]);
+        pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let (mut ut, mut up) = (vec![false; truth.len()], vec![false; predicted]);
         let mut out = Vec::new();
-        for (d, t, p) in pairs {
+        for (v, t, p) in pairs {
             if !ut[t] && !up[p] {
                 ut[t] = true;
                 up[p] = true;
-                out.push((t, p, d));
+                out.push((t, p, v));
             }
         }
         out.sort_by_key(|m| (m.0, m.1));
         return out;
     }
-    let mut best: Option<(f64, Vec<(usize, usize)>)> = None;
-    // Choose which k ground-truth people are matched (all when truth is the smaller side) and
-    // try every ordering of k distinct predicted people.
-    #[allow(clippy::too_many_arguments)]
-    fn rec(
-        t: usize,
-        nt: usize,
-        need: usize,
-        used: &mut Vec<bool>,
-        cur: &mut Vec<(usize, usize)>,
-        cost: f64,
-        dist: &dyn Fn(usize, usize) -> f64,
-        best: &mut Option<(f64, Vec<(usize, usize)>)>,
-    ) {
-        if cur.len() == need {
-            if best.as_ref().is_none_or(|b| cost < b.0) {
-                *best = Some((cost, cur.clone()));
-            }
-            return;
-        }
-        if t == nt || nt - t < need - cur.len() {
-            return;
-        }
-        if let Some(b) = best.as_ref() {
-            if cost >= b.0 {
+    struct Search<'a> {
+        iou: &'a dyn Fn(usize, usize) -> Option<f64>,
+        used: Vec<bool>,
+        current: Vec<(usize, usize, f64)>,
+        best: (f64, Vec<(usize, usize, f64)>),
+        truth: usize,
+    }
+    impl Search<'_> {
+        /// Ground-truth people from `t` on, each paired with an unused prediction or left out.
+        fn run(&mut self, t: usize, total: f64) {
+            if t == self.truth {
+                if total > self.best.0 {
+                    self.best = (total, self.current.clone());
+                }
                 return;
             }
-        }
-        for p in 0..used.len() {
-            if !used[p] {
-                used[p] = true;
-                cur.push((t, p));
-                rec(t + 1, nt, need, used, cur, cost + dist(t, p), dist, best);
-                cur.pop();
-                used[p] = false;
+            for p in 0..self.used.len() {
+                if self.used[p] {
+                    continue;
+                }
+                if let Some(v) = (self.iou)(t, p) {
+                    self.used[p] = true;
+                    self.current.push((t, p, v));
+                    self.run(t + 1, total + v);
+                    self.current.pop();
+                    self.used[p] = false;
+                }
             }
+            self.run(t + 1, total);
         }
-        // Leave ground-truth person t unmatched.
-        rec(t + 1, nt, need, used, cur, cost, dist, best);
     }
-    let mut used = vec![false; predicted.len()];
-    rec(
-        0,
-        truth.len(),
-        k,
-        &mut used,
-        &mut Vec::new(),
-        0.0,
-        &dist,
-        &mut best,
-    );
-    let mut out: Vec<(usize, usize, f64)> = best
-        .map(|(_, v)| v.into_iter().map(|(t, p)| (t, p, dist(t, p))).collect())
-        .unwrap_or_default();
+    let mut search = Search {
+        iou: &iou,
+        used: vec![false; predicted],
+        current: Vec::new(),
+        best: (0.0, Vec::new()),
+        truth: truth.len(),
+    };
+    search.run(0, 0.0);
+    let mut out = search.best.1;
     out.sort_by_key(|m| (m.0, m.1));
     out
 }
@@ -770,11 +859,17 @@ pub fn evaluate_item(
         .iter()
         .map(|p| p.root.unwrap_or_else(|| mean_point(&p.mesh.positions)))
         .collect();
+    let mut truth_bodies = Vec::with_capacity(n);
+    for k in 0..n {
+        truth_bodies.push(truth.body_mesh_camera(k, Some(model))?);
+    }
+    let similarity =
+        similarities(&cam, &truth_bodies, &pred_meshes).map_err(|why| EvalError::Metric {
+            scene: name.clone(),
+            why,
+        })?;
+    let matches = match_people(&similarity, predicted.len());
     let project = |p: &[f32; 3]| cam.project([p[0], p[1], p[2].max(1e-3)]);
-    let matches = match_people(
-        &truth_roots.iter().map(project).collect::<Vec<_>>(),
-        &pred_roots.iter().map(project).collect::<Vec<_>>(),
-    );
     let sampling = SamplingOptions {
         samples: options.samples,
         seed: options.seed,
@@ -783,12 +878,10 @@ pub fn evaluate_item(
         scene: name.clone(),
         why: format!("{what}: {e}"),
     };
-    let mut truth_bodies = Vec::with_capacity(n);
-    for k in 0..n {
-        truth_bodies.push(truth.body_mesh_camera(k, Some(model))?);
-    }
     let mut matched = Vec::new();
-    for &(t, p, px) in &matches {
+    for &(t, p, match_similarity) in &matches {
+        let [a, b] = [project(&truth_roots[t]), project(&pred_roots[p])];
+        let px = ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64);
         let kind = predicted[p].kind.clone();
         let gt = if kind == "clothed" {
             truth.clothed_mesh_camera(t)?
@@ -806,6 +899,7 @@ pub fn evaluate_item(
             truth: t,
             predicted_id: predicted[p].person_id,
             kind,
+            match_similarity,
             match_px: px,
             chamfer_cm: c.chamfer_cm,
             p2s_cm: c.p2s_cm,
@@ -1329,27 +1423,54 @@ mod tests {
     use super::*;
 
     #[test]
-    fn matching_finds_the_cheapest_assignment_and_leaves_extras() {
-        let truth = [[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]];
-        let pred = [[195.0, 0.0], [3.0, 4.0]];
-        let m = match_people(&truth, &pred);
-        assert_eq!(m.len(), 2);
-        assert_eq!((m[0].0, m[0].1), (0, 1));
-        assert!((m[0].2 - 5.0).abs() < 1e-9);
-        assert_eq!((m[1].0, m[1].1), (2, 0));
-        // More predictions than truth.
-        let m = match_people(&[[50.0, 0.0]], &[[0.0, 0.0], [49.0, 0.0], [100.0, 0.0]]);
-        assert_eq!(m.len(), 1);
-        assert_eq!((m[0].0, m[0].1), (0, 1));
-        assert!(match_people(&[], &[[1.0, 1.0]]).is_empty());
-        // A crowd (greedy): each of 12 people finds its own shifted prediction.
-        let truth: Vec<[f32; 2]> = (0..12).map(|i| [i as f32 * 50.0, 0.0]).collect();
-        let pred: Vec<[f32; 2]> = truth.iter().rev().map(|p| [p[0] + 3.0, 4.0]).collect();
-        let m = match_people(&truth, &pred);
+    fn matching_finds_the_best_assignment_and_leaves_extras() {
+        // IoU of ground-truth person t (rows) with prediction p (columns).
+        let iou = vec![vec![0.1, 0.8], vec![0.0, 0.2], vec![0.7, 0.0]];
+        assert_eq!(match_people(&iou, 2), vec![(0, 1, 0.8), (2, 0, 0.7)]);
+        // The best total, not the best single pair first.
+        let iou = vec![vec![0.9, 0.8], vec![0.7, 0.0]];
+        assert_eq!(match_people(&iou, 2), vec![(0, 1, 0.8), (1, 0, 0.7)]);
+        // Under the gate nobody is paired.
+        assert!(match_people(&[vec![0.29]], 1).is_empty());
+        assert!(match_people(&[], 1).is_empty());
+        assert!(match_people(&[vec![], vec![]], 0).is_empty());
+        // A crowd (greedy): each of 12 people finds its own prediction.
+        let iou: Vec<Vec<f64>> = (0..12)
+            .map(|t| {
+                (0..12)
+                    .map(|p| if p == 11 - t { 0.9 } else { 0.31 })
+                    .collect()
+            })
+            .collect();
+        let m = match_people(&iou, 12);
         assert_eq!(m.len(), 12);
-        assert!(m
-            .iter()
-            .all(|&(t, p, d)| p == 11 - t && (d - 5.0).abs() < 1e-9));
+        assert!(m.iter().all(|&(t, p, _)| p == 11 - t));
+    }
+
+    #[test]
+    fn people_at_different_depths_are_told_apart() {
+        // A near ball and a far one behind it, whose centres project 1.4 px apart; a prediction
+        // of the near ball whose centre projects nearer the far one's (1.2 px against 2.6 px)
+        // still pairs with the near one, compared vertex by vertex (same topology) and by
+        // silhouettes (a coarser mesh).
+        let camera = PinholeCamera::from_fov(128, 128, 60.0);
+        let near = TriMesh::icosphere(0.25, 3).translated([0.0, 0.0, 2.0]);
+        let far = TriMesh::icosphere(0.25, 3).translated([0.05, 0.0, 4.0]);
+        for level in [3, 2] {
+            let predicted = TriMesh::icosphere(0.27, level).translated([0.05, 0.0, 2.1]);
+            let similarity =
+                similarities(&camera, &[far.clone(), near.clone()], &[predicted]).unwrap();
+            assert!(
+                similarity[1][0] > 0.7 && similarity[0][0] < similarity[1][0] - 0.3,
+                "level {level}: {similarity:?}"
+            );
+            assert_eq!(match_people(&similarity, 1), vec![(1, 0, similarity[1][0])]);
+        }
+        let s = |m: &TriMesh| silhouette(&camera, m).unwrap();
+        assert_eq!(silhouette_iou(&s(&near), &s(&near)), 1.0);
+        assert_eq!(silhouette_iou(&[false; 4], &[false; 4]), 0.0);
+        let itself = similarities(&camera, &[near.clone()], &[near.clone()]).unwrap();
+        assert_eq!(itself, vec![vec![1.0]]);
     }
 
     #[test]
