@@ -72,7 +72,8 @@ pub struct RefineConfig {
     /// keeping the image alignment) instead of a free 3D translation.
     pub translation_ray: bool,
     /// After an accepted step, up to this many tries of twice the step, kept while L_opt (or
-    /// phase 1's objective) keeps falling.
+    /// phase 1's objective) keeps falling; the next iteration's first trial starts at half the
+    /// length reached.
     pub step_expansions: usize,
 }
 

@@ -53,7 +53,8 @@ pub struct SolveOptions {
     /// `t <- (1 + s) t`, one value per person) instead of freely in 3D.
     pub translation_ray: bool,
     /// After an accepted step, up to this many tries of twice the step (kept while the exact
-    /// objective keeps falling); 0: plain Levenberg-Marquardt.
+    /// objective keeps falling; the next iteration's first trial starts at half the length
+    /// reached); 0: plain Levenberg-Marquardt.
     pub step_expansions: usize,
 }
 
