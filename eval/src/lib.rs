@@ -642,19 +642,20 @@ pub const MIN_MATCH_SIMILARITY: f64 = 0.3;
 /// people). Image similarity, not root distance: two people who overlap in the image at different
 /// depths can have nearly the same projected root. Returns (truth, predicted, similarity) triples.
 pub fn match_people(similarity: &[Vec<f64>], predicted: usize) -> Vec<(usize, usize, f64)> {
-    let truth = similarity;
-    let iou = |t: usize, p: usize| -> Option<f64> {
-        let v = truth[t].get(p).copied().unwrap_or(0.0);
+    let truth = similarity.len();
+    // A pair's similarity, None under the gate.
+    let pairable = |t: usize, p: usize| -> Option<f64> {
+        let v = similarity[t].get(p).copied().unwrap_or(0.0);
         (v >= MIN_MATCH_SIMILARITY).then_some(v)
     };
-    if truth.len().max(predicted) > 9 {
+    if truth.max(predicted) > 9 {
         // Crowds: brute force would take too long; pair the best remaining couples greedily.
-        let mut pairs: Vec<(f64, usize, usize)> = (0..truth.len())
+        let mut pairs: Vec<(f64, usize, usize)> = (0..truth)
             .flat_map(|t| (0..predicted).map(move |p| (t, p)))
-            .filter_map(|(t, p)| iou(t, p).map(|v| (v, t, p)))
+            .filter_map(|(t, p)| pairable(t, p).map(|v| (v, t, p)))
             .collect();
         pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
-        let (mut ut, mut up) = (vec![false; truth.len()], vec![false; predicted]);
+        let (mut ut, mut up) = (vec![false; truth], vec![false; predicted]);
         let mut out = Vec::new();
         for (v, t, p) in pairs {
             if !ut[t] && !up[p] {
@@ -667,7 +668,7 @@ pub fn match_people(similarity: &[Vec<f64>], predicted: usize) -> Vec<(usize, us
         return out;
     }
     struct Search<'a> {
-        iou: &'a dyn Fn(usize, usize) -> Option<f64>,
+        pairable: &'a dyn Fn(usize, usize) -> Option<f64>,
         used: Vec<bool>,
         current: Vec<(usize, usize, f64)>,
         best: (f64, Vec<(usize, usize, f64)>),
@@ -686,7 +687,7 @@ pub fn match_people(similarity: &[Vec<f64>], predicted: usize) -> Vec<(usize, us
                 if self.used[p] {
                     continue;
                 }
-                if let Some(v) = (self.iou)(t, p) {
+                if let Some(v) = (self.pairable)(t, p) {
                     self.used[p] = true;
                     self.current.push((t, p, v));
                     self.run(t + 1, total + v);
@@ -698,11 +699,11 @@ pub fn match_people(similarity: &[Vec<f64>], predicted: usize) -> Vec<(usize, us
         }
     }
     let mut search = Search {
-        iou: &iou,
+        pairable: &pairable,
         used: vec![false; predicted],
         current: Vec::new(),
         best: (0.0, Vec::new()),
-        truth: truth.len(),
+        truth,
     };
     search.run(0, 0.0);
     let mut out = search.best.1;
@@ -1424,25 +1425,25 @@ mod tests {
 
     #[test]
     fn matching_finds_the_best_assignment_and_leaves_extras() {
-        // IoU of ground-truth person t (rows) with prediction p (columns).
-        let iou = vec![vec![0.1, 0.8], vec![0.0, 0.2], vec![0.7, 0.0]];
-        assert_eq!(match_people(&iou, 2), vec![(0, 1, 0.8), (2, 0, 0.7)]);
+        // Similarity of ground-truth person t (rows) with prediction p (columns).
+        let similarity = vec![vec![0.1, 0.8], vec![0.0, 0.2], vec![0.7, 0.0]];
+        assert_eq!(match_people(&similarity, 2), vec![(0, 1, 0.8), (2, 0, 0.7)]);
         // The best total, not the best single pair first.
-        let iou = vec![vec![0.9, 0.8], vec![0.7, 0.0]];
-        assert_eq!(match_people(&iou, 2), vec![(0, 1, 0.8), (1, 0, 0.7)]);
+        let similarity = vec![vec![0.9, 0.8], vec![0.7, 0.0]];
+        assert_eq!(match_people(&similarity, 2), vec![(0, 1, 0.8), (1, 0, 0.7)]);
         // Under the gate nobody is paired.
         assert!(match_people(&[vec![0.29]], 1).is_empty());
         assert!(match_people(&[], 1).is_empty());
         assert!(match_people(&[vec![], vec![]], 0).is_empty());
         // A crowd (greedy): each of 12 people finds its own prediction.
-        let iou: Vec<Vec<f64>> = (0..12)
+        let similarity: Vec<Vec<f64>> = (0..12)
             .map(|t| {
                 (0..12)
                     .map(|p| if p == 11 - t { 0.9 } else { 0.31 })
                     .collect()
             })
             .collect();
-        let m = match_people(&iou, 12);
+        let m = match_people(&similarity, 12);
         assert_eq!(m.len(), 12);
         assert!(m.iter().all(|&(t, p, _)| p == 11 - t));
     }
@@ -1469,7 +1470,8 @@ mod tests {
         let s = |m: &TriMesh| silhouette(&camera, m).unwrap();
         assert_eq!(silhouette_iou(&s(&near), &s(&near)), 1.0);
         assert_eq!(silhouette_iou(&[false; 4], &[false; 4]), 0.0);
-        let itself = similarities(&camera, &[near.clone()], &[near.clone()]).unwrap();
+        let one = std::slice::from_ref(&near);
+        let itself = similarities(&camera, one, one).unwrap();
         assert_eq!(itself, vec![vec![1.0]]);
     }
 
