@@ -1,29 +1,12 @@
 //! `troupe eval` as a user runs it (real processes): ground truth fed back through the oracle graph
 //! must score perfectly; noise must show; broken graphs and empty data sets give clear errors.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use troupe_synth::output::write_scene;
 use troupe_synth::scene::{Category, Generator, SynthOptions};
-
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// A workspace binary; fails with the fix when it has not been built.
-fn binary(name: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_BIN_EXE_troupe-eval"))
-        .parent()
-        .expect("binary folder")
-        .join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build the stages first with `cargo build --workspace --bins`",
-        p.display()
-    );
-    p
-}
+use troupe_tests::process::{binary, repo_root as root};
 
 fn eval(args: &[&str]) -> Output {
     for b in ["troupe", "troupe-source", "troupe-oracle", "troupe-export"] {

@@ -4,6 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod process;
+
 use troupe_schemas::{
     Contacts, Frame, FrameInfo, MeshKind, Meshes, MeshesBuf, PairRecord, People, PeopleInfo,
     PersonRecord, PinholeCamera, Scene, SceneInfo, REGION_COUNT,

@@ -5,24 +5,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use common::{close_scenes, repo};
 use troupe_contact::FrameJson;
-
-fn bin(name: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_BIN_EXE_troupe-contact"))
-        .parent()
-        .expect("binary folder")
-        .join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build the stages first with `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-oracle -p troupe-contact`",
-        p.display()
-    );
-    p
-}
+use troupe_tests::process::{binary, run_graph_text};
 
 /// Runs source -> preprocess -> contact on `image` with `fov_deg`; returns frame 0's contacts and
 /// the launcher's stderr.
@@ -57,24 +44,10 @@ inputs.meshes = "preprocess.meshes"
 
 fn run_graph(text: &str, stages: &[&str], out: &Path) -> (FrameJson, String) {
     for b in stages {
-        bin(b);
+        binary(b);
     }
-    let graph = out.join("contact.toml");
-    std::fs::write(&graph, text).unwrap();
-    let o = Command::new(bin("troupe"))
-        .current_dir(repo())
-        .args([
-            "run",
-            graph.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--rerun",
-            "save",
-        ])
-        .output()
-        .expect("start troupe");
-    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert!(o.status.success(), "{stderr}");
+    let stderr =
+        run_graph_text(text, &out.join("contact.toml"), out, &["--rerun", "save"]).success();
     let p = out.join("contacts/frame_000000.json");
     let json =
         std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}\n{stderr}", p.display()));

@@ -4,43 +4,17 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use common::repo;
-
-fn bin(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_BIN_EXE_troupe-preprocess"))
-        .parent()
-        .expect("binary folder")
-        .to_path_buf();
-    let p = dir.join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build every stage first with `cargo build --workspace --bins`",
-        p.display()
-    );
-    p
-}
+use troupe_tests::process::{binary, run_graph};
 
 fn run(graph: &Path, out: &Path) -> (bool, String) {
     for b in ["troupe-source", "troupe-export", "troupe-preprocess"] {
-        bin(b);
+        binary(b);
     }
-    let o = Command::new(bin("troupe"))
-        .current_dir(repo())
-        .args([
-            "run",
-            graph.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--rerun",
-            "off",
-        ])
-        .output()
-        .expect("start troupe");
-    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
-    (o.status.success(), stderr)
+    let finished = run_graph(graph, out, &["--rerun", "off"]);
+    (finished.status.success(), finished.stderr)
 }
 
 fn scene(out: &Path) -> serde_json::Value {

@@ -6,41 +6,15 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use troupe_synth::scene::Category;
+use troupe_tests::process::{binary, run_graph_text};
 
-fn bin(name: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_BIN_EXE_troupe-refine"))
-        .parent()
-        .expect("binary folder")
-        .join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build the stages first with `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-contact -p troupe-oracle -p troupe-export -p troupe-refine`",
-        p.display()
-    );
-    p
-}
-
-/// Runs `graph_text` (written to `out/graph.toml`) from the repository root; returns stderr.
+/// Runs `graph_text` (written to `out/graph.toml`) from the repository root into `out/run`;
+/// returns stderr.
 fn run(graph_text: &str, out: &Path) -> String {
-    let graph = out.join("graph.toml");
-    std::fs::write(&graph, graph_text).unwrap();
-    let o = Command::new(bin("troupe"))
-        .current_dir(common::repo_root())
-        .args([
-            "run",
-            graph.to_str().unwrap(),
-            "--out",
-            out.join("run").to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&o.stderr).to_string();
-    assert!(o.status.success(), "troupe run failed:\n{stderr}");
-    stderr
+    run_graph_text(graph_text, &out.join("graph.toml"), &out.join("run"), &[]).success()
 }
 
 fn scene_json(out: &Path) -> serde_json::Value {
@@ -67,7 +41,7 @@ fn basketball1_through_the_whole_pipeline() {
         "troupe-export",
         "troupe-refine",
     ] {
-        bin(b);
+        binary(b);
     }
     let dir = tempfile::tempdir().unwrap();
     let stderr = run(
@@ -126,7 +100,7 @@ fn noisy_truth_of_a_close_scene_is_refined() {
         "troupe-export",
         "troupe-refine",
     ] {
-        bin(b);
+        binary(b);
     }
     let dir = tempfile::tempdir().unwrap();
     let generator = common::generator();

@@ -2,119 +2,15 @@
 //! watchdog, and look for what a run left behind.
 #![allow(dead_code)]
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-/// Folder holding every binary of the workspace (`target/<profile>`).
-pub fn bin_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_troupe-test-emit"))
-        .parent()
-        .expect("binary folder")
-        .to_path_buf()
-}
-
-pub fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("repo root")
-        .to_path_buf()
-}
-
-/// Path of a workspace binary; fails with the fix when it has not been built.
-pub fn binary(name: &str) -> PathBuf {
-    let p = bin_dir().join(name);
-    assert!(
-        p.exists(),
-        "{} is missing: build every stage first with `cargo build --workspace --bins` (the README's test command does)",
-        p.display()
-    );
-    p
-}
-
-pub fn troupe() -> Command {
-    let mut c = Command::new(binary("troupe"));
-    c.current_dir(repo_root());
-    c
-}
+pub use troupe_tests::process::*;
 
 pub fn write_graph(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).expect("write graph");
     p
-}
-
-pub struct Finished {
-    pub status: ExitStatus,
-    pub stdout: String,
-    pub stderr: String,
-    pub elapsed: Duration,
-}
-
-impl Finished {
-    /// The run id the launcher printed (`troupe: run <id> of ...`).
-    pub fn run_id(&self) -> String {
-        run_id_in(&self.stderr).unwrap_or_else(|| panic!("no run id in:\n{}", self.stderr))
-    }
-}
-
-pub fn run_id_in(stderr: &str) -> Option<String> {
-    stderr
-        .lines()
-        .find_map(|l| l.strip_prefix("troupe: run "))
-        .and_then(|rest| rest.split_whitespace().next())
-        .map(str::to_string)
-}
-
-/// Starts `troupe` with `args` (stdout and stderr captured).
-pub fn spawn_troupe(args: &[&str]) -> Child {
-    troupe()
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start troupe")
-}
-
-/// Waits for `child`, killing it after `watchdog` (a hung run fails the test instead of hanging CI).
-pub fn wait_with_watchdog(mut child: Child, watchdog: Duration) -> Finished {
-    let start = Instant::now();
-    let mut out = child.stdout.take().expect("stdout");
-    let mut err = child.stderr.take().expect("stderr");
-    let t_out = std::thread::spawn(move || {
-        let mut s = String::new();
-        out.read_to_string(&mut s).ok();
-        s
-    });
-    let t_err = std::thread::spawn(move || {
-        let mut s = String::new();
-        err.read_to_string(&mut s).ok();
-        s
-    });
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("wait") {
-            break s;
-        }
-        if start.elapsed() > watchdog {
-            child.kill().ok();
-            let stderr = t_err.join().unwrap_or_default();
-            panic!("troupe did not finish within {watchdog:?}; its log:\n{stderr}");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    let elapsed = start.elapsed();
-    Finished {
-        status,
-        stdout: t_out.join().unwrap_or_default(),
-        stderr: t_err.join().unwrap_or_default(),
-        elapsed,
-    }
-}
-
-pub fn run_troupe(args: &[&str]) -> Finished {
-    wait_with_watchdog(spawn_troupe(args), Duration::from_secs(180))
 }
 
 /// Every file or folder in `/dev/shm` and `/tmp/iceoryx2` that belongs to run `run_id`.
