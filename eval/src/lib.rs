@@ -580,6 +580,19 @@ pub fn similarities(
             .collect()
     };
     let truth_points: Vec<_> = truth_bodies.iter().map(project).collect();
+    // Each ground-truth body's image height (at least a pixel).
+    let truth_heights: Vec<f64> = truth_points
+        .iter()
+        .map(|points| {
+            let (lo, hi) = points
+                .iter()
+                .flatten()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), q| {
+                    (lo.min(q[1]), hi.max(q[1]))
+                });
+            (hi - lo).max(1.0) as f64
+        })
+        .collect();
     let pred_points: Vec<_> = predicted.iter().map(project).collect();
     let silhouettes = |meshes: &[TriMesh], whose: &str| -> Result<Vec<Vec<bool>>, String> {
         meshes
@@ -609,13 +622,6 @@ pub fn similarities(
                     if !dense(p) {
                         return silhouette_iou(&truth_masks[t], &pred_masks[p]);
                     }
-                    let (lo, hi) = truth_points[t]
-                        .iter()
-                        .flatten()
-                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), q| {
-                            (lo.min(q[1]), hi.max(q[1]))
-                        });
-                    let height = (hi - lo).max(1.0) as f64;
                     let (mut sum, mut count) = (0.0, 0usize);
                     for (a, b) in truth_points[t].iter().zip(&pred_points[p]) {
                         if let (Some(a), Some(b)) = (a, b) {
@@ -626,7 +632,7 @@ pub fn similarities(
                     if count == 0 {
                         return 0.0;
                     }
-                    (1.0 - sum / count as f64 / height).max(0.0)
+                    (1.0 - sum / count as f64 / truth_heights[t]).max(0.0)
                 })
                 .collect()
         })

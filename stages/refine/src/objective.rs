@@ -1082,9 +1082,8 @@ impl<'a> Objective<'a> {
                 .sum();
         }
         let w = &self.weights;
-        let cheap = w.contact * terms.contact
-            + w.prior * terms.prior
-            + w.regularisation * terms.regularisation;
+        // L_penet is still 0 here.
+        let cheap = terms.total(w);
         if cheap > limit {
             return Ok(None);
         }

@@ -252,9 +252,14 @@ impl Run<'_, '_> {
     ) -> Result<Evaluation, ObjectiveError> {
         self.timings.evaluations += 1;
         let e = self.objective.evaluate(states, mask)?;
+        self.count(&e);
+        Ok(e)
+    }
+
+    /// A complete evaluation's contact and penetration time.
+    fn count(&mut self, e: &Evaluation) {
         self.timings.contact_ms += e.contact_ms;
         self.timings.penetration_ms += e.penetration_ms;
-        Ok(e)
     }
 
     /// [`Objective::evaluate_below`], timed.
@@ -268,10 +273,7 @@ impl Run<'_, '_> {
         let t = Instant::now();
         let e = self.objective.evaluate_below(states, mask, limit)?;
         match &e {
-            Some(e) => {
-                self.timings.contact_ms += e.contact_ms;
-                self.timings.penetration_ms += e.penetration_ms;
-            }
+            Some(e) => self.count(e),
             None => {
                 self.timings.cut_short += 1;
                 self.timings.cut_short_ms += ms(t);

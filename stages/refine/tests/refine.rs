@@ -443,6 +443,14 @@ fn groups_join_touching_pairs() {
     assert_eq!(groups[0].pairs[0].entries[0].weight, 1.0 / faces);
 }
 
+/// The error of a refiner that cannot be built from `config`.
+fn construction_error(config: RefineConfig) -> String {
+    Refiner::new(config, &common::repo_root(), None)
+        .err()
+        .expect("an error")
+        .to_string()
+}
+
 /// A missing body model file is an error naming the file and the fix.
 #[test]
 fn missing_model_is_a_clear_error() {
@@ -450,10 +458,7 @@ fn missing_model_is_a_clear_error() {
         body_model: "models/body/nope.safetensors".into(),
         ..RefineConfig::default()
     };
-    let e = Refiner::new(config, &common::repo_root(), None)
-        .err()
-        .expect("an error")
-        .to_string();
+    let e = construction_error(config);
     assert!(e.contains("nope.safetensors") && e.contains("Fix"), "{e}");
 }
 
@@ -648,9 +653,6 @@ fn phase_one_on_a_coarser_body() {
         translation_body_model: Some("models/body/nope.safetensors".into()),
         ..common::measured_config()
     };
-    let e = Refiner::new(missing, &common::repo_root(), None)
-        .err()
-        .expect("an error")
-        .to_string();
+    let e = construction_error(missing);
     assert!(e.contains("nope.safetensors") && e.contains("Fix"), "{e}");
 }
