@@ -12,10 +12,14 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use troupe_body::BodyModel;
+pub mod joints;
+
+use troupe_body::{BodyModel, COCO17_FROM_ANNY};
 use troupe_geometry::metrics::{self, BinaryScores, Penetration, SamplingOptions};
 use troupe_geometry::raster::{self, PinholeCamera};
 use troupe_geometry::TriMesh;
+use troupe_schemas::scene_file::{ContactEntry, SCENE_FILE_FORMAT};
+use troupe_schemas::SceneFile;
 use troupe_synth::truth::{region_contacts, signature_of, ContactTruth, SceneTruth, REGIONS};
 
 /// Why an evaluation could not run.
@@ -263,11 +267,14 @@ pub fn troupe_executable() -> PathBuf {
 
 /// Runs the graph once over every item: the source reads the items' images (and, for synth
 /// scenes, each camera from its `scene.json`); every export stage writes into its own folder
-/// [`export_dir`]. `extra` are more `--set` overrides; `rerun` is `troupe run`'s `--rerun`.
+/// [`export_dir`] and computes keypoints with `body_model` (the model the truth's keypoints come
+/// from, so that the same parameters give the same joints). `extra` are more `--set` overrides;
+/// `rerun` is `troupe run`'s `--rerun`.
 pub fn run_graph(
     plan: &GraphPlan,
     dataset: &Dataset,
     run_dir: &Path,
+    body_model: &Path,
     extra: &[String],
     rerun: &str,
 ) -> Result<(), EvalError> {
@@ -289,6 +296,10 @@ pub fn run_graph(
         sets.push(format!("{id}.ply=true"));
         sets.push(format!("{id}.obj=false"));
         sets.push(format!("{id}.glb=false"));
+        sets.push(format!(
+            "{id}.body_model={}",
+            toml_string(&body_model.to_string_lossy())
+        ));
     }
     sets.extend(extra.iter().cloned());
     let mut cmd = Command::new(troupe_executable());
@@ -335,21 +346,8 @@ pub struct PredictedPerson {
     pub mesh: TriMesh,
     /// Root joint (camera frame) from the People message, when exported.
     pub root: Option<[f32; 3]>,
-}
-
-/// A pair of an exported Contacts message.
-#[derive(Debug, Clone, serde::Deserialize)]
-pub struct PredictedContact {
-    pub people: [u32; 2],
-    pub probability: f32,
-    pub regions: [Vec<u16>; 2],
-    pub region_pairs: Vec<PredictedRegionPair>,
-}
-
-#[derive(Debug, Clone, serde::Deserialize)]
-pub struct PredictedRegionPair {
-    pub regions: [u16; 2],
-    pub probability: f32,
+    /// The 17 COCO keypoints (camera frame) from the People message, when exported.
+    pub keypoints: Option<Vec<[f32; 3]>>,
 }
 
 /// One exported frame.
@@ -358,29 +356,7 @@ pub struct PredictedFrame {
     pub source: String,
     pub people: Vec<PredictedPerson>,
     /// `None` when the graph exports no contacts.
-    pub contacts: Option<Vec<PredictedContact>>,
-}
-
-#[derive(serde::Deserialize)]
-struct ExportScene {
-    source: String,
-    people: Vec<ExportPerson>,
-    #[serde(default)]
-    contacts: Option<Vec<PredictedContact>>,
-}
-
-#[derive(serde::Deserialize)]
-struct ExportPerson {
-    person_id: u32,
-    mesh_kind: String,
-    #[serde(default)]
-    body: Option<ExportBody>,
-    files: Vec<String>,
-}
-
-#[derive(serde::Deserialize)]
-struct ExportBody {
-    translation_m: [f32; 3],
+    pub contacts: Option<Vec<ContactEntry>>,
 }
 
 /// Reads every frame folder of an export stage, keyed by the frame's source image path.
@@ -398,8 +374,14 @@ pub fn read_export(dir: &Path) -> Result<BTreeMap<String, PredictedFrame>, EvalE
             continue;
         }
         let text = std::fs::read_to_string(&file).map_err(|e| file_error(&file)(e.to_string()))?;
-        let scene: ExportScene = serde_json::from_str(&text)
+        let scene: SceneFile = serde_json::from_str(&text)
             .map_err(|e| file_error(&file)(format!("not an export scene.json: {e}")))?;
+        if scene.format != SCENE_FILE_FORMAT {
+            return Err(file_error(&file)(format!(
+                "format {:?}, this eval reads {SCENE_FILE_FORMAT:?} (re-run the graph with this build's troupe-export)",
+                scene.format
+            )));
+        }
         let mut people = Vec::new();
         for p in scene.people {
             let ply = p
@@ -415,11 +397,17 @@ pub fn read_export(dir: &Path) -> Result<BTreeMap<String, PredictedFrame>, EvalE
             let mesh = troupe_geometry::io::read_ply(d.join(ply))
                 .map_err(|e| file_error(&d.join(ply))(e.to_string()))?
                 .transformed(&to_camera);
+            let keypoints = p
+                .body
+                .as_ref()
+                .map(|b| b.keypoints_3d_opencv_m.clone())
+                .filter(|k| !k.is_empty());
             people.push(PredictedPerson {
                 person_id: p.person_id,
                 kind: p.mesh_kind,
                 mesh,
                 root: p.body.map(|b| b.translation_m),
+                keypoints,
             });
         }
         out.insert(
@@ -488,6 +476,10 @@ pub struct PersonScores {
     pub chamfer_root_aligned_cm: f64,
     pub p2s_root_aligned_cm: f64,
     pub root_error_cm: f64,
+    /// Mean error of the 17 COCO keypoints (cm), and the same after the similarity alignment
+    /// ([`joints::procrustes_aligned`]); `None` when the export has no keypoints for the person.
+    pub mpjpe_cm: Option<f64>,
+    pub pa_mpjpe_cm: Option<f64>,
 }
 
 /// Penetration of one person (share in %, depths in cm).
@@ -529,6 +521,8 @@ pub struct SceneScores {
     /// Pairs of people (both matched) whose depth order is right, and all such pairs.
     pub depth_order_correct: usize,
     pub depth_order_pairs: usize,
+    /// Per pair of matched people, |predicted - true| / true distance between their roots (%).
+    pub pair_distance_errors_pct: Vec<f64>,
     /// From the predicted meshes' geometric contacts (the truth's definition).
     pub contacts_geometric: Vec<PairScores>,
     /// From the exported Contacts message, when the graph exports one.
@@ -849,6 +843,7 @@ pub fn evaluate_item(
             truth_penetration: Vec::new(),
             depth_order_correct: 0,
             depth_order_pairs: 0,
+            pair_distance_errors_pct: Vec::new(),
             contacts_geometric: Vec::new(),
             contacts_predicted: None,
             truth_contacts_as_written: true,
@@ -902,6 +897,32 @@ pub fn evaluate_item(
             .map_err(|e| metric(&format!("person {t}"), e.to_string()))?;
         let root = metrics::root_position_errors_cm(&[pred_roots[p]], &[truth_roots[t]])
             .map_err(|e| metric("root", e.to_string()))?[0];
+        let (mpjpe_cm, pa_mpjpe_cm) = match &predicted[p].keypoints {
+            None => (None, None),
+            Some(k) => {
+                let all = model
+                    .keypoints(&truth.people[t].params_camera)
+                    .map_err(|e| metric(&format!("keypoints of person {t}"), e.to_string()))?;
+                let truth_joints: Vec<[f32; 3]> = COCO17_FROM_ANNY
+                    .iter()
+                    .filter_map(|&j| all.get(j).map(|q| q.map(|v| v as f32)))
+                    .collect();
+                if k.len() != truth_joints.len() || k.len() != COCO17_FROM_ANNY.len() {
+                    return Err(metric(
+                        &format!("keypoints of person {t}"),
+                        format!(
+                            "the export has {} per person, the truth {} (COCO-17)",
+                            k.len(),
+                            truth_joints.len()
+                        ),
+                    ));
+                }
+                (
+                    joints::mpjpe_cm(k, &truth_joints),
+                    joints::pa_mpjpe_cm(k, &truth_joints),
+                )
+            }
+        };
         matched.push(PersonScores {
             truth: t,
             predicted_id: predicted[p].person_id,
@@ -914,6 +935,8 @@ pub fn evaluate_item(
             chamfer_root_aligned_cm: aligned.chamfer_cm,
             p2s_root_aligned_cm: aligned.p2s_cm,
             root_error_cm: root,
+            mpjpe_cm,
+            pa_mpjpe_cm,
         });
     }
     let missed: Vec<usize> = (0..n)
@@ -925,10 +948,15 @@ pub fn evaluate_item(
         .collect();
     // Depth order between matched people (root depth), as metrics::depth_order_accuracy counts.
     let (mut correct, mut pairs) = (0, 0);
+    let mut pair_distance_errors_pct = Vec::new();
     for i in 0..matches.len() {
         for j in i + 1..matches.len() {
             let (ti, pi) = (matches[i].0, matches[i].1);
             let (tj, pj) = (matches[j].0, matches[j].1);
+            pair_distance_errors_pct.extend(joints::pair_distance_error_pct(
+                [&pred_roots[pi], &pred_roots[pj]],
+                [&truth_roots[ti], &truth_roots[tj]],
+            ));
             let g = truth_roots[ti][2] - truth_roots[tj][2];
             if g == 0.0 || !g.is_finite() {
                 continue;
@@ -1008,6 +1036,7 @@ pub fn evaluate_item(
         truth_penetration,
         depth_order_correct: correct,
         depth_order_pairs: pairs,
+        pair_distance_errors_pct,
         contacts_geometric,
         contacts_predicted,
         truth_contacts_as_written: truth_contacts == truth.contacts,
@@ -1129,6 +1158,12 @@ pub struct Summary {
     /// Depth order accuracy between matched people (%), and the pairs it counts.
     pub depth_order_pct: Option<f64>,
     pub depth_order_pairs: usize,
+    /// Means over matched people with exported keypoints (cm).
+    pub mpjpe_cm: Option<f64>,
+    pub pa_mpjpe_cm: Option<f64>,
+    /// Median over pairs of matched people of the pairwise distance error (%), and the pairs.
+    pub pair_distance_error_pct: Option<f64>,
+    pub pair_distance_pairs: usize,
     pub contacts_geometric: Option<ContactSummary>,
     pub contacts_predicted: Option<ContactSummary>,
     /// Scenes whose camera-frame truth contacts differ from `scene.json`'s (ties at region
@@ -1153,6 +1188,10 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
         (!v.is_empty()).then(|| v.iter().map(|p| p.max_depth_cm).fold(0.0, f64::max))
     };
     let correct: usize = scenes.iter().map(|s| s.depth_order_correct).sum();
+    let pair_errors: Vec<f64> = scenes
+        .iter()
+        .flat_map(|s| s.pair_distance_errors_pct.iter().copied())
+        .collect();
     let pairs: usize = scenes.iter().map(|s| s.depth_order_pairs).sum();
     let geometric: Vec<&PairScores> = scenes.iter().flat_map(|s| &s.contacts_geometric).collect();
     let any_predicted = scenes.iter().any(|s| s.contacts_predicted.is_some());
@@ -1195,6 +1234,20 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
         truth_penetration_max_cm: max(&tpen),
         depth_order_pct: (pairs > 0).then(|| 100.0 * correct as f64 / pairs as f64),
         depth_order_pairs: pairs,
+        mpjpe_cm: mean(
+            &persons
+                .iter()
+                .filter_map(|p| p.mpjpe_cm)
+                .collect::<Vec<_>>(),
+        ),
+        pa_mpjpe_cm: mean(
+            &persons
+                .iter()
+                .filter_map(|p| p.pa_mpjpe_cm)
+                .collect::<Vec<_>>(),
+        ),
+        pair_distance_error_pct: joints::median(&pair_errors),
+        pair_distance_pairs: pair_errors.len(),
         contacts_geometric: (!geometric.is_empty()).then(|| contact_summary(geometric.into_iter())),
         contacts_predicted: (any_predicted && !predicted.is_empty())
             .then(|| contact_summary(predicted.into_iter())),
@@ -1263,7 +1316,13 @@ fn columns(has_truth: bool, predicted_contacts: bool) -> Vec<&'static str> {
         if predicted_contacts {
             c.extend(["pred sig IoU", "pred seg IoU", "pred false contacts"]);
         }
-        c.extend(["root err cm", "depth order %"]);
+        c.extend([
+            "root err cm",
+            "depth order %",
+            "MPJPE cm",
+            "PA-MPJPE cm",
+            "pair dist err %",
+        ]);
     }
     c
 }
@@ -1322,6 +1381,9 @@ fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec
         }
         r.push(cell(s.root_error_cm, 2));
         r.push(cell(s.depth_order_pct, 1));
+        r.push(cell(s.mpjpe_cm, 2));
+        r.push(cell(s.pa_mpjpe_cm, 2));
+        r.push(cell(s.pair_distance_error_pct, 1));
     }
     r
 }
@@ -1555,7 +1617,7 @@ pub fn evaluate(e: &Evaluation, model: &BodyModel) -> Result<(Report, f64, f64),
         plan.exports.join(", ")
     );
     let t0 = std::time::Instant::now();
-    run_graph(&plan, &dataset, &run_dir, &e.sets, &e.rerun)?;
+    run_graph(&plan, &dataset, &run_dir, &e.model, &e.sets, &e.rerun)?;
     let run_s = t0.elapsed().as_secs_f64();
     let t1 = std::time::Instant::now();
     let mut exports = Vec::new();

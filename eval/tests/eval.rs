@@ -97,8 +97,13 @@ fn ground_truth_fed_back_scores_perfectly() {
         assert!(f(s, "p2s_cm") < 1e-3, "{cat}: {s}");
         assert!(f(s, "chamfer_root_aligned_cm") < 1e-3, "{cat}: {s}");
         assert!(f(s, "root_error_cm") < 1e-3, "{cat}: {s}");
+        // The same joints: the exported keypoints are the truth's, aligned or not.
+        assert!(f(s, "mpjpe_cm") < 1e-3, "{cat}: {s}");
+        assert!(f(s, "pa_mpjpe_cm") < 1e-3, "{cat}: {s}");
         if matches!(cat, "interacting" | "close" | "three" | "all") {
             assert_eq!(f(s, "depth_order_pct"), 100.0, "{cat}");
+            assert!(f(s, "pair_distance_error_pct") < 1e-3, "{cat}: {s}");
+            assert!(s["pair_distance_pairs"].as_u64().unwrap() >= 10, "{cat}");
             assert!(s["depth_order_pairs"].as_u64().unwrap() >= 10, "{cat}");
             // Penetration of the prediction is the truth's.
             let (p, t) = (f(s, "penetration_pct"), f(s, "truth_penetration_pct"));
@@ -119,6 +124,7 @@ fn ground_truth_fed_back_scores_perfectly() {
                 s["depth_order_pct"].is_null(),
                 "{cat}: one person has no order"
             );
+            assert!(s["pair_distance_error_pct"].is_null(), "{cat}: no pairs");
         }
         if cat == "close" {
             assert_eq!(
@@ -131,6 +137,43 @@ fn ground_truth_fed_back_scores_perfectly() {
     let csv = std::fs::read_to_string(out.join("eval.csv")).unwrap();
     assert_eq!(csv.lines().count(), 7, "{csv}");
     assert!(csv.starts_with("export,category,scenes,people"), "{csv}");
+    assert!(
+        csv.lines()
+            .next()
+            .unwrap()
+            .ends_with("MPJPE cm,PA-MPJPE cm,pair dist err %"),
+        "{csv}"
+    );
+    // Every exported person's 17 keypoints come with their projections by the frame's camera.
+    let frames = out.join("run/exports/export");
+    let mut people = 0;
+    for d in std::fs::read_dir(&frames).unwrap() {
+        let file = d.unwrap().path().join("scene.json");
+        let scene: troupe_schemas::SceneFile =
+            serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+        assert_eq!(scene.keypoint_names.len(), 17, "{}", file.display());
+        assert_eq!(scene.keypoint_names[0], "nose");
+        assert!(scene.body_coordinate_frame.unwrap().contains("OpenCV"));
+        for p in &scene.people {
+            let body = p.body.as_ref().expect("the oracle graph exports bodies");
+            assert_eq!(body.keypoints_3d_opencv_m.len(), 17);
+            assert_eq!(body.keypoints_2d_px.len(), 17);
+            for (k3, k2) in body.keypoints_3d_opencv_m.iter().zip(&body.keypoints_2d_px) {
+                let c = &scene.camera;
+                let k2 = k2.expect("people in front of the camera");
+                let u = c.fx * k3[0] / k3[2] + c.cx;
+                let v = c.fy * k3[1] / k3[2] + c.cy;
+                assert!((k2[0] - u).abs() < 1e-3 && (k2[1] - v).abs() < 1e-3);
+            }
+            people += 1;
+        }
+    }
+    let all = rows.last().unwrap();
+    assert_eq!(
+        people,
+        all["truth_people"].as_u64().unwrap(),
+        "every person"
+    );
 }
 
 #[test]

@@ -3,7 +3,8 @@
 //! One type per concept: [`Frame`] (an image and its camera), [`People`] (per person: box, keypoints,
 //! masks, body parameters), [`Meshes`] (per person: a triangle mesh in the scene frame), [`Contacts`]
 //! (per pair of people: touching probability, region segmentations, 75x75 signature) and [`Scene`]
-//! (the final people with their meshes and the camera).
+//! (the final people with their meshes and the camera). [`SceneFile`] is not a message but a file
+//! contract: the `scene.json` that the export stage writes and `troupe eval` reads.
 //!
 //! Each type is a view of borrowed slices: a reader gets it from a received sample without copying
 //! (`Frame::decode(header, payload)`), a writer builds it from its own buffers and the runtime copies
@@ -23,8 +24,10 @@
 //! assert_eq!(back.info.width, 4);
 //! ```
 
+pub mod scene_file;
 mod wire;
 
+pub use scene_file::SceneFile;
 pub use wire::*;
 
 use bytemuck::{Pod, Zeroable};

@@ -2,15 +2,19 @@
 //! whole scene as one GLB, and `scene.json` describing the frame, the camera, the people and files.
 //!
 //! All mesh files share one frame: the camera frame turned to glTF's axes (x right, y up, z towards
-//! the viewer), metres, so that they open upright in any viewer and line up with each other.
+//! the viewer), metres, so that they open upright in any viewer and line up with each other. The
+//! bodies in `scene.json` (parameters and their 17 COCO keypoints) stay in the messages' frame,
+//! OpenCV's axes; `troupe_schemas::scene_file` states both.
 
 use std::path::{Path, PathBuf};
 
+use troupe_body::{BodyModel, BodyParams, ParamsError, COCO17_FROM_ANNY};
 use troupe_geometry::io::{
     gltf_from_opencv, write_bytes_atomically, write_glb, write_obj, write_ply, WriteError,
 };
 use troupe_geometry::TriMesh;
-use troupe_schemas::{FrameKey, MeshKind, MeshView, PersonRecord, PinholeCamera};
+use troupe_schemas::scene_file::{ContactEntry, RegionPair};
+use troupe_schemas::{FrameKey, MeshKind, MeshView, PersonRecord, PinholeCamera, SceneFile};
 
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -23,6 +27,11 @@ pub struct ExportConfig {
     pub glb: bool,
     /// Also write `overlay.png`: the meshes rendered over the input image with the frame's camera.
     pub overlay: bool,
+    /// Body model that turns each person's parameters into the 17 COCO keypoints of `scene.json`
+    /// (relative to the working folder, the repository root). `troupe eval` sets it to its own
+    /// `--model`, so that ground truth fed back scores MPJPE 0: the two shipped topologies'
+    /// keypoint regressors differ (1.3 mm apart on average on synthetic people).
+    pub body_model: PathBuf,
 }
 
 impl Default for ExportConfig {
@@ -33,6 +42,7 @@ impl Default for ExportConfig {
             ply: true,
             glb: true,
             overlay: true,
+            body_model: PathBuf::from("models/body/anny_notoes.safetensors"),
         }
     }
 }
@@ -46,7 +56,8 @@ pub fn frame_dir_name(key: FrameKey) -> String {
     }
 }
 
-fn mesh_kind_name(kind: u32) -> &'static str {
+/// Name of a mesh kind in file names and `scene.json`.
+pub fn mesh_kind_name(kind: u32) -> &'static str {
     match kind {
         k if k == MeshKind::Body as u32 => "body",
         k if k == MeshKind::Clothed as u32 => "clothed",
@@ -75,81 +86,6 @@ pub fn to_file_mesh(m: &MeshView<'_>) -> TriMesh {
         mesh = mesh.with_labels(l.to_vec());
     }
     mesh
-}
-
-#[derive(Debug, serde::Serialize)]
-pub struct PersonEntry {
-    pub person_id: u32,
-    pub mesh_kind: &'static str,
-    pub vertices: usize,
-    pub triangles: usize,
-    /// From the People message, when the graph connects one.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub body: Option<BodyEntry>,
-    pub files: Vec<String>,
-}
-
-#[derive(Debug, serde::Serialize)]
-pub struct BodyEntry {
-    pub score: f32,
-    pub bbox_xyxy: [f32; 4],
-    pub translation_m: [f32; 3],
-    pub global_rotation_axis_angle: [f32; 3],
-    pub shape: [f32; 6],
-    pub height_m: f32,
-    pub bone_rotations_axis_angle: Vec<[f32; 3]>,
-}
-
-impl BodyEntry {
-    pub fn new(p: &PersonRecord, bones: &[[f32; 3]]) -> Self {
-        Self {
-            score: p.score,
-            bbox_xyxy: p.bbox,
-            translation_m: p.translation,
-            global_rotation_axis_angle: p.global_rotation,
-            shape: p.shape,
-            height_m: p.height_m,
-            bone_rotations_axis_angle: bones.to_vec(),
-        }
-    }
-}
-
-#[derive(Debug, serde::Serialize)]
-pub struct SceneJson {
-    pub format: &'static str,
-    pub stream_id: u32,
-    pub frame_index: u64,
-    pub source: String,
-    pub camera: PinholeCamera,
-    pub coordinate_frame: &'static str,
-    pub people: Vec<PersonEntry>,
-    pub scene_file: Option<String>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub overlay_file: Option<String>,
-    /// From the Contacts message, when the graph connects one.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub contacts: Option<Vec<ContactEntry>>,
-}
-
-/// One pair of people of a Contacts message in `scene.json`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ContactEntry {
-    /// `[person_a, person_b]` (person ids).
-    pub people: [u32; 2],
-    /// Probability that the two touch.
-    pub probability: f32,
-    /// Per person (a, then b), the regions (0-based) whose segmentation exceeds 0.5.
-    pub regions: [Vec<u16>; 2],
-    /// Region pairs whose signature entry exceeds 0.5, with that probability.
-    pub region_pairs: Vec<RegionPair>,
-}
-
-/// A region pair of a [`ContactEntry`].
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct RegionPair {
-    /// `[region of a, region of b]`.
-    pub regions: [u16; 2],
-    pub probability: f32,
 }
 
 /// The pairs of a Contacts message as `scene.json` entries.
@@ -181,16 +117,94 @@ pub fn contact_entries(c: &troupe_schemas::Contacts<'_>) -> Vec<ContactEntry> {
         .collect()
 }
 
-pub const COORDINATE_FRAME: &str = "metres; camera frame turned to glTF axes: x right, y up, z towards the viewer (a half turn about x of OpenCV's x right, y down, z forward)";
+/// The body model that gives each exported person's keypoints.
+pub struct Keypointer {
+    model: BodyModel,
+}
+
+impl Keypointer {
+    /// Loads `path` and checks that its translation parameter is its root joint, which is what a
+    /// People record's `translation` holds.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let model = BodyModel::load(path).map_err(|e| {
+            format!("export.body_model: {e}; set it to a file of models/body/ (the default is models/body/anny_notoes.safetensors)")
+        })?;
+        if COCO17_FROM_ANNY
+            .iter()
+            .any(|&k| k >= model.keypoint_names().len())
+        {
+            return Err(format!(
+                "body model {}: {} keypoints, fewer than the COCO-17 ones; use a model of models/body/",
+                path.display(),
+                model.keypoint_names().len()
+            ));
+        }
+        let mut p = model.neutral_params();
+        p.translation = [0.3, -0.2, 2.5];
+        let root = model
+            .pose(&p)
+            .map_err(|e| format!("body model {}: {e}", path.display()))?
+            .joints[0];
+        if (0..3).any(|k| (root[k] - p.translation[k]).abs() > 1e-6) {
+            return Err(format!(
+                "body model {}: its root joint is not its translation parameter, so People records (whose translation is the root joint) cannot be posed with it; use a model of models/body/",
+                path.display()
+            ));
+        }
+        Ok(Self { model })
+    }
+
+    /// The body parameters of a People record and its bone rotations.
+    pub fn params(record: &PersonRecord, bones: &[[f32; 3]]) -> BodyParams {
+        BodyParams {
+            shape: record.shape.iter().map(|&s| s as f64).collect(),
+            global_rotation: record.global_rotation.map(f64::from),
+            body_pose: bones.iter().map(|r| r.map(f64::from)).collect(),
+            translation: record.translation.map(f64::from),
+        }
+    }
+
+    /// The 17 COCO keypoints of `params`, in the parameters' frame.
+    pub fn keypoints(&self, params: &BodyParams) -> Result<Vec<[f32; 3]>, ParamsError> {
+        let all = self.model.keypoints(params)?;
+        Ok(COCO17_FROM_ANNY
+            .iter()
+            .map(|&k| all[k].map(|v| v as f32))
+            .collect())
+    }
+
+    /// Names of [`Keypointer::keypoints`], in order.
+    pub fn keypoint_names(&self) -> Vec<String> {
+        let names = self.model.keypoint_names();
+        COCO17_FROM_ANNY.iter().map(|&k| names[k].clone()).collect()
+    }
+
+    /// The 17 COCO keypoints (camera frame) of People record `record` with bone rotations
+    /// `bones`; an error that names the person when the parameters do not fit the model.
+    pub fn keypoints_of(
+        &self,
+        record: &PersonRecord,
+        bones: &[[f32; 3]],
+    ) -> Result<Vec<[f32; 3]>, String> {
+        self.keypoints(&Self::params(record, bones)).map_err(|e| {
+            format!(
+                "person {}: the body model cannot pose the People message's parameters ({e}; it has {} fitted bones, the message {}), so scene.json gives no keypoints for them; set export.body_model to the model the people were fitted with",
+                record.person_id,
+                self.model.body_bones().len(),
+                bones.len()
+            )
+        })
+    }
+}
 
 /// Writes one frame's files into `dir` (created if needed); `scene.json` is written last, so a
 /// folder with `scene.json` is complete.
 pub fn write_frame(
     dir: &Path,
     config: &ExportConfig,
-    mut scene: SceneJson,
+    mut scene: SceneFile,
     meshes: &[(u32, u32, TriMesh)],
-) -> Result<SceneJson, WriteError> {
+) -> Result<SceneFile, WriteError> {
     std::fs::create_dir_all(dir).map_err(|source| WriteError::Io {
         path: dir.into(),
         source,
@@ -265,7 +279,77 @@ pub fn render_overlay(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use troupe_schemas::scene_file::BodyEntry;
     use troupe_schemas::{Contacts, PairRecord, REGION_COUNT as R};
+
+    fn keypointer() -> Keypointer {
+        Keypointer::load(Path::new("../../models/body/anny_notoes.safetensors")).expect("model")
+    }
+
+    fn record(translation: [f32; 3]) -> PersonRecord {
+        PersonRecord {
+            person_id: 4,
+            score: 0.9,
+            bbox: [10.0, 20.0, 200.0, 400.0],
+            weak_camera: [1.0, 0.0, 0.0],
+            translation,
+            global_rotation: [0.1, 2.9, -0.2],
+            shape: [0.3, 0.6, 0.5, 0.4, 0.7, 0.5],
+            height_m: 1.7,
+            reserved: [0; 2],
+        }
+    }
+
+    #[test]
+    fn body_entries_hold_the_models_coco_keypoints_and_their_projections() {
+        let k = keypointer();
+        let bones: Vec<[f32; 3]> = (0..23).map(|i| [0.02 * i as f32, -0.1, 0.05]).collect();
+        let camera = PinholeCamera::from_fov(640, 480, 60.0);
+        let entry = |r: &PersonRecord| {
+            BodyEntry::new(
+                r,
+                &bones,
+                k.keypoints_of(r, &bones).expect("keypoints"),
+                &camera,
+            )
+        };
+        let r = record([0.2, -0.1, 3.0]);
+        let e = entry(&r);
+        let expected = k.keypoints(&Keypointer::params(&r, &bones)).unwrap();
+        assert_eq!(e.keypoints_3d_opencv_m, expected);
+        assert_eq!(e.keypoints_3d_opencv_m.len(), 17);
+        assert_eq!(k.keypoint_names()[11], "left_hip");
+        for (k3, k2) in e.keypoints_3d_opencv_m.iter().zip(&e.keypoints_2d_px) {
+            assert_eq!(k2.expect("in front of the camera"), camera.project(*k3));
+        }
+        // The record's translation is the root joint, which sits between the hips.
+        let hips: Vec<f32> = (0..3)
+            .map(|d| 0.5 * (expected[11][d] + expected[12][d]))
+            .collect();
+        let off = (0..3)
+            .map(|d| (hips[d] - r.translation[d]).powi(2))
+            .sum::<f32>();
+        assert!(off.sqrt() < 0.15, "hips {hips:?}, root {:?}", r.translation);
+        // Moving the record moves every keypoint by as much.
+        let moved = entry(&record([0.7, -0.1, 4.0]));
+        for (a, b) in moved.keypoints_3d_opencv_m.iter().zip(&expected) {
+            assert!((a[0] - b[0] - 0.5).abs() < 1e-4 && (a[2] - b[2] - 1.0).abs() < 1e-4);
+        }
+        // A keypoint behind the camera has no projection.
+        let behind = entry(&record([0.0, 0.0, -3.0]));
+        assert!(behind.keypoints_2d_px.iter().all(Option::is_none));
+    }
+
+    #[test]
+    fn a_people_message_of_another_body_model_is_named() {
+        let e = keypointer()
+            .keypoints_of(&record([0.0, 0.0, 3.0]), &[[0.0; 3]; 5])
+            .unwrap_err();
+        assert!(
+            e.contains("person 4") && e.contains("23 fitted bones, the message 5"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn contact_entries_keep_what_exceeds_one_half() {

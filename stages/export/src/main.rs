@@ -4,14 +4,17 @@
 use std::process::ExitCode;
 
 use troupe_export::{
-    contact_entries, frame_dir_name, render_overlay, to_file_mesh, write_frame, BodyEntry,
-    ExportConfig, PersonEntry, SceneJson, COORDINATE_FRAME,
+    contact_entries, frame_dir_name, mesh_kind_name, render_overlay, to_file_mesh, write_frame,
+    ExportConfig, Keypointer,
 };
 use troupe_geometry::io::write_bytes_atomically;
 use troupe_geometry::TriMesh;
 use troupe_graph::recording::rerun;
 use troupe_graph::stage::{self, Port, StageSpec};
-use troupe_schemas::{Contacts, Frame, Meshes, People};
+use troupe_schemas::scene_file::{
+    BodyEntry, PersonEntry, BODY_COORDINATE_FRAME, MESH_COORDINATE_FRAME, SCENE_FILE_FORMAT,
+};
+use troupe_schemas::{Contacts, Frame, Meshes, People, SceneFile};
 
 const SPEC: StageSpec = StageSpec {
     stage: "export",
@@ -30,6 +33,8 @@ fn main() -> ExitCode {
     stage::main(&SPEC, defaults, |stage| {
         let config: ExportConfig = stage.ctx.config()?;
         let root = stage.ctx.out_dir.join(&config.dir);
+        // Loaded once, before the first frame (the keypoints of every person in scene.json).
+        let keypointer = Keypointer::load(&config.body_model).map_err(anyhow::Error::msg)?;
         stage.for_each_frame(|ctx, joined| {
             let frame: Frame = joined.get("frames")?;
             let meshes: Option<Meshes> = if joined.has("meshes") {
@@ -42,13 +47,15 @@ fn main() -> ExitCode {
             } else {
                 None
             };
-            let mut scene = SceneJson {
-                format: "troupe-scene/1",
+            let mut scene = SceneFile {
+                format: SCENE_FILE_FORMAT.into(),
                 stream_id: joined.key.stream_id,
                 frame_index: joined.key.frame_index,
                 source: frame.name.to_string(),
                 camera: frame.info.camera,
-                coordinate_frame: COORDINATE_FRAME,
+                coordinate_frame: MESH_COORDINATE_FRAME.into(),
+                body_coordinate_frame: None,
+                keypoint_names: Vec::new(),
                 people: Vec::new(),
                 scene_file: None,
                 overlay_file: None,
@@ -60,19 +67,31 @@ fn main() -> ExitCode {
             }
             let mut file_meshes = Vec::new();
             for m in meshes.iter().flat_map(|m| m.iter()) {
-                let body = people.as_ref().and_then(|p| {
+                let record = people.as_ref().and_then(|p| {
                     p.persons
                         .iter()
                         .position(|r| r.person_id == m.record.person_id)
-                        .map(|i| BodyEntry::new(&p.persons[i], p.bone_rotations_of(i)))
+                        .map(|i| (&p.persons[i], p.bone_rotations_of(i)))
                 });
+                let body = record.map(|(r, bones)| {
+                    let keypoints = keypointer.keypoints_of(r, bones).unwrap_or_else(|e| {
+                        eprintln!("warning: frame {}: {e}", joined.key.frame_index);
+                        Vec::new()
+                    });
+                    BodyEntry::new(r, bones, keypoints, &frame.info.camera)
+                });
+                if body.is_some() {
+                    scene.body_coordinate_frame = Some(BODY_COORDINATE_FRAME.into());
+                }
+                if body
+                    .as_ref()
+                    .is_some_and(|b| !b.keypoints_3d_opencv_m.is_empty())
+                {
+                    scene.keypoint_names = keypointer.keypoint_names();
+                }
                 scene.people.push(PersonEntry {
                     person_id: m.record.person_id,
-                    mesh_kind: if m.record.kind == 1 {
-                        "clothed"
-                    } else {
-                        "body"
-                    },
+                    mesh_kind: mesh_kind_name(m.record.kind).into(),
                     vertices: m.positions.len(),
                     triangles: m.triangles.len(),
                     body,
