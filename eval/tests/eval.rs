@@ -207,6 +207,8 @@ fn clothed_meshes_and_pose_noise() {
     assert_eq!(all["category"], "all");
     assert_eq!(all["matched"], 9);
     assert!(f(&all, "chamfer_cm") < 1e-3, "{all}");
+    // The keypoints come from the body parameters, which a clothed mesh shares with its body.
+    assert!(f(&all, "mpjpe_cm") < 1e-3, "{all}");
     let scenes = r["exports"][0]["scenes"].as_array().unwrap();
     assert!(scenes
         .iter()
@@ -234,6 +236,11 @@ fn clothed_meshes_and_pose_noise() {
     let all = rows.last().unwrap();
     assert!(f(all, "chamfer_cm") > 1.0, "{all}");
     assert!(f(all, "root_error_cm") > 1.0, "{all}");
+    // Joints move with the pose noise; the alignment removes the translation but not the pose.
+    assert!(f(all, "mpjpe_cm") > 1.0, "{all}");
+    let pa = f(all, "pa_mpjpe_cm");
+    assert!(pa > 0.5 && pa < f(all, "mpjpe_cm"), "{all}");
+    assert!(f(all, "pair_distance_error_pct") > 0.5, "{all}");
     let close = rows.iter().find(|s| s["category"] == "close").unwrap();
     assert_eq!(
         f(&close["contacts_predicted"]["signature"], "iou"),
