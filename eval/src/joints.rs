@@ -40,7 +40,7 @@ pub fn procrustes_aligned(predicted: &[[f32; 3]], truth: &[[f32; 3]]) -> Option<
         cov += (b - my) * (a - mx).transpose();
         var_x += (a - mx).norm_squared();
     }
-    if !(var_x > 1e-12) {
+    if var_x.is_nan() || var_x <= 1e-12 {
         return None;
     }
     let svd = cov.svd(true, true);
