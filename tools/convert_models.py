@@ -12,6 +12,7 @@ Usage (from the repository root; makes its own venv `tools/.venv-perception` on 
 
     python3 tools/convert_models.py             # writes the models that are missing
     python3 tools/convert_models.py --rewrite   # rewrites every model
+    python3 tools/convert_models.py --heavy     # also writes blazepose_heavy.onnx (not committed)
 
 A model file that already exists is kept byte for byte (tf2onnx's output is not byte-reproducible):
 it is still converted and measured, and the kept file itself is checked against TFLite.
@@ -84,6 +85,9 @@ MODELS = {
         "sha256": "59e42d71bcd44cbdbabc419f0ff76686595fd265419566bd4009ef703ea8e1fe",
         "name": "BlazePose GHUM 3D landmark model, heavy (Google MediaPipe)",
         "licence": "LICENSE-mediapipe-holistic.txt",
+        # not committed (27.7 MB, and it did not beat full; models/perception/README.md): always converted
+        # and measured, but written only with --heavy (or kept when it exists)
+        "optional": True,
     },
 }
 
@@ -478,6 +482,9 @@ def main() -> None:
     parser.add_argument("--rewrite", action="store_true",
                         help="rewrite model files that already exist (by default they are kept byte for byte, "
                              "and checked)")
+    parser.add_argument("--heavy", action="store_true",
+                        help="also write blazepose_heavy.onnx (27.7 MB, not committed; it is converted and "
+                             "measured in any case)")
     args = parser.parse_args()
     ensure_venv()
 
@@ -542,7 +549,10 @@ def main() -> None:
         final = half if use16 else model
         path = out_dir / f"{key}.onnx"
         kept = path.exists() and not args.rewrite
-        if kept:
+        skipped = MODELS[key].get("optional", False) and not args.heavy and not path.exists()
+        if skipped:
+            data = final.SerializeToString()
+        elif kept:
             data = path.read_bytes()
             # a kept file must be the same kind (float16 or float32 weights) as the fresh conversion
             kept16 = any(i.name.endswith("_fp16") and i.data_type == onnx.TensorProto.FLOAT16
@@ -554,19 +564,21 @@ def main() -> None:
             data = final.SerializeToString()
             path.write_bytes(data)
         # the file on disk must load and give outputs within the tolerance of TFLite's
-        check = measure(ref, run_onnx(onnx.load(str(path)), feeds))
-        bad = {k: v for k, v in check.items() if v > FP16_TOLERANCE[k]}
+        check = None if skipped else measure(ref, run_onnx(onnx.load(str(path)), feeds))
+        bad = {k: v for k, v in (check or {}).items() if v > FP16_TOLERANCE[k]}
         if bad:
             sys.exit(f"{path}: outside the tolerance against TFLite: {bad}")
         for k in err32:
-            print(f"   {k}: float32 {err32[k]:.3g}, float16 weights {err16[k]:.3g}, file {check[k]:.3g} "
+            file_err = "not written" if check is None else f"{check[k]:.3g}"
+            print(f"   {k}: float32 {err32[k]:.3g}, float16 weights {err16[k]:.3g}, file {file_err} "
                   f"(tolerance {FP16_TOLERANCE[k]:g})")
         report[key] = {
             "weights": "float16 (Cast to float32 at load)" if use16 else "float32",
-            "err32": err32, "err16": err16, "check": check, "bytes": len(data), "sha256": sha256_bytes(data),
-            "inputs": len(feeds),
+            "err32": err32, "err16": err16, "check": check, "bytes": len(data),
+            "sha256": None if skipped else sha256_bytes(data), "inputs": len(feeds),
+            "committed": not MODELS[key].get("optional", False),
         }
-        verb = "kept" if kept else "wrote"
+        verb = "not written (--heavy writes it):" if skipped else "kept" if kept else "wrote"
         print(f"   {verb} {os.path.relpath(path, ROOT)} ({len(data)} bytes, {report[key]['weights']})", flush=True)
 
     write_readme(out_dir, report)
@@ -585,13 +597,15 @@ def write_readme(out_dir: Path, report: dict) -> None:
         "Pretrained networks for the preprocess stage, converted from the TFLite files that ship in PyPI",
         "and npm packages, loaded by the crate `troupe-nn` (`nn/src/perception/mod.rs`). All four are",
         "Apache-2.0. `blazepose_heavy.onnx` is an alternative to `blazepose_full.onnx` with the same inputs",
-        "and outputs (preprocess config key `blazepose`); how they compare is at the end of this file.",
+        "and outputs (preprocess config key `blazepose`), made on demand (`--heavy`, below) and not",
+        "committed: it is 27.7 MB and did not beat full (measured at the end of this file).",
         "",
         "Made by (from the repository root; builds its own venv `tools/.venv-perception`; needs `npm`):",
         "",
         "```sh",
         COMMAND + "             # writes the missing models; existing ones are kept byte for byte",
         COMMAND + " --rewrite   # rewrites them all",
+        COMMAND + " --heavy     # also writes blazepose_heavy.onnx",
         "```",
         "",
         f"Conversion: tf2onnx {tf2onnx.__version__} (`from_tflite`, opset {OPSET}), tensorflow-cpu "
@@ -617,7 +631,11 @@ def write_readme(out_dir: Path, report: dict) -> None:
         "|---|---|---|---|",
     ]
     for key, r in report.items():
-        lines.append(f"| `{key}.onnx` | {r['bytes']} | {r['weights']} | `{r['sha256']}` |")
+        if not r["committed"]:
+            lines.append(f"| `{key}.onnx` | {r['bytes']} (not committed: `{COMMAND} --heavy` makes it) "
+                         f"| {r['weights']} | - (differs per conversion) |")
+        else:
+            lines.append(f"| `{key}.onnx` | {r['bytes']} | {r['weights']} | `{r['sha256']}` |")
     lines += [
         "",
         "## Check against TFLite",
@@ -635,7 +653,7 @@ def write_readme(out_dir: Path, report: dict) -> None:
     for key, r in report.items():
         for k in r["err32"]:
             lines.append(f"| `{key}` | {k} | {r['inputs']} | {r['err32'][k]:.2g} | {r['err16'][k]:.2g} "
-                         f"| {r['check'][k]:.2g} | {FP16_TOLERANCE[k]:g} |")
+                         f"| {format(r['check'][k], '.2g') if r['committed'] else '-'} | {FP16_TOLERANCE[k]:g} |")
     lines += [
         "",
         "## Conversion notes",
