@@ -67,6 +67,25 @@ pub struct PreprocessConfig {
     pub threads: usize,
     /// Threads fitting and posing people in parallel.
     pub workers: usize,
+    /// Everyone placed in one scene (`scene.rs`): a common ground plane, stature priors and depth
+    /// order from occlusion scale each person about the camera, and each body is fitted again,
+    /// upright along the ground's up direction. Off: each person's own fit, upright in the camera's
+    /// frame.
+    pub scene: bool,
+    /// Mean adult stature of the scene's stature prior, metres.
+    pub stature_m: f64,
+    /// Its spread, as a share of it (one standard deviation).
+    pub stature_sd: f64,
+    /// How far the scene may scale a person away from its own fit's size (a share, one standard
+    /// deviation): small trusts each person's own size, large the stature prior and the ground.
+    pub fit_scale_sd: f64,
+    /// How far the scene may scale one person away from the group's mean scale (a share, one
+    /// standard deviation): small keeps the people's relative sizes as fitted.
+    pub relative_scale_sd: f64,
+    /// Depth order from occlusion in the scene (whoever's mask covers another's body is nearer).
+    /// Off: on the tuning scenes it ordered no more pairs right and moved close pairs apart
+    /// (`README.md`, "One scene").
+    pub occlusion_order: bool,
 }
 
 impl Default for PreprocessConfig {
@@ -88,7 +107,7 @@ impl Default for PreprocessConfig {
             min_landmark_visibility: 0.8,
             ik_iterations: 15,
             fit_iterations: 15,
-            fit_prior_weight: 1.0,
+            fit_prior_weight: 5.0,
             prior_height: 0.5,
             prior_age: 0.65,
             mask_threshold: 0.5,
@@ -98,11 +117,28 @@ impl Default for PreprocessConfig {
             crop_size: 256,
             threads: 1,
             workers: 2,
+            scene: true,
+            stature_m: 1.70,
+            stature_sd: 0.045,
+            fit_scale_sd: 0.15,
+            relative_scale_sd: 0.01,
+            occlusion_order: false,
         }
     }
 }
 
 impl PreprocessConfig {
+    /// The scene solve's settings.
+    pub fn scene_options(&self) -> crate::scene::SceneOptions {
+        crate::scene::SceneOptions {
+            stature_m: self.stature_m,
+            stature_sd: self.stature_sd,
+            fit_scale_sd: self.fit_scale_sd,
+            relative_scale_sd: self.relative_scale_sd,
+            ..crate::scene::SceneOptions::default()
+        }
+    }
+
     /// Checks values that serde cannot.
     pub fn check(&self) -> Result<(), crate::PreprocessError> {
         let bad = |m: String| Err(crate::PreprocessError::Config(m));
@@ -135,6 +171,16 @@ impl PreprocessConfig {
             return bad(format!(
                 "max_overlap = {} must be between 0 and 1 (an IoU)",
                 self.max_overlap
+            ));
+        }
+        if !(1.0..=2.5).contains(&self.stature_m) || !(self.stature_sd > 0.0 && self.stature_sd < 1.0)
+            || !(self.fit_scale_sd > 0.0 && self.fit_scale_sd < 1.0)
+            || !(self.relative_scale_sd > 0.0 && self.relative_scale_sd < 1.0)
+        {
+            return bad(format!(
+                "stature_m = {} must be between 1 and 2.5 (metres), stature_sd = {}, fit_scale_sd = {} and \
+                 relative_scale_sd = {} between 0 and 1 (shares)",
+                self.stature_m, self.stature_sd, self.fit_scale_sd, self.relative_scale_sd
             ));
         }
         if self.heatmap_sigma.is_nan() || self.heatmap_sigma <= 0.0 {

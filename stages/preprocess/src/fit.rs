@@ -30,6 +30,12 @@ const ADULT_AGE: f64 = 0.65;
 const IK_UPRIGHT_PRIOR: f64 = 0.3;
 /// The same in the 2D fit (residual units: 1 % of the box height per unit of tilt).
 const FIT_UPRIGHT_PRIOR: f64 = 10.0;
+/// Weight of the 2D fit's pull of the shape towards its prior (units: 1 % of the box height per unit
+/// of phenotype): 2D keypoints cannot tell a taller person further away from a shorter one nearer,
+/// so the size stays what the inverse kinematics or the scene gave.
+const FIT_SHAPE_PRIOR: f64 = 100.0;
+/// Up of a level camera, in its frame (OpenCV axes: y down).
+const CAMERA_UP: Vector3<f64> = Vector3::new(0.0, -1.0, 0.0);
 /// Weight of BlazePose's hips, whose convention differs from COCO's by a few centimetres.
 const BLAZEPOSE_HIP_WEIGHT: f64 = 0.3;
 /// Weight of a BlazePose 2D landmark in the 2D fit relative to a MoveNet keypoint of the same score.
@@ -313,7 +319,7 @@ impl Fitter {
                     j.extend(block[d * cols..(d + 1) * cols].iter().map(|v| v * sw));
                 }
             }
-            push_upright(&mut r, &mut j, x, cols, IK_UPRIGHT_PRIOR);
+            push_upright(&mut r, &mut j, x, cols, IK_UPRIGHT_PRIOR, &CAMERA_UP);
             Ok((r, j))
         };
         let prior = diagonal_prior(cols, sc, None, options);
@@ -327,7 +333,7 @@ impl Fitter {
         BodyParams::from_vector(&x, nb, SHAPE_COUNT)
     }
 
-    /// The full fit of one person in the frame's camera.
+    /// The full fit of one person in the frame's camera, upright along the camera's up (-y).
     pub fn fit(
         &self,
         model: &BodyModel,
@@ -356,12 +362,70 @@ impl Fitter {
             let kp_mid = 0.5 * (v3(kp[11]) + v3(kp[12]));
             self.shift(&mut params, Vector3::new(0.0, 0.0, 3.0) - kp_mid);
         }
+        let prior = ik.clone();
+        self.fit_2d(model, camera, obs, options, params, &prior, ik, CAMERA_UP)
+    }
+
+    /// The fit again, in the scene found for everyone ([`crate::scene`]): the body scaled by
+    /// `scale` about the camera centre (its stature `scale` times the first fit's, its root `scale`
+    /// times as far), then fitted to the 2D keypoints once more with the upright priors along `up`
+    /// (camera frame) instead of the camera's -y.
+    pub fn refit_in_scene(
+        &self,
+        model: &BodyModel,
+        camera: &PinholeCamera,
+        obs: &PersonObservation,
+        options: &FitOptions,
+        first: &BodyFit,
+        scale: f64,
+        up: Vector3<f64>,
+    ) -> Result<BodyFit, ParamsError> {
+        let shape = shape_with_stature(model, &first.params.shape, scale * first.height_m)?;
+        let mut start = first.params.clone();
+        start.shape = shape.clone();
+        let root = v3(self.root(&start));
+        self.shift(&mut start, scale * v3(first.root) - root);
+        // the pull of the global rotation: the inverse kinematics' one, stood up along `up`
+        let turn = Rotation3::rotation_between(&CAMERA_UP, &up).unwrap_or_else(Rotation3::identity);
+        let mut prior = first.ik_params.clone();
+        prior.shape = shape;
+        prior.global_rotation =
+            rotation_vector((turn * Rotation3::new(v3(prior.global_rotation))).matrix());
+        self.fit_2d(
+            model,
+            camera,
+            obs,
+            options,
+            start,
+            &prior,
+            first.ik_params.clone(),
+            up,
+        )
+    }
+
+    /// Levenberg-Marquardt on the 2D keypoints from `params`, pulled towards `prior`'s pose and
+    /// shape and upright along `up`.
+    #[allow(clippy::too_many_arguments)]
+    fn fit_2d(
+        &self,
+        model: &BodyModel,
+        camera: &PinholeCamera,
+        obs: &PersonObservation,
+        options: &FitOptions,
+        params: BodyParams,
+        prior: &BodyParams,
+        ik: BodyParams,
+        up: Vector3<f64>,
+    ) -> Result<BodyFit, ParamsError> {
+        let used: Vec<usize> = (0..17)
+            .filter(|&k| obs.keypoints_2d[k][2] >= options.min_keypoint_score)
+            .collect();
         // 2D fit, regularised towards the inverse kinematics
         let nb = model.body_bones().len();
         let sc = model.shape_column();
         let cols = model.parameter_count();
         let scale = (0.01 * obs.box_height as f64).max(0.5);
-        let prior_x = ik.to_vector();
+        let prior_x = prior.to_vector();
         let w_prior = options.prior_weight;
         let (fx, fy, cx, cy) = (
             camera.fx as f64,
@@ -411,7 +475,7 @@ impl Fitter {
                 j.extend((0..cols).map(|c| w * fy * (jy[c] / z - p[1] * jz[c] / (z * z))));
             }
             // leaning towards or away from the camera barely shows in 2D: the upright prior decides
-            push_upright(&mut r, &mut j, x, cols, FIT_UPRIGHT_PRIOR * w_prior);
+            push_upright(&mut r, &mut j, x, cols, FIT_UPRIGHT_PRIOR, &up);
             Ok((r, j))
         };
         let x = if targets.is_empty() {
@@ -502,21 +566,27 @@ fn diagonal_prior(
             // global rotation weakly, body pose firmly (units: 1 % of the box height); 2D keypoints
             // cannot tell a taller person further away from a shorter one nearer: the shape stays
             // close to the inverse kinematics' (bone lengths and the height prior)
-            weights[..3].fill(0.3 * w);
+            weights[..3].fill(0.3);
             weights[3..shape_column].fill(w);
-            weights[shape_column..shape_column + SHAPE_COUNT].fill(10.0 * w);
+            weights[shape_column..shape_column + SHAPE_COUNT].fill(FIT_SHAPE_PRIOR);
         }
     }
     DiagonalPrior { weights, targets }
 }
 
-/// Rows `w (R(theta) z - (0, -1, 0))`: the body's up axis (+Z) towards the camera's up (-y).
-fn push_upright(r: &mut Vec<f64>, j: &mut Vec<f64>, x: &[f64], cols: usize, w: f64) {
+/// Rows `w (R(theta) z - target)`: the body's up axis (+Z) towards `target` (camera frame).
+fn push_upright(
+    r: &mut Vec<f64>,
+    j: &mut Vec<f64>,
+    x: &[f64],
+    cols: usize,
+    w: f64,
+    target: &Vector3<f64>,
+) {
     let theta = Vector3::new(x[0], x[1], x[2]);
     let up = troupe_body::rotation::exp(&theta) * Vector3::z();
     // d(R z) = (J_l d theta) x (R z) = -[R z]_x J_l d theta
     let d = -troupe_body::rotation::skew(&up) * troupe_body::rotation::left_jacobian(&theta);
-    let target = Vector3::new(0.0, -1.0, 0.0);
     for row in 0..3 {
         r.push(w * (up[row] - target[row]));
         let start = j.len();
@@ -577,6 +647,76 @@ fn weak_perspective_about_origin(
     }
     let x = a.try_inverse()? * b;
     (x[0] > 1e-6 && x[0].is_finite()).then_some((x[0], x[1], x[2]))
+}
+
+/// Where MoveNet puts the shoulders and hips against Anny's keypoints of the same body, along the
+/// image torso axis (shoulder midpoint to hip midpoint), in torso lengths: both sit higher, the hips
+/// by 8 % of the torso, the shoulders by 4 % (medians over 80 people of `troupe synth` seed 2026,
+/// `examples/diagnose_synth.rs`). COCO's annotators mark the hips near the top of the pelvis, Anny's
+/// hip keypoints are the joints' centres. Fitted unmoved, the body bends its spine to shorten the
+/// torso and comes out nearer the camera.
+const MOVENET_SHOULDER_OFFSET: f32 = -0.04;
+const MOVENET_HIP_OFFSET: f32 = -0.08;
+
+/// MoveNet's keypoints moved to Anny's convention ([`MOVENET_HIP_OFFSET`]): shoulders and hips shifted
+/// along the torso axis, when both shoulders and both hips are confident (`min_score`).
+pub fn to_body_convention(keypoints: &[[f32; 3]; 17], min_score: f32) -> [[f32; 3]; 17] {
+    let mut out = *keypoints;
+    let ok = |k: usize| keypoints[k][2] >= min_score;
+    if !(ok(5) && ok(6) && ok(11) && ok(12)) {
+        return out;
+    }
+    let mid = |a: usize, b: usize| {
+        [
+            0.5 * (keypoints[a][0] + keypoints[b][0]),
+            0.5 * (keypoints[a][1] + keypoints[b][1]),
+        ]
+    };
+    let (sh, hip) = (mid(5, 6), mid(11, 12));
+    let axis = [hip[0] - sh[0], hip[1] - sh[1]];
+    for (k, offset) in [
+        (5, MOVENET_SHOULDER_OFFSET),
+        (6, MOVENET_SHOULDER_OFFSET),
+        (11, MOVENET_HIP_OFFSET),
+        (12, MOVENET_HIP_OFFSET),
+    ] {
+        // MoveNet's point is offset * axis from Anny's: Anny's is that much the other way
+        out[k][0] -= offset * axis[0];
+        out[k][1] -= offset * axis[1];
+    }
+    out
+}
+
+/// `shape` with its height phenotype changed so that its standing height is `stature_m` (secant
+/// steps; the phenotype stays within 0-1, so a stature beyond Anny's range is approached, not met).
+pub fn shape_with_stature(
+    model: &BodyModel,
+    shape: &[f64],
+    stature_m: f64,
+) -> Result<Vec<f64>, ParamsError> {
+    let mut s = shape.to_vec();
+    let height_at = |s: &[f64], q: f64| {
+        let mut t = s.to_vec();
+        t[HEIGHT_PHENOTYPE] = q;
+        model.standing_height(&t)
+    };
+    let (mut q0, mut h0) = (s[HEIGHT_PHENOTYPE], model.standing_height(&s)?);
+    if (h0 - stature_m).abs() < 1e-3 {
+        return Ok(s);
+    }
+    let mut q1 = (q0 + if stature_m > h0 { 0.1 } else { -0.1 }).clamp(0.0, 1.0);
+    let mut h1 = height_at(&s, q1)?;
+    for _ in 0..6 {
+        if (h1 - stature_m).abs() < 1e-3 || (h1 - h0).abs() < 1e-9 {
+            break;
+        }
+        let q2 = (q1 + (stature_m - h1) * (q1 - q0) / (h1 - h0)).clamp(0.0, 1.0);
+        (q0, h0) = (q1, h1);
+        q1 = q2;
+        h1 = height_at(&s, q1)?;
+    }
+    s[HEIGHT_PHENOTYPE] = q1;
+    Ok(s)
 }
 
 /// The body's up direction (+Z of the body) in the camera frame for a global rotation.

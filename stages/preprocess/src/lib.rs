@@ -19,6 +19,7 @@ pub mod heatmaps;
 pub mod log;
 pub mod masks;
 pub mod render;
+pub mod scene;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -117,6 +118,8 @@ pub struct FrameResult {
     pub warnings: Vec<String>,
     pub heatmap_size: usize,
     pub crop_size: usize,
+    /// The scene everyone was placed in (`None` with `scene` off or nobody found).
+    pub scene: Option<scene::Scene>,
     pub timings: Timings,
 }
 
@@ -431,7 +434,10 @@ impl Preprocessor {
                 let in_image = in_image_px
                     .map(|l| l.x >= 0.0 && l.y >= 0.0 && l.x < width as f32 && l.y < height as f32);
                 PersonObservation {
-                    keypoints_2d: usable_keypoints(p, width, height),
+                    keypoints_2d: fit::to_body_convention(
+                        &usable_keypoints(p, width, height),
+                        self.config.min_keypoint_score,
+                    ),
                     landmarks_3d: std::array::from_fn(|i| {
                         let w = pose.world[i];
                         let v = if in_image[i] {
@@ -451,9 +457,59 @@ impl Preprocessor {
             .collect();
         let (fitter, fit_body, mesh_body) = (&self.fitter, &self.fit_body, &self.mesh_body);
         let same_body = self.config.mesh_body == self.config.fit_body;
-        let fits = par_map(&observations, self.config.workers, |obs| {
+        let mut fits = par_map(&observations, self.config.workers, |obs| {
             Ok::<_, PreprocessError>(fitter.fit(fit_body, &camera, obs, &options)?)
         })?;
+        // 3b. one scene for everyone: common ground, stature priors, then each body fitted again in it
+        let mut scene = None;
+        if self.config.scene && !fits.is_empty() {
+            let posed = par_map(&fits, self.config.workers, |f| {
+                Ok::<_, PreprocessError>(fit_body.pose(&f.params)?.vertices)
+            })?;
+            let occlusions = if self.config.occlusion_order && fits.len() > 1 && masks.len() == fits.len() {
+                let silhouettes = par_map(&posed, self.config.workers, |v| {
+                    let mesh = render::labelled_mesh(fit_body, v);
+                    let mut one = render::part_masks(&camera, std::slice::from_ref(&mesh))?;
+                    Ok::<_, PreprocessError>(one.pop().unwrap_or_default())
+                })?;
+                scene::occlusions(&silhouettes, &masks)
+            } else {
+                Vec::new()
+            };
+            let min_score = self.config.min_keypoint_score;
+            let in_scene: Vec<scene::PersonInScene> = fits
+                .iter()
+                .zip(posed)
+                .zip(&observations)
+                .zip(&people)
+                .map(|(((f, vertices), obs), p)| {
+                    // feet seen: an ankle found, and the person not cut by the bottom border
+                    let feet = (obs.keypoints_2d[15][2] >= min_score
+                        || obs.keypoints_2d[16][2] >= min_score)
+                        && p.bbox.y1 < height as f32 - 2.0;
+                    scene::PersonInScene {
+                        stature_m: f.height_m,
+                        depth_m: f.root[2],
+                        body_on_ground: feet.then_some(vertices),
+                    }
+                })
+                .collect();
+            let solved = scene::solve(&in_scene, &occlusions, &self.config.scene_options());
+            let items: Vec<usize> = (0..fits.len()).collect();
+            let first = &fits;
+            fits = par_map(&items, self.config.workers, |&i| {
+                Ok::<_, PreprocessError>(fitter.refit_in_scene(
+                    fit_body,
+                    &camera,
+                    &observations[i],
+                    &options,
+                    &first[i],
+                    solved.scales[i],
+                    solved.up,
+                )?)
+            })?;
+            scene = Some(solved);
+        }
         let fits: Vec<_> = observations
             .iter()
             .map(|o| o.landmarks_3d)
@@ -536,6 +592,7 @@ impl Preprocessor {
             warnings,
             heatmap_size: hs,
             crop_size: cs,
+            scene,
             timings,
         })
     }
