@@ -82,6 +82,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             })
             .collect::<Result<_, troupe_body::ParamsError>>()?;
         let mut line = format!("{}:", dir.file_name().unwrap_or_default().to_string_lossy());
+        let instance = image::open(dir.join("instance.png"))?.to_luma8();
+        let mut visible = vec![0usize; truth.people.len()];
+        for v in instance.pixels() {
+            if v[0] > 0 && (v[0] as usize) <= visible.len() {
+                visible[v[0] as usize - 1] += 1;
+            }
+        }
+        let mut matched_truth = vec![false; truth.people.len()];
         for p in &result.persons {
             // the truth person whose projected keypoints are nearest to the detected ones
             let mut best = (f64::INFINITY, 0);
@@ -108,6 +116,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 continue;
             }
             found += 1;
+            if matched_truth[best.1] {
+                line += &format!(" [p{} duplicates t{}]", p.person_id, best.1);
+            }
+            matched_truth[best.1] = true;
             let (kp, true_h) = &truths[best.1];
             let tp = &truth.people[best.1].params_camera;
             let dr = p.fit.root[2] / tp.translation[2];
@@ -199,6 +211,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 " p{}->t{} depth {:.3} height {:.3} (true z {:.2} m, h {:.2} m)",
                 p.person_id, best.1, dr, hr, tp.translation[2], true_h
             );
+        }
+        for (t, m) in matched_truth.iter().enumerate() {
+            if !m {
+                line += &format!(" [MISSED t{t}: {} px visible of {}]", visible[t], w * h);
+            }
         }
         if let Some(sc) = &result.scene {
             let up_true = truth.camera_from_world.rotation * nalgebra::Vector3::z();

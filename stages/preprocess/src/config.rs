@@ -32,6 +32,12 @@ pub struct PreprocessConfig {
     pub second_pass: bool,
     /// People of the second pass need at least this score.
     pub second_pass_min_score: f32,
+    /// Search for people MoveNet missed behind others: BlazePose on the regions that the selfie
+    /// segmentation sees as a person and no found person's mask explains (`hidden.rs`). Off: on the
+    /// tuning scenes it found 1 of the 10 missed people and invented 2 (`README.md`).
+    pub find_hidden: bool,
+    /// BlazePose's presence score a person found that way needs.
+    pub hidden_min_presence: f32,
     /// At most this many people (the most confident; MoveNet finds at most 6).
     pub max_people: usize,
     /// People whose box is less tall than this (pixels) are skipped, with a reason.
@@ -101,6 +107,8 @@ impl Default for PreprocessConfig {
             max_overlap: 0.5,
             second_pass: false,
             second_pass_min_score: 0.15,
+            find_hidden: false,
+            hidden_min_presence: 0.5,
             max_people: 6,
             min_person_height_px: 32.0,
             min_keypoint_score: 0.3,

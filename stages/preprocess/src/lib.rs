@@ -16,6 +16,7 @@
 pub mod config;
 pub mod fit;
 pub mod heatmaps;
+pub mod hidden;
 pub mod log;
 pub mod masks;
 pub mod render;
@@ -70,6 +71,8 @@ pub struct Timings {
     pub blazepose_per_person_ms: f64,
     /// Selfie segmentation and mask resolution.
     pub masks_ms: f64,
+    /// The search for people MoveNet missed behind others (BlazePose on unexplained regions).
+    pub hidden_ms: f64,
     /// Inverse kinematics, camera and 2D fit of all people.
     pub fitting_ms: f64,
     /// Posing the bodies (fit and output topology) and rendering the part masks.
@@ -373,7 +376,7 @@ impl Preprocessor {
             detected.sort_by(|a, b| b.score.total_cmp(&a.score));
         }
         timings.movenet_ms = ms(t);
-        let people = select_people(detected, &self.config, &mut warnings);
+        let mut people = select_people(detected, &self.config, &mut warnings);
 
         // 2. BlazePose per person, with the selfie segmentation beside it on a second thread
         let blazepose = &mut self.blazepose;
@@ -397,7 +400,7 @@ impl Preprocessor {
             });
             (poses, selfie)
         });
-        let poses = poses?;
+        let mut poses = poses?;
         timings.blazepose_per_person_ms = timings.blazepose_ms / people.len().max(1) as f64;
         let t = Instant::now();
         let masks = match selfie {
@@ -405,10 +408,23 @@ impl Preprocessor {
             Some(joined) => {
                 let (selfie, selfie_ms) = joined?;
                 let selfie = selfie?;
-                let probabilities: Vec<_> = poses
+                let mut probabilities: Vec<_> = poses
                     .iter()
                     .map(|(crop, pose)| crop.mask_to_image(&pose.mask, width, height))
                     .collect();
+                if self.config.find_hidden {
+                    let t = Instant::now();
+                    find_hidden(
+                        &mut self.blazepose,
+                        image,
+                        &selfie,
+                        &mut people,
+                        &mut poses,
+                        &mut probabilities,
+                        &self.config,
+                    )?;
+                    timings.hidden_ms = ms(t);
+                }
                 let m = masks::resolve_masks(
                     &probabilities,
                     &selfie,
@@ -634,6 +650,101 @@ fn par_map<T: Sync, R: Send, E: Send + From<PreprocessError>>(
         .collect()
 }
 
+/// Share of an unexplained region that a hidden person's mask must explain.
+const HIDDEN_MIN_SHARE: f32 = 0.3;
+
+/// Adds the people MoveNet missed behind others ([`hidden`]): for each large enough region of
+/// person pixels (selfie segmentation) that no found person's mask explains, BlazePose on a
+/// person-sized crop around it; kept when BlazePose is confident (`hidden_min_presence`), its mask
+/// explains at least [`HIDDEN_MIN_SHARE`] of the region, the person is at least `min_person_height_px` tall and not
+/// one already found, within `max_people`. Needs someone found (their height sizes the search).
+fn find_hidden(
+    blazepose: &mut BlazePose,
+    image: RgbImage<'_>,
+    selfie: &troupe_nn::perception::Mask,
+    people: &mut Vec<Person>,
+    poses: &mut Vec<(SquareCrop, troupe_nn::perception::PoseLandmarks)>,
+    probabilities: &mut Vec<troupe_nn::perception::Mask>,
+    config: &PreprocessConfig,
+) -> Result<(), PreprocessError> {
+    if people.is_empty() || people.len() >= config.max_people {
+        return Ok(());
+    }
+    let (w, h) = (image.width(), image.height());
+    let mut heights: Vec<f32> = people.iter().map(|p| p.bbox.height()).collect();
+    heights.sort_by(f32::total_cmp);
+    let person_height = heights[heights.len() / 2];
+    // a person's silhouette covers about a quarter of its height squared: regions of at least a
+    // tenth of that
+    let min_area = ((0.025 * person_height * person_height) as usize).max(64);
+    let regions = hidden::unexplained_regions(
+        selfie,
+        probabilities,
+        config.selfie_threshold,
+        config.mask_threshold,
+        min_area,
+    );
+    if regions.is_empty() {
+        return Ok(());
+    }
+    // BlazePose locks onto the person in front when it is in the crop, even a uniformly painted
+    // silhouette of them: the found people are painted out with what surrounds them, so that only the
+    // hidden one is left to see
+    let covered: Vec<bool> = (0..w * h)
+        .map(|i| {
+            probabilities
+                .iter()
+                .any(|m| m.data.get(i).copied().unwrap_or(0.0) > config.mask_threshold)
+        })
+        .collect();
+    let painted = hidden::paint_out(image.data(), w, h, &covered);
+    let painted = RgbImage::new(&painted, w, h)?;
+    for region in regions {
+        if people.len() >= config.max_people {
+            break;
+        }
+        let search = hidden::search_box(&region, person_height, w, h);
+        let (crop, pose) = blazepose.estimate_in_image(painted, &search)?;
+        if pose.presence < config.hidden_min_presence {
+            continue;
+        }
+        let Some(person) = hidden::person_from_landmarks(
+            &pose.to_image(&crop),
+            pose.presence,
+            config.min_landmark_visibility,
+            w,
+            h,
+        ) else {
+            continue;
+        };
+        if person.bbox.height() < config.min_person_height_px
+            || people
+                .iter()
+                // a hidden person's box, even its keypoints, can nearly coincide with the one in
+                // front (a hug): only a near-identical pose is a duplicate; the mask decides below
+                .any(|q| keypoints_coincide(&person, q, 0.05, config.min_keypoint_score))
+        {
+            continue;
+        }
+        let mask = crop.mask_to_image(&pose.mask, w, h);
+        let share = hidden::explained_share(
+            &mask,
+            &region,
+            selfie,
+            probabilities,
+            config.selfie_threshold,
+            config.mask_threshold,
+        );
+        if share < HIDDEN_MIN_SHARE {
+            continue;
+        }
+        people.push(person);
+        poses.push((crop, pose));
+        probabilities.push(mask);
+    }
+    Ok(())
+}
+
 /// Keeps the people the stage fits: not tiny, at most `max_people`, best first.
 pub fn select_people(
     detected: Vec<Person>,
@@ -677,9 +788,12 @@ pub fn select_people(
 /// Whether `a` and `b` are the same person: boxes overlapping by more than `max_overlap`, or the
 /// median distance of their keypoints confident in both under 15 % of the taller box.
 pub fn same_person(a: &Person, b: &Person, max_overlap: f32, min_keypoint_score: f32) -> bool {
-    if a.bbox.iou(&b.bbox) > max_overlap {
-        return true;
-    }
+    a.bbox.iou(&b.bbox) > max_overlap || keypoints_coincide(a, b, 0.15, min_keypoint_score)
+}
+
+/// Whether the median distance of the keypoints confident in both (at least 3) is under `share` of
+/// the taller box.
+fn keypoints_coincide(a: &Person, b: &Person, share: f32, min_keypoint_score: f32) -> bool {
     let mut d: Vec<f32> = a
         .keypoints
         .iter()
@@ -691,7 +805,7 @@ pub fn same_person(a: &Person, b: &Person, max_overlap: f32, min_keypoint_score:
         return false;
     }
     d.sort_by(f32::total_cmp);
-    d[d.len() / 2] < 0.15 * a.bbox.height().max(b.bbox.height())
+    d[d.len() / 2] < share * a.bbox.height().max(b.bbox.height())
 }
 
 /// The people of MoveNet's second pass ([`PreprocessConfig::second_pass`]) that the first did not
