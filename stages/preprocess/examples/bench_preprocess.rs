@@ -1,6 +1,7 @@
 //! Per-part timing of the preprocess stage on `examples/basketball1.png`.
 //! Run (release, from the repository root): `taskset -c 0,1 cargo run --release -p troupe-preprocess
-//! --example bench_preprocess [-- RUNS [THREADS [second_pass]]]`. Prints the median over the runs (after one warm-up) of every
+//! --example bench_preprocess [-- RUNS [THREADS [second_pass|- [WIDTHxHEIGHT]]]]`; WIDTHxHEIGHT scales the
+//! image to that size first (e.g. `1920x1088`, the full-HD frame), stretching it. Prints the median over the runs (after one warm-up) of every
 //! part and of the total, in milliseconds.
 
 use std::path::Path;
@@ -19,7 +20,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .and_then(|a| a.parse().ok())
         .unwrap_or(10);
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let img = image::open(root.join("examples/basketball1.png"))?.to_rgb8();
+    let mut img = image::open(root.join("examples/basketball1.png"))?.to_rgb8();
+    if let Some((w, h)) = std::env::args()
+        .nth(4)
+        .and_then(|a| a.split_once('x').map(|(w, h)| (w.parse::<u32>(), h.parse::<u32>())))
+    {
+        img = image::imageops::resize(&img, w?, h?, image::imageops::FilterType::Triangle);
+    }
     let (w, h) = (img.width() as usize, img.height() as usize);
     let camera = PinholeCamera::from_fov(w as u32, h as u32, 60.0);
     let threads: usize = std::env::args()
@@ -57,7 +64,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         col(|t| t.blazepose_per_person_ms)
     );
     println!("  masks (selfie+merge)  {:7.1}", col(|t| t.masks_ms));
-    println!("  fitting (IK+cam+2D)   {:7.1}", col(|t| t.fitting_ms));
+    println!("  hidden-person search  {:7.1}", col(|t| t.hidden_ms));
+    println!("  fitting (IK+2D+scene) {:7.1}", col(|t| t.fitting_ms));
     println!("  rendering (pose+part) {:7.1}", col(|t| t.rendering_ms));
     println!("  heatmaps + crops      {:7.1}", col(|t| t.heatmaps_ms));
     println!("  total                 {:7.1}", col(|t| t.total_ms));
