@@ -723,3 +723,50 @@ pub fn shape_with_stature(
 pub fn up_direction(global_rotation: [f64; 3]) -> Vector3<f64> {
     Rotation3::new(v3(global_rotation)) * Vector3::z()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fit_body() -> BodyModel {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../models/body/anny_notoes_collapse10pc.safetensors");
+        BodyModel::load(&path).expect("the fit body model (models/body)")
+    }
+
+    #[test]
+    fn movenet_shoulders_and_hips_move_down_the_torso_only_when_all_four_are_seen() {
+        let mut kp = [[0.0f32, 0.0, 0.9]; 17];
+        // shoulders at y 100, hips at y 200: torso axis (0, 100)
+        kp[5] = [90.0, 100.0, 0.9];
+        kp[6] = [110.0, 100.0, 0.9];
+        kp[11] = [95.0, 200.0, 0.9];
+        kp[12] = [105.0, 200.0, 0.9];
+        let moved = to_body_convention(&kp, 0.3);
+        assert!((moved[5][1] - 104.0).abs() < 1e-4, "{:?}", moved[5]);
+        assert!((moved[11][1] - 208.0).abs() < 1e-4, "{:?}", moved[11]);
+        assert_eq!(moved[5][0], 90.0);
+        assert_eq!(moved[0], kp[0], "other keypoints stay");
+        // a hip not seen: nothing moves
+        let mut partial = kp;
+        partial[12][2] = 0.1;
+        assert_eq!(to_body_convention(&partial, 0.3), partial);
+    }
+
+    #[test]
+    fn the_stature_asked_for_is_met_through_the_height_phenotype() {
+        let model = fit_body();
+        let shape = model.neutral_params().shape;
+        let h0 = model.standing_height(&shape).expect("height");
+        for target in [h0 * 0.95, h0 * 1.05] {
+            let s = shape_with_stature(&model, &shape, target).expect("solve");
+            let h = model.standing_height(&s).expect("height");
+            assert!((h - target).abs() < 2e-3, "asked {target}, got {h}");
+            for q in 0..SHAPE_COUNT {
+                if q != HEIGHT_PHENOTYPE {
+                    assert_eq!(s[q], shape[q], "phenotype {q} changed");
+                }
+            }
+        }
+    }
+}
