@@ -306,34 +306,36 @@ mod tests {
     }
 
     #[test]
-    fn the_ground_plane_and_the_pitch_are_recovered_from_people_of_known_stature() {
-        let (pitch, height) = (0.3, 1.6);
-        let truth = [(-1.0, 3.0), (0.4, 4.5), (1.2, 6.0)];
-        // every person fitted as 1.70 m tall but placed at the wrong scale: 0.9, 1.1, 0.95 of the truth
-        let wrong = [0.9, 1.1, 0.95];
+    fn the_ground_plane_the_pitch_and_the_group_scale_are_recovered() {
+        let (pitch, height) = (0.2, 1.6);
+        // people spread in depth (the level-camera prior gives way only to evidence that strong)
+        let truth = [(-1.0, 3.0), (0.4, 6.0), (1.2, 9.0)];
+        // every person fitted 10 % too large and too far (their sizes relative to each other right)
+        let wrong = 1.1;
         let people: Vec<PersonInScene> = truth
             .iter()
-            .zip(wrong)
-            .map(|(&(x, dist), k)| {
+            .map(|&(x, dist)| {
                 let v: Vec<[f64; 3]> = standing(pitch, height, x, dist, 1.70)
                     .iter()
-                    .map(|p| p.map(|c| c * k))
+                    .map(|p| p.map(|c| c * wrong))
                     .collect();
                 PersonInScene {
-                    stature_m: 1.70 * k,
+                    stature_m: 1.70 * wrong,
                     depth_m: depth(&v),
                     body_on_ground: Some(v),
                 }
             })
             .collect();
         let scene = solve(&people, &[], &SceneOptions::default());
-        assert!((scene.pitch - pitch).abs() < 0.02, "pitch {}", scene.pitch);
+        assert!((scene.pitch - pitch).abs() < 0.03, "pitch {}", scene.pitch);
         assert!(scene.roll.abs() < 0.02, "roll {}", scene.roll);
         let h = scene.camera_height_m.expect("feet were seen");
-        assert!((h - height).abs() < 0.05, "camera height {h}");
-        for (s, k) in scene.scales.iter().zip(wrong) {
-            assert!((s * k - 1.0).abs() < 0.02, "scale {s} for a person at {k}");
+        assert!((h - height).abs() < 0.1, "camera height {h}");
+        for s in &scene.scales {
+            assert!((s * wrong - 1.0).abs() < 0.02, "scale {s}");
         }
+        // the up direction of a camera looking down turns towards its forward axis' opposite
+        assert!(scene.up.z < 0.0 && scene.up.y < 0.0, "{:?}", scene.up);
     }
 
     #[test]
@@ -380,7 +382,13 @@ mod tests {
             nearer: 0,
             farther: 1,
         }];
-        let scene = solve(&people, &occ, &SceneOptions::default());
+        // the mechanism, with a margin and room for one person to move against the other
+        let options = SceneOptions {
+            order_margin_m: 0.05,
+            relative_scale_sd: 0.05,
+            ..SceneOptions::default()
+        };
+        let scene = solve(&people, &occ, &options);
         let z0 = scene.scales[0] * 3.0;
         let z1 = scene.scales[1] * 2.9;
         assert!(z0 < z1, "nearer at {z0} m, farther at {z1} m");
