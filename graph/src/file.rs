@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use toml::Spanned;
 
+use crate::config::{self, KeyProblem};
 use crate::describe::{describe_executable, Describe};
 
 /// How an input's queue behaves when its stage falls behind.
@@ -125,7 +126,8 @@ pub struct ResolvedStage {
     pub id: String,
     pub exec: PathBuf,
     pub describe: Describe,
-    /// The graph's config for this stage as JSON (the stage's defaults fill in the rest).
+    /// This stage's config as JSON: its defaults from `--describe`, the graph file's table and the
+    /// `--set` overrides, merged deeply ([`config::merge`]).
     pub config: serde_json::Value,
     pub inputs: Vec<ResolvedInput>,
     /// For each output name: the (stage id, input name) pairs it feeds.
@@ -140,29 +142,36 @@ pub struct ResolvedGraph {
     pub stages: Vec<ResolvedStage>,
 }
 
-/// One `--set stage.key=value` override.
+/// One `--set stage.key=value` override; `key` may be a dotted path into nested tables
+/// (`--set refine.weights.contact=800`).
 #[derive(Debug, Clone)]
 pub struct Override {
     pub stage: String,
+    /// The key as written, e.g. `weights.contact`.
     pub key: String,
     pub value: toml::Value,
+}
+
+impl Override {
+    /// The key's path through nested tables: `["weights", "contact"]`.
+    pub fn path(&self) -> Vec<String> {
+        self.key.split('.').map(str::to_string).collect()
+    }
 }
 
 impl std::str::FromStr for Override {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        let (lhs, rhs) = s
-            .split_once('=')
-            .ok_or_else(|| format!("`--set {s}`: expected `--set stage.key=value`"))?;
-        let (stage, key) = lhs
-            .split_once('.')
-            .ok_or_else(|| format!("`--set {s}`: expected `--set stage.key=value`"))?;
-        if stage.is_empty() || key.is_empty() {
-            return Err(format!("`--set {s}`: expected `--set stage.key=value`"));
+        let expected = || format!("`--set {s}`: expected `--set stage.key=value` (or `stage.table.key=value`)");
+        let (lhs, rhs) = s.split_once('=').ok_or_else(expected)?;
+        let (stage, key) = lhs.split_once('.').ok_or_else(expected)?;
+        if stage.is_empty() || key.split('.').any(str::is_empty) {
+            return Err(expected());
         }
         // The value is TOML (`3`, `true`, `[1, 2]`, `"x"`); anything else is taken as a string.
         let value = toml::from_str::<toml::Table>(&format!("v = {rhs}"))
             .ok()
+            .filter(|t| t.len() == 1)
             .and_then(|mut t| t.remove("v"))
             .unwrap_or_else(|| toml::Value::String(rhs.to_string()));
         Ok(Self {
@@ -195,14 +204,39 @@ impl Lines {
 /// Reads and checks a graph file: parses it, finds each executable, asks it for `--describe`, and
 /// checks ids, inputs, types, queue settings, config keys and cycles.
 pub fn load_graph(path: &Path, overrides: &[Override]) -> Result<ResolvedGraph, GraphErrors> {
-    let text = std::fs::read_to_string(path).map_err(|e| {
+    let bytes = std::fs::read(path).map_err(|e| {
         GraphErrors(vec![GraphError {
             file: path.into(),
             line: None,
             message: format!("cannot read the graph file: {e}"),
         }])
     })?;
-    check_graph_text(path, &text, overrides, &mut describe_executable)
+    check_graph_bytes(path, &bytes, overrides, &mut describe_executable)
+}
+
+/// [`load_graph`] on the file's bytes: text that is not UTF-8 is refused with the line where it
+/// stops being UTF-8.
+pub fn check_graph_bytes(
+    path: &Path,
+    bytes: &[u8],
+    overrides: &[Override],
+    describe: &mut dyn FnMut(&str, &Path) -> Result<(PathBuf, Describe), String>,
+) -> Result<ResolvedGraph, GraphErrors> {
+    match std::str::from_utf8(bytes) {
+        Ok(text) => check_graph_text(path, text, overrides, describe),
+        Err(e) => {
+            let valid = &bytes[..e.valid_up_to()];
+            let line = 1 + valid.iter().filter(|&&b| b == b'\n').count();
+            Err(GraphErrors(vec![GraphError {
+                file: path.into(),
+                line: Some(line),
+                message: format!(
+                    "the graph file is not UTF-8 text (byte {} is not); save it as UTF-8",
+                    e.valid_up_to() + 1
+                ),
+            }]))
+        }
+    }
 }
 
 /// [`load_graph`] on text already read; `describe` finds an executable and returns its ports.
@@ -295,8 +329,9 @@ pub fn check_graph_text(
     }
 
     // inputs
+    let key_offsets = config_key_offsets(text);
     let mut stages = Vec::new();
-    for s in &raw.stage {
+    for (stage_index, s) in raw.stage.iter().enumerate() {
         let st = s.get_ref();
         let id = st.id.get_ref().clone();
         let mut inputs = Vec::new();
@@ -400,41 +435,49 @@ pub fn check_graph_text(
             }
         }
 
-        // config: the graph's table, overrides applied, keys known to the stage
-        let mut config = st
+        // config: the stage's defaults, the graph's table and the overrides, merged deeply; every
+        // key, at every depth, known to the stage
+        let mut given = st
             .config
             .as_ref()
-            .map(|c| c.get_ref().clone())
+            .and_then(|c| serde_json::to_value(c.get_ref()).ok())
+            .and_then(|v| v.as_object().cloned())
             .unwrap_or_default();
         let config_at = st
             .config
             .as_ref()
             .map(|c| c.span().start)
             .unwrap_or(st.id.span().start);
-        for o in overrides.iter().filter(|o| o.stage == id) {
-            config.insert(o.key.clone(), o.value.clone());
+        let stage_overrides: Vec<&Override> = overrides.iter().filter(|o| o.stage == id).collect();
+        for o in &stage_overrides {
+            let value = serde_json::to_value(&o.value).unwrap_or(serde_json::Value::Null);
+            config::set(&mut given, &o.path(), value);
         }
+        let mut config = serde_json::Value::Object(given.clone());
         if let Some(d) = desc {
             if let Some(known) = d.config.as_object() {
-                for key in config.keys() {
-                    if !known.contains_key(key) {
-                        let from_set = overrides.iter().any(|o| o.stage == id && &o.key == key);
-                        errors.push(err(
-                            (!from_set).then_some(config_at),
-                            format!(
-                                "stage `{id}` has no config key `{key}`; its keys are: {}",
-                                if known.is_empty() {
-                                    "(none)".to_string()
-                                } else {
-                                    known.keys().cloned().collect::<Vec<_>>().join(", ")
-                                }
-                            ),
-                        ));
-                    }
+                for problem in config::key_problems(&given, known) {
+                    let path = problem.path();
+                    let from_set = stage_overrides
+                        .iter()
+                        .find(|o| o.path().starts_with(path) || path.starts_with(&o.path()));
+                    let at = match from_set {
+                        Some(_) => None,
+                        None => Some(
+                            key_offsets
+                                .get(&(stage_index, path.join(".")))
+                                .copied()
+                                .unwrap_or(config_at),
+                        ),
+                    };
+                    let prefix = from_set
+                        .map(|o| format!("`--set {}.{}`: ", o.stage, o.key))
+                        .unwrap_or_default();
+                    errors.push(err(at, format!("{prefix}{}", key_problem_message(&id, &problem))));
                 }
             }
+            config = config::merged(&d.config, &config);
         }
-        let config = serde_json::to_value(&config).unwrap_or(serde_json::Value::Null);
         if let Some((exec, d)) = described.get(&id) {
             stages.push(ResolvedStage {
                 id: id.clone(),
@@ -506,6 +549,88 @@ pub fn check_graph_text(
         }),
         stages,
     })
+}
+
+/// Says what is wrong with a config key and what the stage has instead.
+fn key_problem_message(id: &str, problem: &KeyProblem) -> String {
+    let list = |keys: &[String]| {
+        if keys.is_empty() {
+            "(none)".to_string()
+        } else {
+            keys.join(", ")
+        }
+    };
+    match problem {
+        KeyProblem::Unknown { path, known } if path.len() == 1 => format!(
+            "stage `{id}` has no config key `{}`; its keys are: {}",
+            path[0],
+            list(known)
+        ),
+        KeyProblem::Unknown { path, known } => format!(
+            "stage `{id}` has no config key `{}`; the keys of `{}` are: {}",
+            path.join("."),
+            path[..path.len() - 1].join("."),
+            list(known)
+        ),
+        KeyProblem::NotATable { path, known } => format!(
+            "stage `{id}`: config key `{}` is a table; write `{} = {{ key = value }}` with keys from: {}",
+            path.join("."),
+            path.last().map(String::as_str).unwrap_or_default(),
+            list(known)
+        ),
+        KeyProblem::NotAValue { path } => format!(
+            "stage `{id}`: config key `{}` is a single value, not a table; write `{} = <value>`",
+            path.join("."),
+            path.last().map(String::as_str).unwrap_or_default(),
+        ),
+    }
+}
+
+/// Where each config key is written: (index of the `[[stage]]`, dotted key path) -> byte offset of
+/// the key. Read from a second, span-keeping parse of the same text.
+fn config_key_offsets(text: &str) -> HashMap<(usize, String), usize> {
+    use toml::de::{DeTable, DeValue};
+    fn walk(
+        table: &DeTable<'_>,
+        stage: usize,
+        prefix: &str,
+        out: &mut HashMap<(usize, String), usize>,
+    ) {
+        for (key, value) in table {
+            let path = if prefix.is_empty() {
+                key.get_ref().to_string()
+            } else {
+                format!("{prefix}.{}", key.get_ref())
+            };
+            if let DeValue::Table(inner) = value.get_ref() {
+                walk(inner, stage, &path, out);
+            }
+            out.insert((stage, path), key.span().start);
+        }
+    }
+    let mut out = HashMap::new();
+    let Ok(root) = DeTable::parse(text) else {
+        return out;
+    };
+    let stages = root
+        .get_ref()
+        .iter()
+        .find(|(k, _)| k.get_ref() == "stage")
+        .map(|(_, v)| v.get_ref());
+    if let Some(DeValue::Array(stages)) = stages {
+        for (i, stage) in stages.iter().enumerate() {
+            let DeValue::Table(stage) = stage.get_ref() else {
+                continue;
+            };
+            let config = stage.iter().find(|(k, _)| k.get_ref() == "config");
+            if let Some((_, config)) = config {
+                if let DeValue::Table(config) = config.get_ref() {
+                    walk(config, i, "", &mut out);
+                }
+            }
+        }
+    }
+    out
 }
 
 fn sorted_keys(m: &HashMap<String, usize>) -> String {
@@ -598,4 +723,118 @@ fn topological_order(stages: &[ResolvedStage]) -> Result<Vec<usize>, Vec<String>
         at = p;
     }
     Err(vec![stages[at].id.clone()])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::describe::PortDescribe;
+    use serde_json::json;
+
+    /// A stage with refine's nested config (two tables and plain values), described without running
+    /// a binary.
+    fn describe_nested(_exec: &str, _dir: &Path) -> Result<(PathBuf, Describe), String> {
+        Ok((
+            PathBuf::from("troupe-nested"),
+            Describe {
+                stage: "nested".into(),
+                about: "test".into(),
+                inputs: vec![],
+                outputs: vec![PortDescribe {
+                    name: "frames".into(),
+                    schema: "FRAM".into(),
+                    required: false,
+                }],
+                config: json!({
+                    "joint": { "iterations": 60, "tolerance": 0.01, "max_damping": 1000.0 },
+                    "weights": { "contact": 500.0, "prior": 0.001 },
+                    "prior": "models/prior/pose_gmm.safetensors",
+                }),
+            },
+        ))
+    }
+
+    fn check(text: &str, sets: &[&str]) -> Result<ResolvedGraph, GraphErrors> {
+        let overrides: Vec<Override> = sets.iter().map(|s| s.parse().unwrap()).collect();
+        check_graph_text(Path::new("g.toml"), text, &overrides, &mut describe_nested)
+    }
+
+    #[test]
+    fn a_partial_nested_table_keeps_the_stages_other_nested_defaults() {
+        let g = check(
+            "[[stage]]\nid = \"r\"\nexec = \"x\"\nconfig = { joint = { iterations = 30 } }\n",
+            &["r.weights.contact=800"],
+        )
+        .unwrap();
+        let config = &g.stages[0].config;
+        assert_eq!(
+            config["joint"],
+            json!({ "iterations": 30, "tolerance": 0.01, "max_damping": 1000.0 })
+        );
+        assert_eq!(config["weights"], json!({ "contact": 800, "prior": 0.001 }));
+        assert_eq!(config["prior"], json!("models/prior/pose_gmm.safetensors"));
+    }
+
+    #[test]
+    fn set_reaches_into_a_table_written_as_a_section() {
+        let text = "[[stage]]\nid = \"r\"\nexec = \"x\"\n[stage.config.joint]\niterations = 30\n";
+        let g = check(text, &["r.joint.tolerance=0.5"]).unwrap();
+        assert_eq!(
+            g.stages[0].config["joint"],
+            json!({ "iterations": 30, "tolerance": 0.5, "max_damping": 1000.0 })
+        );
+    }
+
+    #[test]
+    fn a_misspelt_nested_key_is_refused_on_its_own_line() {
+        let text = "[[stage]]\nid = \"r\"\nexec = \"x\"\n\n[stage.config]\nprior = \"p\"\n[stage.config.joint]\niterations = 30\ntolerence = 0.1\n";
+        let errors = check(text, &[]).unwrap_err().0;
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert_eq!(errors[0].line, Some(9));
+        assert_eq!(
+            errors[0].message,
+            "stage `r` has no config key `joint.tolerence`; the keys of `joint` are: iterations, max_damping, tolerance"
+        );
+
+        let inline = "[[stage]]\nid = \"r\"\nexec = \"x\"\nconfig = { prior = \"p\",\n  weights = { contcat = 800 } }\n";
+        let errors = check(inline, &[]).unwrap_err().0;
+        assert_eq!(errors[0].line, Some(5), "{errors:?}");
+        assert!(errors[0].message.contains("`weights.contcat`"), "{errors:?}");
+    }
+
+    #[test]
+    fn a_misspelt_nested_key_from_set_names_the_set() {
+        let errors = check("[[stage]]\nid = \"r\"\nexec = \"x\"\n", &["r.weights.contcat=800"])
+            .unwrap_err()
+            .0;
+        assert_eq!(errors[0].line, None);
+        assert_eq!(
+            errors[0].message,
+            "`--set r.weights.contcat`: stage `r` has no config key `weights.contcat`; the keys of `weights` are: contact, prior"
+        );
+    }
+
+    #[test]
+    fn a_value_for_a_table_and_a_table_for_a_value_are_refused() {
+        let text = "[[stage]]\nid = \"r\"\nexec = \"x\"\nconfig = { weights = 3, prior = { a = 1 } }\n";
+        let errors = check(text, &[]).unwrap_err().0;
+        let messages: Vec<&str> = errors.iter().map(|e| e.message.as_str()).collect();
+        assert_eq!(
+            messages,
+            vec![
+                "stage `r`: config key `prior` is a single value, not a table; write `prior = <value>`",
+                "stage `r`: config key `weights` is a table; write `weights = { key = value }` with keys from: contact, prior",
+            ]
+        );
+    }
+
+    #[test]
+    fn set_keys_must_name_a_stage_and_a_key() {
+        for bad in ["r=3", ".a=3", "r.=3", "r.a..b=3", "r.a"] {
+            assert!(bad.parse::<Override>().is_err(), "{bad}");
+        }
+        let o: Override = "r.weights.contact=800".parse().unwrap();
+        assert_eq!(o.path(), vec!["weights", "contact"]);
+        assert_eq!(o.value, toml::Value::Integer(800));
+    }
 }

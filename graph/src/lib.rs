@@ -1,5 +1,5 @@
-//! Troupe's graph layer: graph files and their checking ([`file`]), what stages say about themselves
-//! ([`describe`]), the launcher ([`launch`]), and the runtime that every stage binary uses
+//! Troupe's graph layer: graph files and their checking ([`file`]), stage config and its deep merge
+//! ([`config`]), what stages say about themselves ([`describe`]), the launcher ([`launch`]), and the runtime that every stage binary uses
 //! ([`stage`]) with its shared-memory edges ([`transport`]) and Rerun recording ([`recording`]).
 //!
 //! A run is a set of processes, one per stage. The launcher checks the graph file against each
@@ -8,6 +8,7 @@
 //! iceoryx2 shared memory, one set of services per graph edge, all under the run's own file prefix.
 
 pub mod cli;
+pub mod config;
 pub mod describe;
 pub mod file;
 pub mod launch;

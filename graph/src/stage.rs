@@ -119,7 +119,7 @@ pub struct Launch {
     pub recording_id: String,
     /// This stage's id in the graph.
     pub stage_id: String,
-    /// The graph's config table for this stage (the stage's defaults fill in the rest).
+    /// The graph's config for this stage, merged deeply over the stage's defaults when it starts.
     pub config: serde_json::Value,
     /// Input name -> the edge feeding it.
     pub inputs: BTreeMap<String, EdgeSpec>,
@@ -267,12 +267,8 @@ impl Stage {
         let raw = std::env::var(LAUNCH_ENV).unwrap_or_default();
         let launch: Launch = serde_json::from_str(&raw)
             .with_context(|| format!("{LAUNCH_ENV} does not hold a stage launch description"))?;
-        let mut config = defaults;
-        if let (Some(c), Some(given)) = (config.as_object_mut(), launch.config.as_object()) {
-            for (k, v) in given {
-                c.insert(k.clone(), v.clone());
-            }
-        }
+        // deeply: a graph's `joint = { iterations = 30 }` keeps this stage's own `joint.tolerance`
+        let config = crate::config::merged(&defaults, &launch.config);
         let resources = RunResources::new(&launch.run_id);
         let node = create_node(&launch.stage_id, &resources.config()?)?;
         let mut inputs = Vec::new();

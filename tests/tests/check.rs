@@ -182,6 +182,54 @@ fn unknown_config_key_from_the_file_and_from_set() {
 }
 
 #[test]
+fn set_reaches_nested_config_keys_of_the_shipped_graph() {
+    let r = run_troupe(&[
+        "check",
+        "graph/graphs/image.toml",
+        "--set",
+        "refine.weights.contact=800",
+        "--set",
+        "refine.joint.iterations=30",
+    ]);
+    assert!(r.status.success(), "{}", r.stderr);
+
+    let r = run_troupe(&[
+        "check",
+        "graph/graphs/image.toml",
+        "--set",
+        "refine.weights.contcat=800",
+    ]);
+    assert_eq!(r.status.code(), Some(2), "{}{}", r.stdout, r.stderr);
+    assert!(
+        r.stderr.contains("`--set refine.weights.contcat`: stage `refine` has no config key `weights.contcat`; the keys of `weights` are: contact,"),
+        "{}",
+        r.stderr
+    );
+}
+
+#[test]
+fn a_misspelt_nested_config_key_is_refused_on_its_line() {
+    let g = format!(
+        "{SOURCE}\n[[stage]]\nid = \"stubborn\"\nexec = \"troupe-test-stubborn\"\ninputs.frames = \"emit.frames\"\n\n[stage.config.ignore]\nfor_s = 1\nsigtrem = false\n"
+    );
+    let (err, file) = check_fails(&g, &[]);
+    assert!(
+        err.contains(&format!(
+            "{file}:13: stage `stubborn` has no config key `ignore.sigtrem`; the keys of `ignore` are: for_s, sigterm"
+        )),
+        "{err}"
+    );
+    let (err, _) = check_fails(
+        &format!("{SOURCE}\n[[stage]]\nid = \"stubborn\"\nexec = \"troupe-test-stubborn\"\ninputs.frames = \"emit.frames\"\nconfig = {{ ignore = 3 }}\n"),
+        &[],
+    );
+    assert!(
+        err.contains("stage `stubborn`: config key `ignore` is a table; write `ignore = { key = value }` with keys from: for_s, sigterm"),
+        "{err}"
+    );
+}
+
+#[test]
 fn set_overrides_a_config_value() {
     let dir = temp();
     let graph = write_graph(

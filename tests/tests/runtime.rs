@@ -166,6 +166,67 @@ fn a_failing_stage_names_itself_its_status_and_its_last_lines() {
 }
 
 #[test]
+fn a_stage_that_ignores_sigterm_is_killed_after_the_grace_period_and_cleaned_up() {
+    // relay fails at frame 10; the launcher then sends SIGTERM to the rest, and `stubborn` (holding
+    // an input edge, so shared memory of its own) ignores it. Only `ignore.for_s` is set: the
+    // stage's nested `ignore.sigterm = true` must survive the merge for it to stay stubborn.
+    let graph = r#"
+[[stage]]
+id = "emit"
+exec = "troupe-test-emit"
+config = { count = 100000, delay_ms = 2 }
+
+[[stage]]
+id = "relay"
+exec = "troupe-test-relay"
+inputs.frames = "emit.frames"
+config = { fail_at = 10 }
+
+[[stage]]
+id = "stubborn"
+exec = "troupe-test-stubborn"
+inputs.frames = { from = "emit.frames", policy = "latest", depth = 1 }
+config = { ignore = { for_s = 120 } }
+"#;
+    let started = Instant::now();
+    let run = run_graph(graph, &[]);
+    let took = started.elapsed();
+    let (r, out) = (&run.result, &run.out);
+    assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("stage `relay` failed: exit status 1"),
+        "{}",
+        r.stderr
+    );
+    assert!(
+        r.stderr.contains("[stubborn] stubborn: got SIGTERM; ignoring it"),
+        "the stage never saw SIGTERM:\n{}",
+        r.stderr
+    );
+    assert!(
+        r.stderr
+            .contains("troupe: stage `stubborn` did not stop within 3s; killing it"),
+        "{}",
+        r.stderr
+    );
+    assert!(
+        took >= Duration::from_secs(3),
+        "the run ended after {took:?}, before the 3 s grace period"
+    );
+    assert!(
+        took < Duration::from_secs(60),
+        "the launcher waited {took:?}: it did not escalate, the stage ended by itself"
+    );
+    let stubborn = wait_for_pid(out, "stubborn", Duration::from_secs(1));
+    assert!(!alive(stubborn), "the stubborn stage ({stubborn}) is still alive");
+    for pid in all_pids(out) {
+        assert!(!alive(pid), "process {pid} of the run is still alive");
+    }
+    let left = leftovers(&r.run_id());
+    assert!(left.is_empty(), "files of the run remain: {left:?}");
+}
+
+#[test]
 fn sigkill_of_a_middle_stage_takes_the_run_down_cleanly() {
     let dir = temp();
     let graph = write_graph(dir.path(), "g.toml", &three_stage_graph(100_000, 2, ""));
