@@ -52,10 +52,7 @@ pub fn set(config: &mut Map<String, Value>, path: &[String], value: Value) {
         };
         table = next;
     }
-    merge(
-        table.entry(last.clone()).or_insert(Value::Null),
-        &value,
-    );
+    merge(table.entry(last.clone()).or_insert(Value::Null), &value);
 }
 
 /// A config key that the stage does not have, or a table where the stage has a value (or the
@@ -63,9 +60,15 @@ pub fn set(config: &mut Map<String, Value>, path: &[String], value: Value) {
 #[derive(Debug, Clone, PartialEq)]
 pub enum KeyProblem {
     /// `path` is not among the keys of its table; `known` are that table's keys.
-    Unknown { path: Vec<String>, known: Vec<String> },
+    Unknown {
+        path: Vec<String>,
+        known: Vec<String>,
+    },
     /// The stage's default at `path` is a table (with keys `known`) but a value was given.
-    NotATable { path: Vec<String>, known: Vec<String> },
+    NotATable {
+        path: Vec<String>,
+        known: Vec<String>,
+    },
     /// The stage's default at `path` is a value but a table was given.
     NotAValue { path: Vec<String> },
 }
@@ -111,12 +114,11 @@ fn walk(
             (Some(Value::Object(inner)), Value::Object(v)) if !inner.is_empty() => {
                 walk(v, inner, at, problems)
             }
-            (Some(Value::Object(inner)), v) if !inner.is_empty() && !v.is_object() => {
-                problems.push(KeyProblem::NotATable {
+            (Some(Value::Object(inner)), v) if !inner.is_empty() && !v.is_object() => problems
+                .push(KeyProblem::NotATable {
                     path: at.clone(),
                     known: sorted_keys(inner),
-                })
-            }
+                }),
             (Some(d), Value::Object(_)) if !d.is_null() && !d.is_object() => {
                 problems.push(KeyProblem::NotAValue { path: at.clone() })
             }
@@ -164,8 +166,16 @@ mod tests {
             .as_object()
             .cloned()
             .unwrap();
-        set(&mut config, &["weights".into(), "contact".into()], json!(800));
-        set(&mut config, &["joint".into(), "iterations".into()], json!(30));
+        set(
+            &mut config,
+            &["weights".into(), "contact".into()],
+            json!(800),
+        );
+        set(
+            &mut config,
+            &["joint".into(), "iterations".into()],
+            json!(30),
+        );
         assert_eq!(
             Value::Object(config),
             json!({ "weights": { "prior": 0.5, "contact": 800 }, "joint": { "iterations": 30 } })
@@ -194,7 +204,13 @@ mod tests {
                 },
                 KeyProblem::Unknown {
                     path: path(&["nope"]),
-                    known: path(&["joint", "paths", "prior", "translation_body_model", "weights"]),
+                    known: path(&[
+                        "joint",
+                        "paths",
+                        "prior",
+                        "translation_body_model",
+                        "weights"
+                    ]),
                 },
                 KeyProblem::NotAValue {
                     path: path(&["prior"]),

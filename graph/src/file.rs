@@ -162,7 +162,9 @@ impl Override {
 impl std::str::FromStr for Override {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        let expected = || format!("`--set {s}`: expected `--set stage.key=value` (or `stage.table.key=value`)");
+        let expected = || {
+            format!("`--set {s}`: expected `--set stage.key=value` (or `stage.table.key=value`)")
+        };
         let (lhs, rhs) = s.split_once('=').ok_or_else(expected)?;
         let (stage, key) = lhs.split_once('.').ok_or_else(expected)?;
         if stage.is_empty() || key.split('.').any(str::is_empty) {
@@ -473,7 +475,10 @@ pub fn check_graph_text(
                     let prefix = from_set
                         .map(|o| format!("`--set {}.{}`: ", o.stage, o.key))
                         .unwrap_or_default();
-                    errors.push(err(at, format!("{prefix}{}", key_problem_message(&id, &problem))));
+                    errors.push(err(
+                        at,
+                        format!("{prefix}{}", key_problem_message(&id, &problem)),
+                    ));
                 }
             }
             config = config::merged(&d.config, &config);
@@ -799,14 +804,20 @@ mod tests {
         let inline = "[[stage]]\nid = \"r\"\nexec = \"x\"\nconfig = { prior = \"p\",\n  weights = { contcat = 800 } }\n";
         let errors = check(inline, &[]).unwrap_err().0;
         assert_eq!(errors[0].line, Some(5), "{errors:?}");
-        assert!(errors[0].message.contains("`weights.contcat`"), "{errors:?}");
+        assert!(
+            errors[0].message.contains("`weights.contcat`"),
+            "{errors:?}"
+        );
     }
 
     #[test]
     fn a_misspelt_nested_key_from_set_names_the_set() {
-        let errors = check("[[stage]]\nid = \"r\"\nexec = \"x\"\n", &["r.weights.contcat=800"])
-            .unwrap_err()
-            .0;
+        let errors = check(
+            "[[stage]]\nid = \"r\"\nexec = \"x\"\n",
+            &["r.weights.contcat=800"],
+        )
+        .unwrap_err()
+        .0;
         assert_eq!(errors[0].line, None);
         assert_eq!(
             errors[0].message,
@@ -816,7 +827,8 @@ mod tests {
 
     #[test]
     fn a_value_for_a_table_and_a_table_for_a_value_are_refused() {
-        let text = "[[stage]]\nid = \"r\"\nexec = \"x\"\nconfig = { weights = 3, prior = { a = 1 } }\n";
+        let text =
+            "[[stage]]\nid = \"r\"\nexec = \"x\"\nconfig = { weights = 3, prior = { a = 1 } }\n";
         let errors = check(text, &[]).unwrap_err().0;
         let messages: Vec<&str> = errors.iter().map(|e| e.message.as_str()).collect();
         assert_eq!(

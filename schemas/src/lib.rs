@@ -130,7 +130,7 @@ impl<'a> Decode<'a> for Frame<'a> {
         if info.channels != 3 {
             return Err(a.malformed(format!("{} channels, expected 3 (RGB)", info.channels)));
         }
-        let n = info.width as usize * info.height as usize * 3;
+        let n = a.count("pixels", &[info.width as usize, info.height as usize, 3])?;
         let pixels = a.slice_exact::<u8>(1, "pixels", n)?;
         let name = a.text(2, "name")?;
         Ok(Self { info, pixels, name })
@@ -236,12 +236,19 @@ impl<'a> Decode<'a> for People<'a> {
         let n = info.person_count as usize;
         let persons = a.slice_exact::<PersonRecord>(1, "persons", n)?;
         let k2 = info.keypoint_2d_count as usize;
-        let keypoints_2d = a.slice_exact::<f32>(2, "keypoints_2d", n * k2 * 3)?;
+        let k3 = info.keypoint_3d_count as usize;
+        let keypoints_2d =
+            a.slice_exact::<f32>(2, "keypoints_2d", a.count("keypoints_2d", &[n, k2, 3])?)?;
         let keypoints_3d =
-            a.slice_exact::<f32>(3, "keypoints_3d", n * info.keypoint_3d_count as usize * 4)?;
-        let bone_rotations =
-            a.slice_exact::<f32>(4, "bone_rotations", n * info.bone_count as usize * 3)?;
-        let mask_len = n * info.mask_width as usize * info.mask_height as usize;
+            a.slice_exact::<f32>(3, "keypoints_3d", a.count("keypoints_3d", &[n, k3, 4])?)?;
+        let bones = info.bone_count as usize;
+        let bone_rotations = a.slice_exact::<f32>(
+            4,
+            "bone_rotations",
+            a.count("bone_rotations", &[n, bones, 3])?,
+        )?;
+        let (mw, mh) = (info.mask_width as usize, info.mask_height as usize);
+        let mask_len = a.count("masks", &[n, mw, mh])?;
         let masks = a.slice::<u8>(5, "masks")?;
         let part_masks = a.slice::<u8>(6, "part_masks")?;
         // masks and part masks are each either absent or complete
@@ -251,9 +258,10 @@ impl<'a> Decode<'a> for People<'a> {
             }
         }
         let hs = info.heatmap_size as usize;
-        let heatmaps = a.slice_exact::<f32>(7, "heatmaps", n * k2 * hs * hs)?;
+        let heatmaps =
+            a.slice_exact::<f32>(7, "heatmaps", a.count("heatmaps", &[n, k2, hs, hs])?)?;
         let cs = info.crop_size as usize;
-        let crops = a.slice_exact::<u8>(8, "crops", n * cs * cs * 3)?;
+        let crops = a.slice_exact::<u8>(8, "crops", a.count("crops", &[n, cs, cs, 3])?)?;
         Ok(Self {
             info,
             persons,
@@ -606,10 +614,11 @@ impl<'a> Decode<'a> for Scene<'a> {
         let a = Arrays::check::<SceneSchema>(header, payload)?;
         let info = *a.record::<SceneInfo>(0, "info")?;
         let persons = a.slice::<PersonRecord>(1, "persons")?;
+        let bones = info.bone_count as usize;
         let bone_rotations = a.slice_exact::<f32>(
             2,
             "bone_rotations",
-            persons.len() * info.bone_count as usize * 3,
+            a.count("bone_rotations", &[persons.len(), bones, 3])?,
         )?;
         let meshes = Meshes::from_arrays(&a, 3)?;
         Ok(Self {

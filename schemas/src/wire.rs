@@ -310,6 +310,20 @@ impl<'a> Arrays<'a> {
         })
     }
 
+    /// The product of `sizes` (an element count made of the counts in a header record), or an error
+    /// when it overflows: counts are the sender's word, and a wrapped product could pass a length
+    /// check and send a reader's indexing out of bounds.
+    pub fn count(&self, name: &str, sizes: &[usize]) -> Result<usize, ReadError> {
+        sizes
+            .iter()
+            .try_fold(1usize, |n, &s| n.checked_mul(s))
+            .ok_or_else(|| {
+                self.malformed(format!(
+                    "array `{name}`: its sizes {sizes:?} multiply past the address space"
+                ))
+            })
+    }
+
     pub fn malformed(&self, what: impl Into<String>) -> ReadError {
         ReadError::Malformed {
             schema: self.schema.into(),
@@ -358,14 +372,20 @@ pub fn encode_into<M: Encode>(msg: &M, header: &mut MessageHeader, payload: &mut
 
 /// A heap buffer aligned to [`ARRAY_ALIGN`].
 pub struct AlignedBuf {
-    words: Vec<[u64; 2]>,
+    words: Vec<Block>,
     len: usize,
 }
+
+/// 16 bytes aligned to 16. (`[u64; 2]` is aligned to 8 only: an empty buffer's dangling pointer,
+/// or an allocator that gives 8, made a misaligned payload; the fuzz tests found the empty case.)
+#[repr(C, align(16))]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Block([u8; ARRAY_ALIGN]);
 
 impl AlignedBuf {
     pub fn zeroed(len: usize) -> Self {
         Self {
-            words: vec![[0u64; 2]; len.div_ceil(16)],
+            words: vec![Block([0; ARRAY_ALIGN]); len.div_ceil(ARRAY_ALIGN)],
             len,
         }
     }

@@ -199,7 +199,8 @@ config = { ignore = { for_s = 120 } }
         r.stderr
     );
     assert!(
-        r.stderr.contains("[stubborn] stubborn: got SIGTERM; ignoring it"),
+        r.stderr
+            .contains("[stubborn] stubborn: got SIGTERM; ignoring it"),
         "the stage never saw SIGTERM:\n{}",
         r.stderr
     );
@@ -218,7 +219,10 @@ config = { ignore = { for_s = 120 } }
         "the launcher waited {took:?}: it did not escalate, the stage ended by itself"
     );
     let stubborn = wait_for_pid(out, "stubborn", Duration::from_secs(1));
-    assert!(!alive(stubborn), "the stubborn stage ({stubborn}) is still alive");
+    assert!(
+        !alive(stubborn),
+        "the stubborn stage ({stubborn}) is still alive"
+    );
     for pid in all_pids(out) {
         assert!(!alive(pid), "process {pid} of the run is still alive");
     }
