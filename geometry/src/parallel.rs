@@ -1,37 +1,36 @@
-//! A minimal data-parallel map over slices with scoped standard threads (no thread pool).
+//! Data-parallel maps over slices on rayon's pool (one pool for the process, work stealing, no
+//! thread started per call).
 
-use std::num::NonZeroUsize;
+use rayon::prelude::*;
 
 /// Below this many items a map runs on the calling thread.
 const MIN_ITEMS_PER_THREAD: usize = 256;
 
-/// Number of worker threads to use.
+/// Number of threads in the pool (the cores, unless `RAYON_NUM_THREADS` says otherwise).
 pub(crate) fn threads() -> usize {
-    std::thread::available_parallelism()
-        .map(NonZeroUsize::get)
-        .unwrap_or(1)
+    rayon::current_num_threads()
 }
 
-/// `items.iter().map(f).collect()`, split into contiguous chunks over all cores; the result is
-/// in input order and identical to the sequential one.
+/// `items.iter().map(f).collect()` on the pool; the result is in input order and identical to the
+/// sequential one.
 pub(crate) fn par_map<T, R, F>(items: &[T], f: F) -> Vec<R>
 where
     T: Sync,
     R: Send,
-    F: Fn(&T) -> R + Sync,
+    F: Fn(&T) -> R + Sync + Send,
 {
-    let parts = par_chunks(items, MIN_ITEMS_PER_THREAD, |_, part| {
-        part.iter().map(&f).collect::<Vec<R>>()
-    });
-    let mut out = Vec::with_capacity(items.len());
-    for mut part in parts {
-        out.append(&mut part);
+    if items.len() < 2 * MIN_ITEMS_PER_THREAD {
+        return items.iter().map(f).collect();
     }
-    out
+    items
+        .par_iter()
+        .with_min_len(MIN_ITEMS_PER_THREAD)
+        .map(f)
+        .collect()
 }
 
-/// Splits `items` into one contiguous chunk per core (at least `min_per_thread` items each)
-/// and returns `f(offset of the chunk, chunk)` for each, in order.
+/// Splits `items` into one contiguous chunk per pool thread (at least `min_per_thread` items
+/// each) and returns `f(offset of the chunk, chunk)` for each, in order.
 pub(crate) fn par_chunks<T, R, F>(items: &[T], min_per_thread: usize, f: F) -> Vec<R>
 where
     T: Sync,
@@ -43,28 +42,11 @@ where
         return vec![f(0, items)];
     }
     let chunk = items.len().div_ceil(workers);
-    let f = &f;
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = items
-            .chunks(chunk)
-            .enumerate()
-            .map(|(i, part)| {
-                std::thread::Builder::new()
-                    .name(format!("geometry-par-{i}"))
-                    .spawn_scoped(scope, move || f(i * chunk, part))
-            })
-            .collect();
-        let mut out = Vec::with_capacity(workers);
-        for (i, (handle, part)) in handles.into_iter().zip(items.chunks(chunk)).enumerate() {
-            match handle.map(|h| h.join()) {
-                Ok(Ok(r)) => out.push(r),
-                Ok(Err(panic)) => std::panic::resume_unwind(panic),
-                // The thread could not be started: do its share here.
-                Err(_) => out.push(f(i * chunk, part)),
-            }
-        }
-        out
-    })
+    items
+        .par_chunks(chunk)
+        .enumerate()
+        .map(|(i, part)| f(i * chunk, part))
+        .collect()
 }
 
 #[cfg(test)]

@@ -18,6 +18,7 @@
 //! barycentrics); labels, normals and shading are then computed once per visible pixel.
 
 use nalgebra::{Isometry3, Point3, Vector3};
+use rayon::prelude::*;
 
 use crate::mesh::{MeshError, TriMesh};
 use crate::parallel;
@@ -634,28 +635,9 @@ fn raster_all(
             raster_into_band(tri, width, &mut band);
         }
     };
-    std::thread::scope(|scope| {
-        let mut handles = Vec::new();
-        let mut bands = bands;
-        // The first band is filled on this thread, the others each on their own.
-        let first = bands.next();
-        for (i, band) in bands.enumerate() {
-            let handle = std::thread::Builder::new()
-                .name(format!("raster-band-{}", i + 1))
-                .spawn_scoped(scope, move || fill(band))
-                .map_err(|e| RenderError::Thread(e.to_string()))?;
-            handles.push(handle);
-        }
-        if let Some(band) = first {
-            fill(band);
-        }
-        for handle in handles {
-            if let Err(panic) = handle.join() {
-                std::panic::resume_unwind(panic);
-            }
-        }
-        Ok(())
-    })
+    // bands are disjoint, so the pool may fill them in any order
+    bands.collect::<Vec<Band>>().into_par_iter().for_each(fill);
+    Ok(())
 }
 
 /// Twice the signed area of a fixed-point triangle.
@@ -788,45 +770,29 @@ fn resolve(
     let height = camera.height as usize;
     let chunk = height.div_ceil(threads.clamp(1, height)) * width;
     let shading = &shading;
-    std::thread::scope(|scope| {
-        let mut bands = depth
-            .chunks_mut(chunk)
-            .zip(instance.chunks(chunk))
-            .zip(triangle.chunks(chunk))
-            .zip(bary.chunks(chunk))
-            .zip(label.chunks_mut(chunk))
-            .zip(normal.chunks_mut(chunk))
-            .zip(rgb.chunks_mut(chunk))
-            .map(
-                |((((((depth, instance), triangle), bary), label), normal), rgb)| OutBand {
-                    depth,
-                    instance,
-                    triangle,
-                    bary,
-                    label,
-                    normal,
-                    rgb,
-                },
-            );
-        let first = bands.next();
-        let mut handles = Vec::new();
-        for (i, band) in bands.enumerate() {
-            let handle = std::thread::Builder::new()
-                .name(format!("shade-band-{}", i + 1))
-                .spawn_scoped(scope, move || shade_band(shading, band))
-                .map_err(|e| RenderError::Thread(e.to_string()))?;
-            handles.push(handle);
-        }
-        if let Some(band) = first {
-            shade_band(shading, band);
-        }
-        for handle in handles {
-            if let Err(panic) = handle.join() {
-                std::panic::resume_unwind(panic);
-            }
-        }
-        Ok::<(), RenderError>(())
-    })?;
+    let bands: Vec<OutBand> = depth
+        .chunks_mut(chunk)
+        .zip(instance.chunks(chunk))
+        .zip(triangle.chunks(chunk))
+        .zip(bary.chunks(chunk))
+        .zip(label.chunks_mut(chunk))
+        .zip(normal.chunks_mut(chunk))
+        .zip(rgb.chunks_mut(chunk))
+        .map(
+            |((((((depth, instance), triangle), bary), label), normal), rgb)| OutBand {
+                depth,
+                instance,
+                triangle,
+                bary,
+                label,
+                normal,
+                rgb,
+            },
+        )
+        .collect();
+    bands
+        .into_par_iter()
+        .for_each(|band| shade_band(shading, band));
     Ok(Rendering {
         width: camera.width,
         height: camera.height,
