@@ -21,10 +21,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .unwrap_or(10);
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let mut img = image::open(root.join("examples/basketball1.png"))?.to_rgb8();
-    if let Some((w, h)) = std::env::args()
-        .nth(4)
-        .and_then(|a| a.split_once('x').map(|(w, h)| (w.parse::<u32>(), h.parse::<u32>())))
-    {
+    if let Some((w, h)) = std::env::args().nth(4).and_then(|a| {
+        a.split_once('x')
+            .map(|(w, h)| (w.parse::<u32>(), h.parse::<u32>()))
+    }) {
         img = image::imageops::resize(&img, w?, h?, image::imageops::FilterType::Triangle);
     }
     let (w, h) = (img.width() as usize, img.height() as usize);

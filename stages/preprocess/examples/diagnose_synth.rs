@@ -35,7 +35,10 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let dataset = PathBuf::from(args.next().ok_or("usage: diagnose_synth DATASET [KEY=VALUE ...]")?);
+    let dataset = PathBuf::from(
+        args.next()
+            .ok_or("usage: diagnose_synth DATASET [KEY=VALUE ...]")?,
+    );
     let mut config = serde_json::to_value(PreprocessConfig::default())?;
     for kv in args {
         let (k, v) = kv.split_once('=').ok_or("settings are KEY=VALUE")?;
@@ -125,7 +128,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let dr = p.fit.root[2] / tp.translation[2];
             let hr = p.fit.height_m / true_h;
             depth_ratio.push(dr);
-            root_err.push((nalgebra::Vector3::from(p.fit.root) - nalgebra::Vector3::from(tp.translation)).norm() * 100.0);
+            root_err.push(
+                (nalgebra::Vector3::from(p.fit.root) - nalgebra::Vector3::from(tp.translation))
+                    .norm()
+                    * 100.0,
+            );
             height_ratio.push(hr);
             // 3D shoulder-mid to ankle-mid length of the fitted and the true body, per metre of stature
             let len = |kp: &[[f64; 3]]| {
@@ -141,18 +148,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 };
                 (m(a, b) - m(c, d)).norm()
             };
-            torso_ratio.push((seg(&fit_kp, 5, 6, 11, 12) / p.fit.height_m) / (seg(kp, 5, 6, 11, 12) / true_h));
-            leg_ratio.push((seg(&fit_kp, 11, 12, 15, 16) / p.fit.height_m) / (seg(kp, 11, 12, 15, 16) / true_h));
+            torso_ratio.push(
+                (seg(&fit_kp, 5, 6, 11, 12) / p.fit.height_m) / (seg(kp, 5, 6, 11, 12) / true_h),
+            );
+            leg_ratio.push(
+                (seg(&fit_kp, 11, 12, 15, 16) / p.fit.height_m)
+                    / (seg(kp, 11, 12, 15, 16) / true_h),
+            );
             {
                 let l = &p.landmarks_3d;
-                let v = |i: usize| nalgebra::Vector3::new(l[i][0] as f64, l[i][1] as f64, l[i][2] as f64);
+                let v = |i: usize| {
+                    nalgebra::Vector3::new(l[i][0] as f64, l[i][1] as f64, l[i][2] as f64)
+                };
                 let lm_up = (v(11) + v(12) - v(23) - v(24)).normalize();
                 let t = |i: usize| nalgebra::Vector3::from(kp[i]);
                 let true_up = (t(5) + t(6) - t(11) - t(12)).normalize();
                 let fit_t = |i: usize| nalgebra::Vector3::from(fit_kp[i]);
                 let fit_up = (fit_t(5) + fit_t(6) - fit_t(11) - fit_t(12)).normalize();
                 torso_lm.push(lm_up.angle(&true_up).to_degrees());
-                torso_level.push(nalgebra::Vector3::new(0.0, -1.0, 0.0).angle(&true_up).to_degrees());
+                torso_level.push(
+                    nalgebra::Vector3::new(0.0, -1.0, 0.0)
+                        .angle(&true_up)
+                        .to_degrees(),
+                );
                 torso_fit.push(fit_up.angle(&true_up).to_degrees());
             }
             let ik_kp = fit_model.keypoints(&p.fit.ik_params)?;
@@ -166,8 +184,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             };
             rest_ratio.push(rest(&p.fit.params.shape)? / rest(&tp.shape)?);
             model_kp_ratio.push(len(&fit_model.keypoints(tp)?) / len(kp));
-            let up = |r: [f64; 3]| nalgebra::Rotation3::new(nalgebra::Vector3::from(r)) * nalgebra::Vector3::z();
-            tilt_deg.push(up(p.fit.params.global_rotation).angle(&up(tp.global_rotation)).to_degrees());
+            let up = |r: [f64; 3]| {
+                nalgebra::Rotation3::new(nalgebra::Vector3::from(r)) * nalgebra::Vector3::z()
+            };
+            tilt_deg.push(
+                up(p.fit.params.global_rotation)
+                    .angle(&up(tp.global_rotation))
+                    .to_degrees(),
+            );
             let proj: Vec<[f64; 2]> = kp.iter().map(|&x| project(&cam, x)).collect();
             for k in 0..17 {
                 if p.keypoints_2d[k][2] >= 0.3 {
@@ -178,7 +202,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             // offsets along the truth's image torso axis (shoulder-mid to hip-mid), in torso lengths
             {
                 let mid = |a: usize, b: usize| {
-                    [0.5 * (proj[a][0] + proj[b][0]), 0.5 * (proj[a][1] + proj[b][1])]
+                    [
+                        0.5 * (proj[a][0] + proj[b][0]),
+                        0.5 * (proj[a][1] + proj[b][1]),
+                    ]
                 };
                 let (s, h) = (mid(5, 6), mid(11, 12));
                 let axis = [h[0] - s[0], h[1] - s[1]];
@@ -220,8 +247,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if let Some(sc) = &result.scene {
             let up_true = truth.camera_from_world.rotation * nalgebra::Vector3::z();
             up_err.push(sc.up.angle(&up_true).to_degrees());
-            level_err.push(nalgebra::Vector3::new(0.0, -1.0, 0.0).angle(&up_true).to_degrees());
-            line += &format!(" | scene up error {:.1} deg, pitch {:.1}", up_err.last().unwrap_or(&0.0), sc.pitch.to_degrees());
+            level_err.push(
+                nalgebra::Vector3::new(0.0, -1.0, 0.0)
+                    .angle(&up_true)
+                    .to_degrees(),
+            );
+            line += &format!(
+                " | scene up error {:.1} deg, pitch {:.1}",
+                up_err.last().unwrap_or(&0.0),
+                sc.pitch.to_degrees()
+            );
         }
         for p in &result.persons {
             if p.fit.median_error_px.is_finite() {
@@ -230,7 +265,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         println!("{line}");
     }
-    println!("found {found} of {total}; root error mean {:.1} cm median {:.1} cm", mean(&root_err), median(root_err.clone()));
+    println!(
+        "found {found} of {total}; root error mean {:.1} cm median {:.1} cm",
+        mean(&root_err),
+        median(root_err.clone())
+    );
     println!(
         "depth ratio mean {:.3} median {:.3}; height ratio mean {:.3} median {:.3}",
         mean(&depth_ratio),
@@ -252,15 +291,42 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         mean(&model_kp_ratio),
         mean(&tilt_deg)
     );
-    println!("per stature, fit / truth: shoulders-hips {:.3}, hips-ankles {:.3}", mean(&torso_ratio), mean(&leg_ratio));
+    println!(
+        "per stature, fit / truth: shoulders-hips {:.3}, hips-ankles {:.3}",
+        mean(&torso_ratio),
+        mean(&leg_ratio)
+    );
     println!("torso direction error: BlazePose world landmarks {:.1} deg, camera -y {:.1} deg, fit {:.1} deg", mean(&torso_lm), mean(&torso_level), mean(&torso_fit));
-    println!("a level camera's up error: mean {:.1} deg", mean(&level_err));
+    println!(
+        "a level camera's up error: mean {:.1} deg",
+        mean(&level_err)
+    );
     println!("scene up error mean {:.1} deg median {:.1}; median keypoint reprojection, % of the box height: mean {:.2}", mean(&up_err), median(up_err.clone()), mean(&reproj));
-    println!("inverse kinematics alone, fit / truth: {:.3}", mean(&ik_ratio));
-    println!("the same in the neutral pose (shape only), fit / truth: {:.3}", mean(&rest_ratio));
+    println!(
+        "inverse kinematics alone, fit / truth: {:.3}",
+        mean(&ik_ratio)
+    );
+    println!(
+        "the same in the neutral pose (shape only), fit / truth: {:.3}",
+        mean(&rest_ratio)
+    );
     const NAMES: [&str; 17] = [
-        "nose", "l_eye", "r_eye", "l_ear", "r_ear", "l_shoulder", "r_shoulder", "l_elbow",
-        "r_elbow", "l_wrist", "r_wrist", "l_hip", "r_hip", "l_knee", "r_knee", "l_ankle",
+        "nose",
+        "l_eye",
+        "r_eye",
+        "l_ear",
+        "r_ear",
+        "l_shoulder",
+        "r_shoulder",
+        "l_elbow",
+        "r_elbow",
+        "l_wrist",
+        "r_wrist",
+        "l_hip",
+        "r_hip",
+        "l_knee",
+        "r_knee",
+        "l_ankle",
         "r_ankle",
     ];
     println!("MoveNet - truth keypoint, mean offset in box heights (x, y), along the torso axis in torso lengths (mean, median), n:");

@@ -181,7 +181,8 @@ impl PreprocessConfig {
                 self.max_overlap
             ));
         }
-        if !(1.0..=2.5).contains(&self.stature_m) || !(self.stature_sd > 0.0 && self.stature_sd < 1.0)
+        if !(1.0..=2.5).contains(&self.stature_m)
+            || !(self.stature_sd > 0.0 && self.stature_sd < 1.0)
             || !(self.fit_scale_sd > 0.0 && self.fit_scale_sd < 1.0)
             || !(self.relative_scale_sd > 0.0 && self.relative_scale_sd < 1.0)
         {

@@ -12,8 +12,9 @@
 use troupe_nn::perception::{BoundingBox, Keypoint, Landmark, Mask, Person};
 
 /// COCO-17 keypoints from BlazePose's 33 landmarks (BlazePose index per COCO keypoint).
-pub const COCO_FROM_BLAZEPOSE: [usize; 17] =
-    [0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28];
+pub const COCO_FROM_BLAZEPOSE: [usize; 17] = [
+    0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28,
+];
 
 /// A connected region of person pixels that no found person explains.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,7 +92,10 @@ pub fn unexplained_regions(
                     y1: (y1 + 1) as f32,
                 },
                 area,
-                centre: ((sx / area as f64) as f32 + 0.5, (sy / area as f64) as f32 + 0.5),
+                centre: (
+                    (sx / area as f64) as f32 + 0.5,
+                    (sy / area as f64) as f32 + 0.5,
+                ),
             });
         }
     }
@@ -101,7 +105,12 @@ pub fn unexplained_regions(
 
 /// The box to search a hidden person in: centred on the region, as tall as the people found
 /// (`person_height`, pixels) or the region if taller, half as wide, clamped to the image.
-pub fn search_box(region: &Unexplained, person_height: f32, width: usize, height: usize) -> BoundingBox {
+pub fn search_box(
+    region: &Unexplained,
+    person_height: f32,
+    width: usize,
+    height: usize,
+) -> BoundingBox {
     let h = person_height.max(region.bbox.height());
     let w = (0.5 * h).max(region.bbox.width());
     let (cx, cy) = region.centre;
@@ -131,9 +140,8 @@ pub fn paint_out(rgb: &[u8], width: usize, height: usize, covered: &[bool]) -> V
             }
             let left = (start > 0).then(|| start - 1);
             let right = (x < width).then_some(x);
-            let colour = |c: usize| -> [f32; 3] {
-                std::array::from_fn(|k| rgb[3 * (row + c) + k] as f32)
-            };
+            let colour =
+                |c: usize| -> [f32; 3] { std::array::from_fn(|k| rgb[3 * (row + c) + k] as f32) };
             let (a, b) = match (left, right) {
                 (Some(l), Some(r)) => (colour(l), colour(r)),
                 (Some(l), None) => (colour(l), colour(l)),
@@ -258,7 +266,10 @@ mod tests {
         assert_eq!(regions.len(), 1, "{regions:?}");
         let r = regions[0];
         assert_eq!(r.area, 10 * 20);
-        assert_eq!((r.bbox.x0, r.bbox.x1, r.bbox.y0, r.bbox.y1), (20.0, 30.0, 0.0, 20.0));
+        assert_eq!(
+            (r.bbox.x0, r.bbox.x1, r.bbox.y0, r.bbox.y1),
+            (20.0, 30.0, 0.0, 20.0)
+        );
         assert!((r.centre.0 - 25.0).abs() < 1e-4 && (r.centre.1 - 10.0).abs() < 1e-4);
         // a mask over the region explains all of it
         let new = mask(50, 20, |x, _| (18..32).contains(&x));
@@ -266,13 +277,19 @@ mod tests {
         assert!((share - 1.0).abs() < 1e-6, "{share}");
         let sb = search_box(&r, 40.0, 50, 20);
         assert_eq!((sb.y0, sb.y1), (0.0, 20.0), "clamped to the image");
-        assert!((sb.x0 - 15.0).abs() < 1e-4 && (sb.x1 - 35.0).abs() < 1e-4, "{sb:?}");
+        assert!(
+            (sb.x0 - 15.0).abs() < 1e-4 && (sb.x1 - 35.0).abs() < 1e-4,
+            "{sb:?}"
+        );
     }
 
     #[test]
     fn covered_runs_are_blended_from_their_two_sides() {
         // one row: 0, [covered x3], 200 -> 50, 100, 150
-        let rgb: Vec<u8> = [0u8, 9, 9, 9, 200].iter().flat_map(|&v| [v, v, v]).collect();
+        let rgb: Vec<u8> = [0u8, 9, 9, 9, 200]
+            .iter()
+            .flat_map(|&v| [v, v, v])
+            .collect();
         let covered = [false, true, true, true, false];
         let out = paint_out(&rgb, 5, 1, &covered);
         let reds: Vec<u8> = out.chunks(3).map(|p| p[0]).collect();
@@ -288,7 +305,10 @@ mod tests {
             visibility: 0.1,
             presence: 0.9,
         }; 33];
-        for (i, (x, y)) in [(10.0, 10.0), (30.0, 10.0), (10.0, 50.0)].into_iter().enumerate() {
+        for (i, (x, y)) in [(10.0, 10.0), (30.0, 10.0), (10.0, 50.0)]
+            .into_iter()
+            .enumerate()
+        {
             l[i] = Landmark {
                 x,
                 y,
@@ -307,7 +327,10 @@ mod tests {
         };
         let p = person_from_landmarks(&l, 0.8, 0.5, 100, 100).expect("four visible");
         assert_eq!(p.score, 0.8);
-        assert_eq!((p.bbox.x0, p.bbox.y0, p.bbox.x1, p.bbox.y1), (6.0, 6.0, 34.0, 54.0));
+        assert_eq!(
+            (p.bbox.x0, p.bbox.y0, p.bbox.x1, p.bbox.y1),
+            (6.0, 6.0, 34.0, 54.0)
+        );
         assert_eq!(p.keypoints[5].x, 30.0, "COCO left shoulder is BlazePose 11");
     }
 }

@@ -482,16 +482,17 @@ impl Preprocessor {
             let posed = par_map(&fits, self.config.workers, |f| {
                 Ok::<_, PreprocessError>(fit_body.pose(&f.params)?.vertices)
             })?;
-            let occlusions = if self.config.occlusion_order && fits.len() > 1 && masks.len() == fits.len() {
-                let silhouettes = par_map(&posed, self.config.workers, |v| {
-                    let mesh = render::labelled_mesh(fit_body, v);
-                    let mut one = render::part_masks(&camera, std::slice::from_ref(&mesh))?;
-                    Ok::<_, PreprocessError>(one.pop().unwrap_or_default())
-                })?;
-                scene::occlusions(&silhouettes, &masks)
-            } else {
-                Vec::new()
-            };
+            let occlusions =
+                if self.config.occlusion_order && fits.len() > 1 && masks.len() == fits.len() {
+                    let silhouettes = par_map(&posed, self.config.workers, |v| {
+                        let mesh = render::labelled_mesh(fit_body, v);
+                        let mut one = render::part_masks(&camera, std::slice::from_ref(&mesh))?;
+                        Ok::<_, PreprocessError>(one.pop().unwrap_or_default())
+                    })?;
+                    scene::occlusions(&silhouettes, &masks)
+                } else {
+                    Vec::new()
+                };
             let min_score = self.config.min_keypoint_score;
             let in_scene: Vec<scene::PersonInScene> = fits
                 .iter()

@@ -171,7 +171,12 @@ pub fn solve(people: &[PersonInScene], occlusions: &[Occlusion], o: &SceneOption
     let up0 = up_from_pitch_roll(0.0, 0.0);
     let mut heights: Vec<f64> = grounded
         .iter()
-        .map(|&i| -up0.dot(&sole(people[i].body_on_ground.as_deref().unwrap_or(&[]), &up0)))
+        .map(|&i| {
+            -up0.dot(&sole(
+                people[i].body_on_ground.as_deref().unwrap_or(&[]),
+                &up0,
+            ))
+        })
         .filter(|h| *h > 0.05)
         .collect();
     heights.sort_by(f64::total_cmp);

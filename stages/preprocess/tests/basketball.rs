@@ -96,9 +96,18 @@ fn both_are_placed_in_one_scene_of_a_roughly_level_camera() {
     // the photo is taken at about head height, looking straight: up within 15 degrees of -y
     let up = nalgebra::Vector3::new(0.0, -1.0, 0.0);
     let angle = scene.up.angle(&up).to_degrees();
-    assert!(angle < 15.0, "up {:?}, {angle} degrees from the camera's", scene.up);
+    assert!(
+        angle < 15.0,
+        "up {:?}, {angle} degrees from the camera's",
+        scene.up
+    );
     // only the left man's feet are seen (the right one is cut at the hips): the ground is his
-    assert!(scene.camera_height_m.is_some_and(|h| (0.5..3.0).contains(&h)), "{scene:?}");
+    assert!(
+        scene
+            .camera_height_m
+            .is_some_and(|h| (0.5..3.0).contains(&h)),
+        "{scene:?}"
+    );
 }
 
 #[test]
