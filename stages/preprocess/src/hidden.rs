@@ -26,6 +26,21 @@ pub struct Unexplained {
     pub centre: (f32, f32),
 }
 
+/// Whether pixel `i` shows a person (`selfie` at least `selfie_threshold`) whom none of `people`
+/// explains (each at most `mask_threshold` there).
+fn unexplained(
+    i: usize,
+    selfie: &Mask,
+    people: &[Mask],
+    selfie_threshold: f32,
+    mask_threshold: f32,
+) -> bool {
+    selfie.data.get(i).copied().unwrap_or(0.0) >= selfie_threshold
+        && people
+            .iter()
+            .all(|m| m.data.get(i).copied().unwrap_or(0.0) <= mask_threshold)
+}
+
 /// The unexplained regions of at least `min_area` pixels: selfie probability at least
 /// `selfie_threshold`, no person's probability above `mask_threshold`, largest first.
 pub fn unexplained_regions(
@@ -37,12 +52,7 @@ pub fn unexplained_regions(
 ) -> Vec<Unexplained> {
     let (w, h) = (selfie.width, selfie.height);
     let free: Vec<bool> = (0..w * h)
-        .map(|i| {
-            selfie.data.get(i).copied().unwrap_or(0.0) >= selfie_threshold
-                && people
-                    .iter()
-                    .all(|m| m.data.get(i).copied().unwrap_or(0.0) <= mask_threshold)
-        })
+        .map(|i| unexplained(i, selfie, people, selfie_threshold, mask_threshold))
         .collect();
     let mut seen = vec![false; w * h];
     let mut out = Vec::new();
@@ -226,11 +236,7 @@ pub fn explained_share(
     for y in region.bbox.y0 as usize..(region.bbox.y1 as usize).min(mask.height) {
         for x in region.bbox.x0 as usize..(region.bbox.x1 as usize).min(w) {
             let i = y * w + x;
-            let unexplained = selfie.data.get(i).copied().unwrap_or(0.0) >= selfie_threshold
-                && people
-                    .iter()
-                    .all(|m| m.data.get(i).copied().unwrap_or(0.0) <= threshold);
-            if unexplained {
+            if unexplained(i, selfie, people, selfie_threshold, threshold) {
                 total += 1;
                 hit += (mask.data.get(i).copied().unwrap_or(0.0) > threshold) as usize;
             }

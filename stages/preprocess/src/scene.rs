@@ -164,19 +164,17 @@ fn sole(vertices: &[[f64; 3]], up: &Vector3<f64>) -> Vector3<f64> {
 /// derivatives (a handful of unknowns).
 pub fn solve(people: &[PersonInScene], occlusions: &[Occlusion], o: &SceneOptions) -> Scene {
     let n = people.len();
-    let grounded: Vec<usize> = (0..n)
-        .filter(|&i| people[i].body_on_ground.is_some())
+    // (person, its body) for everyone whose feet are seen
+    let grounded: Vec<(usize, &[[f64; 3]])> = people
+        .iter()
+        .enumerate()
+        .filter_map(|(i, p)| p.body_on_ground.as_deref().map(|v| (i, v)))
         .collect();
     // initial camera height: the median sole height below a level camera
     let up0 = up_from_pitch_roll(0.0, 0.0);
     let mut heights: Vec<f64> = grounded
         .iter()
-        .map(|&i| {
-            -up0.dot(&sole(
-                people[i].body_on_ground.as_deref().unwrap_or(&[]),
-                &up0,
-            ))
-        })
+        .map(|&(_, body)| -up0.dot(&sole(body, &up0)))
         .filter(|h| *h > 0.05)
         .collect();
     heights.sort_by(f64::total_cmp);
@@ -204,10 +202,10 @@ pub fn solve(people: &[PersonInScene], occlusions: &[Occlusion], o: &SceneOption
                 r.push((x[3 + i] - mean_lk) / o.relative_scale_sd);
             }
         }
-        for &i in &grounded {
+        for &(i, body) in &grounded {
             let p = &people[i];
             let k = x[3 + i].exp();
-            let s = sole(p.body_on_ground.as_deref().unwrap_or(&[]), &up);
+            let s = sole(body, &up);
             let sd = o.ground_sd_m + o.ground_sd_depth * k * p.depth_m.abs();
             let e = (up.dot(&(k * s)) + d) / sd;
             // Huber as a reweighted square: sqrt of the Huber cost, signed
