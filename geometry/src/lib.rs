@@ -49,3 +49,8 @@ pub mod raster;
 pub mod sdf;
 
 pub use mesh::{MeshError, TriMesh};
+
+/// Number of contact regions of the body model (after Fieraru et al.'s 75 regions on SMPL): the
+/// one definition, used by the contact metrics here and, through `troupe_schemas::REGION_COUNT`, by
+/// the messages and every stage.
+pub const REGION_COUNT: usize = 75;

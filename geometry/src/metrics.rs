@@ -18,12 +18,10 @@ use nalgebra::Vector3;
 use crate::mesh::{MeshError, TriMesh};
 use crate::parallel::par_map;
 use crate::sdf::{self, MeshSdf, SdfError};
+use crate::REGION_COUNT;
 
 /// Number of surface samples used for P2S and Chamfer distance unless told otherwise.
 pub const DEFAULT_SAMPLES: usize = 10_000;
-
-/// Number of body regions in the contact maps.
-pub const CONTACT_REGIONS: usize = 75;
 
 /// Why a metric could not be computed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -442,7 +440,7 @@ pub fn contact_signature_scores(
     predicted: &[bool],
     ground_truth: &[bool],
 ) -> Result<BinaryScores, MetricsError> {
-    let n = CONTACT_REGIONS * CONTACT_REGIONS;
+    let n = REGION_COUNT * REGION_COUNT;
     check_size("predicted contact signature", predicted.len(), n)?;
     check_size("ground-truth contact signature", ground_truth.len(), n)?;
     binary_scores(predicted, ground_truth)
@@ -456,12 +454,12 @@ pub fn contact_segmentation_scores(
     check_size(
         "predicted contact segmentation",
         predicted.len(),
-        CONTACT_REGIONS,
+        REGION_COUNT,
     )?;
     check_size(
         "ground-truth contact segmentation",
         ground_truth.len(),
-        CONTACT_REGIONS,
+        REGION_COUNT,
     )?;
     binary_scores(predicted, ground_truth)
 }

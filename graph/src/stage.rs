@@ -4,13 +4,14 @@
 //!
 //! A stage's `main` is one call:
 //! ```no_run
-//! use troupe_graph::stage::{self, Port, StageSpec};
-//! use troupe_schemas::{Decode, Frame};
+//! use troupe_graph::stage::{self, Input, StageSpec};
+//! use troupe_schemas::{Frame, FrameSchema};
 //!
+//! const FRAMES: Input<FrameSchema> = Input::required("frames");
 //! const SPEC: StageSpec = StageSpec {
 //!     stage: "count",
 //!     about: "counts frames",
-//!     inputs: &[Port::required("frames", "FRAM")],
+//!     inputs: &[FRAMES.port()],
 //!     outputs: &[],
 //! };
 //!
@@ -18,7 +19,7 @@
 //!     stage::main(&SPEC, serde_json::json!({}), |stage| {
 //!         let mut n = 0;
 //!         stage.for_each_frame(|_ctx, joined| {
-//!             let frame: Frame = joined.get("frames")?;
+//!             let frame: Frame = joined.get(FRAMES)?;
 //!             n += frame.pixels.len();
 //!             Ok(())
 //!         })
@@ -27,6 +28,7 @@
 //! ```
 
 use std::collections::BTreeMap;
+use std::marker::PhantomData;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -34,7 +36,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use anyhow::{anyhow, bail, Context as _};
 use iceoryx2::prelude::*;
 use troupe_schemas::{
-    layout_arrays, payload_len_for, Decode, Encode, FrameKey, MessageHeader, FLAG_END_OF_STREAM,
+    layout_arrays, payload_len_for, Decode, Encode, FrameKey, MessageHeader, Schema,
+    FLAG_END_OF_STREAM,
 };
 
 use crate::describe::{Describe, PortDescribe};
@@ -48,7 +51,8 @@ use crate::transport::{
 /// The environment variable through which the launcher hands a stage its [`Launch`].
 pub const LAUNCH_ENV: &str = "TROUPE_LAUNCH";
 
-/// One port of a stage.
+/// One port of a stage as `--describe` and the graph checks see it: its name and schema.
+/// Stages declare their ports as typed [`Input`]s and [`Output`]s and list them here with `.port()`.
 #[derive(Debug, Clone, Copy)]
 pub struct Port {
     pub name: &'static str,
@@ -58,25 +62,95 @@ pub struct Port {
     pub required: bool,
 }
 
-impl Port {
-    pub const fn required(name: &'static str, schema: &'static str) -> Self {
+/// An input port whose messages have schema `S` (e.g. [`troupe_schemas::FrameSchema`]): reading it
+/// ([`Joined::get`]) gives only that schema's message type.
+pub struct Input<S> {
+    pub name: &'static str,
+    required: bool,
+    schema: PhantomData<fn() -> S>,
+}
+
+/// An output port whose messages have schema `S`: [`Context::send`] accepts only that schema's
+/// message type, so sending People on a Meshes port does not compile:
+/// ```compile_fail,E0271
+/// use troupe_graph::stage::{Context, Output};
+/// use troupe_schemas::{FrameKey, MeshesSchema, People};
+///
+/// const MESHES: Output<MeshesSchema> = Output::new("meshes");
+///
+/// fn send_people_as_meshes(ctx: &mut Context, people: &People) -> anyhow::Result<()> {
+///     let key = FrameKey { stream_id: 0, frame_index: 0 };
+///     ctx.send(MESHES, key, 0, people)
+/// }
+/// ```
+/// while the same function with a People port compiles:
+/// ```
+/// use troupe_graph::stage::{Context, Output};
+/// use troupe_schemas::{FrameKey, People, PeopleSchema};
+///
+/// const PEOPLE: Output<PeopleSchema> = Output::new("people");
+///
+/// fn send_people(ctx: &mut Context, people: &People) -> anyhow::Result<()> {
+///     let key = FrameKey { stream_id: 0, frame_index: 0 };
+///     ctx.send(PEOPLE, key, 0, people)
+/// }
+/// ```
+pub struct Output<S> {
+    pub name: &'static str,
+    schema: PhantomData<fn() -> S>,
+}
+
+// by hand: derived `Clone`/`Copy` would require `S: Copy`
+impl<S> Clone for Input<S> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<S> Copy for Input<S> {}
+impl<S> Clone for Output<S> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<S> Copy for Output<S> {}
+
+impl<S: Schema> Input<S> {
+    /// An input the graph must connect.
+    pub const fn required(name: &'static str) -> Self {
         Self {
             name,
-            schema,
             required: true,
+            schema: PhantomData,
         }
     }
-    pub const fn optional(name: &'static str, schema: &'static str) -> Self {
+    /// An input the graph may leave unconnected ([`Joined::has`] tells).
+    pub const fn optional(name: &'static str) -> Self {
         Self {
             name,
-            schema,
             required: false,
+            schema: PhantomData,
         }
     }
-    pub const fn output(name: &'static str, schema: &'static str) -> Self {
+    pub const fn port(self) -> Port {
+        Port {
+            name: self.name,
+            schema: S::NAME,
+            required: self.required,
+        }
+    }
+}
+
+impl<S: Schema> Output<S> {
+    pub const fn new(name: &'static str) -> Self {
         Self {
             name,
-            schema,
+            schema: PhantomData,
+        }
+    }
+    pub const fn port(self) -> Port {
+        Port {
+            name: self.name,
+            schema: S::NAME,
             required: false,
         }
     }
@@ -256,7 +330,8 @@ pub struct Context {
     pub out_dir: std::path::PathBuf,
     pub recorder: Recorder,
     config: serde_json::Value,
-    outputs: BTreeMap<String, Vec<EdgeSender>>,
+    /// Output name -> its schema name and the edges it feeds.
+    outputs: BTreeMap<String, (&'static str, Vec<EdgeSender>)>,
     frames_done: u64,
     last_key: Option<FrameKey>,
     counts_sends: bool,
@@ -286,7 +361,7 @@ impl Stage {
             for edge in launch.outputs.get(p.name).into_iter().flatten() {
                 senders.push(EdgeSender::create(&node, edge, 64 * 1024)?);
             }
-            outputs.insert(p.name.to_string(), senders);
+            outputs.insert(p.name.to_string(), (p.schema, senders));
         }
         let recorder = Recorder::open(&launch.rerun, &launch.recording_id, &launch.stage_id)
             .map_err(|e| anyhow!("Rerun recording: {e}"))?;
@@ -453,14 +528,14 @@ impl Stage {
                 run_id: self.ctx.run_id,
                 ..Default::default()
             };
-            for senders in self.ctx.outputs.values_mut() {
+            for (_, senders) in self.ctx.outputs.values_mut() {
                 for s in senders.iter_mut() {
                     if let Err(e) = s.send_with(&header, 0, &STOP, |_| {}) {
                         result = Err(e.into());
                     }
                 }
             }
-            for senders in self.ctx.outputs.values_mut() {
+            for (_, senders) in self.ctx.outputs.values_mut() {
                 for s in senders.iter_mut() {
                     if let Err(e) = s.flush(&STOP, Duration::from_secs(30)) {
                         if !matches!(e, TransportError::ConsumerGone { .. }) {
@@ -499,19 +574,22 @@ impl Joined<'_> {
     }
 
     /// Whether the graph connects `input`.
-    pub fn has(&self, input: &str) -> bool {
-        self.names.iter().any(|n| n == input)
+    pub fn has<S>(&self, input: Input<S>) -> bool {
+        self.names.iter().any(|n| n == input.name)
     }
 
     /// Header of `input`'s message.
-    pub fn header(&self, input: &str) -> anyhow::Result<&MessageHeader> {
-        Ok(self.sample(input)?.user_header())
+    pub fn header<S>(&self, input: Input<S>) -> anyhow::Result<&MessageHeader> {
+        Ok(self.sample(input.name)?.user_header())
     }
 
     /// `input`'s message, read in place.
-    pub fn get<'a, M: Decode<'a>>(&'a self, input: &str) -> anyhow::Result<M> {
-        let s = self.sample(input)?;
-        M::decode(s.user_header(), s.payload()).with_context(|| format!("input `{input}`"))
+    pub fn get<'a, S: Schema, M: Decode<'a, Schema = S>>(
+        &'a self,
+        input: Input<S>,
+    ) -> anyhow::Result<M> {
+        let s = self.sample(input.name)?;
+        M::decode(s.user_header(), s.payload()).with_context(|| format!("input `{}`", input.name))
     }
 
     /// The timestamp of the frame (from the first input).
@@ -541,14 +619,29 @@ impl Context {
         STOP.load(Ordering::Relaxed)
     }
 
-    /// Sends `msg` for frame `key` on `output` to every input it feeds.
-    pub fn send<M: Encode>(
+    /// Sends `msg` for frame `key` on `output` to every input it feeds. The message type must be
+    /// `output`'s; an output that is not in the stage's spec, or that the spec lists with another
+    /// schema, is an error naming the port.
+    pub fn send<S: Schema, M: Encode<Schema = S>>(
         &mut self,
-        output: &str,
+        output: Output<S>,
         key: FrameKey,
         timestamp_ns: u64,
         msg: &M,
     ) -> anyhow::Result<()> {
+        let name = output.name;
+        let (schema, senders) = self
+            .outputs
+            .get_mut(name)
+            .ok_or_else(|| anyhow!("stage `{}` has no output `{name}`", self.stage_id))?;
+        if *schema != S::NAME {
+            bail!(
+                "stage `{}` sent a {} message on output `{name}`, which its spec declares as {}",
+                self.stage_id,
+                S::TITLE,
+                troupe_schemas::schema_title(schema)
+            );
+        }
         let arrays = msg.arrays();
         let lens: Vec<usize> = arrays.iter().map(|a| a.len()).collect();
         let mut header = MessageHeader {
@@ -558,12 +651,8 @@ impl Context {
             timestamp_ns,
             ..Default::default()
         };
-        layout_arrays::<M::Schema>(&mut header, &lens);
+        layout_arrays::<S>(&mut header, &lens);
         let len = payload_len_for(&lens);
-        let senders = self
-            .outputs
-            .get_mut(output)
-            .ok_or_else(|| anyhow!("stage `{}` has no output `{output}`", self.stage_id))?;
         for s in senders.iter_mut() {
             s.send_with(&header, len, &STOP, |payload| {
                 write_message(&arrays, payload)
@@ -584,8 +673,10 @@ impl Context {
     }
 
     /// Whether `output` feeds any input in this graph.
-    pub fn is_connected(&self, output: &str) -> bool {
-        self.outputs.get(output).is_some_and(|s| !s.is_empty())
+    pub fn is_connected<S>(&self, output: Output<S>) -> bool {
+        self.outputs
+            .get(output.name)
+            .is_some_and(|(_, s)| !s.is_empty())
     }
 }
 

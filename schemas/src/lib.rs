@@ -32,8 +32,10 @@ pub use wire::*;
 
 use bytemuck::{Pod, Zeroable};
 
-/// Number of contact regions on the body (after Fieraru et al.'s 75 regions on SMPL).
-pub const REGION_COUNT: usize = 75;
+/// Number of contact regions on the body (after Fieraru et al.'s 75 regions on SMPL): the size of
+/// [`Contacts`]' segmentations and signatures. Defined beside the contact metrics, which this crate
+/// builds on, and used from here by every stage.
+pub use troupe_geometry::REGION_COUNT;
 /// COCO keypoints per person in [`People::keypoints_2d`].
 pub const KEYPOINT_2D_COUNT: usize = 17;
 
@@ -107,6 +109,7 @@ pub struct Frame<'a> {
 pub struct FrameSchema;
 impl Schema for FrameSchema {
     const NAME: &'static str = "FRAM";
+    const TITLE: &'static str = "Frame";
     const VERSION: u32 = 1;
     const ARRAY_COUNT: usize = 3;
 }
@@ -204,9 +207,60 @@ pub struct People<'a> {
     pub crops: &'a [u8],
 }
 
+/// Owned buffers of a [`People`] message, filled person by person in `persons` order (every array as
+/// its [`People`] field describes). Stages, the oracle and tests build their messages with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PeopleBuf {
+    pub info: PeopleInfo,
+    pub persons: Vec<PersonRecord>,
+    pub keypoints_2d: Vec<f32>,
+    pub keypoints_3d: Vec<f32>,
+    pub bone_rotations: Vec<f32>,
+    pub masks: Vec<u8>,
+    pub part_masks: Vec<u8>,
+    pub heatmaps: Vec<f32>,
+    pub crops: Vec<u8>,
+}
+
+impl PeopleBuf {
+    /// No people yet, with `info`'s sizes and camera.
+    pub fn new(info: PeopleInfo) -> Self {
+        Self {
+            info,
+            persons: Vec::new(),
+            keypoints_2d: Vec::new(),
+            keypoints_3d: Vec::new(),
+            bone_rotations: Vec::new(),
+            masks: Vec::new(),
+            part_masks: Vec::new(),
+            heatmaps: Vec::new(),
+            crops: Vec::new(),
+        }
+    }
+
+    /// The message; its `person_count` is the number of `persons`.
+    pub fn view(&self) -> People<'_> {
+        People {
+            info: PeopleInfo {
+                person_count: self.persons.len() as u32,
+                ..self.info
+            },
+            persons: &self.persons,
+            keypoints_2d: &self.keypoints_2d,
+            keypoints_3d: &self.keypoints_3d,
+            bone_rotations: &self.bone_rotations,
+            masks: &self.masks,
+            part_masks: &self.part_masks,
+            heatmaps: &self.heatmaps,
+            crops: &self.crops,
+        }
+    }
+}
+
 pub struct PeopleSchema;
 impl Schema for PeopleSchema {
     const NAME: &'static str = "PEOP";
+    const TITLE: &'static str = "People";
     const VERSION: u32 = 1;
     const ARRAY_COUNT: usize = 9;
 }
@@ -355,6 +409,7 @@ pub struct MeshView<'a> {
 pub struct MeshesSchema;
 impl Schema for MeshesSchema {
     const NAME: &'static str = "MESH";
+    const TITLE: &'static str = "Meshes";
     const VERSION: u32 = 1;
     const ARRAY_COUNT: usize = 5;
 }
@@ -525,9 +580,43 @@ pub struct Contacts<'a> {
     pub signature: &'a [f32],
 }
 
+/// Owned buffers of a [`Contacts`] message, filled pair by pair.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ContactsBuf {
+    pub pairs: Vec<PairRecord>,
+    pub segmentation: Vec<f32>,
+    pub signature: Vec<f32>,
+}
+
+impl ContactsBuf {
+    /// Appends one pair: each segmentation holds [`REGION_COUNT`] probabilities, the signature
+    /// `REGION_COUNT x REGION_COUNT` (row: a region of `pair.person_a`).
+    pub fn push(
+        &mut self,
+        pair: PairRecord,
+        segmentation_a: &[f32],
+        segmentation_b: &[f32],
+        signature: &[f32],
+    ) {
+        self.pairs.push(pair);
+        self.segmentation.extend_from_slice(segmentation_a);
+        self.segmentation.extend_from_slice(segmentation_b);
+        self.signature.extend_from_slice(signature);
+    }
+
+    pub fn view(&self) -> Contacts<'_> {
+        Contacts {
+            pairs: &self.pairs,
+            segmentation: &self.segmentation,
+            signature: &self.signature,
+        }
+    }
+}
+
 pub struct ContactsSchema;
 impl Schema for ContactsSchema {
     const NAME: &'static str = "CONT";
+    const TITLE: &'static str = "Contacts";
     const VERSION: u32 = 1;
     const ARRAY_COUNT: usize = 3;
 }
@@ -591,6 +680,7 @@ pub struct Scene<'a> {
 pub struct SceneSchema;
 impl Schema for SceneSchema {
     const NAME: &'static str = "SCEN";
+    const TITLE: &'static str = "Scene";
     const VERSION: u32 = 1;
     const ARRAY_COUNT: usize = 8;
 }
@@ -630,25 +720,30 @@ impl<'a> Decode<'a> for Scene<'a> {
     }
 }
 
-/// Names of every schema, for `--describe` and graph checking.
+/// Name and title of every schema, for `--describe` and graph checking.
+const SCHEMAS: [(&str, &str); 5] = [
+    (FrameSchema::NAME, FrameSchema::TITLE),
+    (PeopleSchema::NAME, PeopleSchema::TITLE),
+    (MeshesSchema::NAME, MeshesSchema::TITLE),
+    (ContactsSchema::NAME, ContactsSchema::TITLE),
+    (SceneSchema::NAME, SceneSchema::TITLE),
+];
+
+/// Names of every schema: `"FRAM"`, `"PEOP"`, ...
 pub const SCHEMA_NAMES: [&str; 5] = [
-    FrameSchema::NAME,
-    PeopleSchema::NAME,
-    MeshesSchema::NAME,
-    ContactsSchema::NAME,
-    SceneSchema::NAME,
+    SCHEMAS[0].0,
+    SCHEMAS[1].0,
+    SCHEMAS[2].0,
+    SCHEMAS[3].0,
+    SCHEMAS[4].0,
 ];
 
 /// Readable name of a schema for messages: `"FRAM"` -> `"Frame"`.
 pub fn schema_title(name: &str) -> &'static str {
-    match name {
-        "FRAM" => "Frame",
-        "PEOP" => "People",
-        "MESH" => "Meshes",
-        "CONT" => "Contacts",
-        "SCEN" => "Scene",
-        _ => "unknown",
-    }
+    SCHEMAS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map_or("unknown", |(_, title)| title)
 }
 
 #[cfg(test)]

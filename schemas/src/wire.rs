@@ -97,6 +97,8 @@ impl MessageHeader {
 pub trait Schema {
     /// Four ASCII characters, e.g. `"FRAM"`.
     const NAME: &'static str;
+    /// The message type's name, for people: `"Frame"`.
+    const TITLE: &'static str;
     const VERSION: u32;
     /// Number of arrays in this schema's payload, in a fixed order.
     const ARRAY_COUNT: usize;

@@ -16,11 +16,12 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vect
 use troupe_body::{BodyModel, BodyParams};
 use troupe_geometry::sdf::MeshSdf;
 use troupe_geometry::TriMesh;
+use troupe_schemas::REGION_COUNT;
+
+// TEMP(issue 17): the old name, until eval moves to REGION_COUNT.
+pub use troupe_schemas::REGION_COUNT as REGIONS;
 
 use crate::SynthError;
-
-/// Number of contact regions (the body model's 75).
-pub const REGIONS: usize = 75;
 
 /// One scene folder's ground truth.
 #[derive(Debug, Clone)]
@@ -209,9 +210,13 @@ impl SceneTruth {
                     c.people
                 )));
             }
-            if c.regions.iter().flatten().any(|&r| r as usize >= REGIONS) {
+            if c.regions
+                .iter()
+                .flatten()
+                .any(|&r| r as usize >= REGION_COUNT)
+            {
                 return Err(fail(format!(
-                    "contacts: pair {:?} has a region outside 0..{REGIONS}",
+                    "contacts: pair {:?} has a region outside 0..{REGION_COUNT}",
                     c.people
                 )));
             }
@@ -304,14 +309,14 @@ impl SceneTruth {
 
 /// The signature of pair (`a`, `b`) from a contact list (see [`SceneTruth::signature`]).
 pub fn signature_of(contacts: &[ContactTruth], a: usize, b: usize) -> Vec<f32> {
-    let mut sig = vec![0.0; REGIONS * REGIONS];
+    let mut sig = vec![0.0; REGION_COUNT * REGION_COUNT];
     for c in contacts {
         for &[ra, rb] in &c.regions {
             let (ra, rb) = (ra as usize, rb as usize);
             if c.people == [a, b] {
-                sig[ra * REGIONS + rb] = 1.0;
+                sig[ra * REGION_COUNT + rb] = 1.0;
             } else if c.people == [b, a] {
-                sig[rb * REGIONS + ra] = 1.0;
+                sig[rb * REGION_COUNT + ra] = 1.0;
             }
         }
     }
@@ -321,11 +326,11 @@ pub fn signature_of(contacts: &[ContactTruth], a: usize, b: usize) -> Vec<f32> {
 /// The segmentation of pair (`a`, `b`) from a contact list (see [`SceneTruth::segmentation`]).
 pub fn segmentation_of(contacts: &[ContactTruth], a: usize, b: usize) -> [Vec<f32>; 2] {
     let sig = signature_of(contacts, a, b);
-    let mut sa = vec![0.0; REGIONS];
-    let mut sb = vec![0.0; REGIONS];
-    for ra in 0..REGIONS {
-        for rb in 0..REGIONS {
-            if sig[ra * REGIONS + rb] > 0.0 {
+    let mut sa = vec![0.0; REGION_COUNT];
+    let mut sb = vec![0.0; REGION_COUNT];
+    for ra in 0..REGION_COUNT {
+        for rb in 0..REGION_COUNT {
+            if sig[ra * REGION_COUNT + rb] > 0.0 {
                 sa[ra] = 1.0;
                 sb[rb] = 1.0;
             }
@@ -462,10 +467,10 @@ mod tests {
         }];
         let s = signature_of(&contacts, 0, 2);
         assert_eq!(s.iter().sum::<f32>(), 2.0);
-        assert_eq!(s[3 * REGIONS + 5], 1.0);
+        assert_eq!(s[3 * REGION_COUNT + 5], 1.0);
         let t = signature_of(&contacts, 2, 0);
-        assert_eq!(t[5 * REGIONS + 3], 1.0);
-        assert_eq!(t[7 * REGIONS + 3], 1.0);
+        assert_eq!(t[5 * REGION_COUNT + 3], 1.0);
+        assert_eq!(t[7 * REGION_COUNT + 3], 1.0);
         assert_eq!(signature_of(&contacts, 0, 1).iter().sum::<f32>(), 0.0);
         let [sa, sb] = segmentation_of(&contacts, 2, 0);
         assert_eq!(sa.iter().sum::<f32>(), 2.0);

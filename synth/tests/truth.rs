@@ -4,9 +4,10 @@
 use std::path::{Path, PathBuf};
 
 use troupe_body::BodyModel;
+use troupe_schemas::REGION_COUNT;
 use troupe_synth::output::write_scene;
 use troupe_synth::scene::{Category, Generator, SynthOptions};
-use troupe_synth::truth::{body_mesh, region_contacts, SceneTruth, REGIONS};
+use troupe_synth::truth::{body_mesh, region_contacts, SceneTruth};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -41,7 +42,7 @@ fn camera_frame_truth_matches_the_written_meshes_and_contacts() {
         assert_eq!(truth.index, i);
         assert_eq!(truth.people.len(), scene.people.len());
         assert_eq!(truth.camera.width, 128);
-        assert_eq!(truth.region_names.len(), REGIONS);
+        assert_eq!(truth.region_names.len(), REGION_COUNT);
         let mut meshes = Vec::new();
         for k in 0..truth.people.len() {
             // Posing the camera-frame parameters gives the written body moved into the camera.
@@ -78,7 +79,7 @@ fn camera_frame_truth_matches_the_written_meshes_and_contacts() {
             let sig = truth.signature(a, b);
             assert_eq!(sig.iter().sum::<f32>() as usize, p.regions.len());
             let [sa, sb] = truth.segmentation(a, b);
-            for r in 0..REGIONS {
+            for r in 0..REGION_COUNT {
                 if sa[r] > 0.0 {
                     assert!(truth.contact_regions[a].contains(&(r as u16)));
                 }

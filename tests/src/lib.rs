@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 pub mod process;
 
 use troupe_schemas::{
-    Contacts, Frame, FrameInfo, MeshKind, Meshes, MeshesBuf, PairRecord, People, PeopleInfo,
-    PersonRecord, PinholeCamera, Scene, SceneInfo, REGION_COUNT,
+    Contacts, ContactsBuf, Frame, FrameInfo, MeshKind, Meshes, MeshesBuf, PairRecord, People,
+    PeopleBuf, PeopleInfo, PersonRecord, PinholeCamera, Scene, SceneInfo, REGION_COUNT,
 };
 
 pub const FRAME_W: u32 = 32;
@@ -39,35 +39,7 @@ pub fn check_frame(i: u64, f: &Frame<'_>) -> Result<(), String> {
     Ok(())
 }
 
-/// Owned buffers for the People of frame `i` (two people).
-pub struct PeopleBuf {
-    pub info: PeopleInfo,
-    pub persons: Vec<PersonRecord>,
-    pub k2: Vec<f32>,
-    pub k3: Vec<f32>,
-    pub bones: Vec<f32>,
-    pub masks: Vec<u8>,
-    pub parts: Vec<u8>,
-    pub heat: Vec<f32>,
-    pub crops: Vec<u8>,
-}
-
-impl PeopleBuf {
-    pub fn view(&self) -> People<'_> {
-        People {
-            info: self.info,
-            persons: &self.persons,
-            keypoints_2d: &self.k2,
-            keypoints_3d: &self.k3,
-            bone_rotations: &self.bones,
-            masks: &self.masks,
-            part_masks: &self.parts,
-            heatmaps: &self.heat,
-            crops: &self.crops,
-        }
-    }
-}
-
+/// The People of frame `i` (two people).
 pub fn people_for(i: u64) -> PeopleBuf {
     let n = 2usize;
     let (mw, mh, hs, cs, bones) = (8u32, 6u32, 4u32, 4u32, 24u32);
@@ -95,16 +67,16 @@ pub fn people_for(i: u64) -> PeopleBuf {
                 ..Default::default()
             })
             .collect(),
-        k2: (0..n * 17 * 3).map(f).collect(),
-        k3: (0..n * 33 * 4).map(f).collect(),
-        bones: (0..n * bones as usize * 3).map(f).collect(),
+        keypoints_2d: (0..n * 17 * 3).map(f).collect(),
+        keypoints_3d: (0..n * 33 * 4).map(f).collect(),
+        bone_rotations: (0..n * bones as usize * 3).map(f).collect(),
         masks: (0..n * (mw * mh) as usize)
             .map(|k| (k % 2 * 255) as u8)
             .collect(),
-        parts: (0..n * (mw * mh) as usize)
+        part_masks: (0..n * (mw * mh) as usize)
             .map(|k| (k % 76) as u8)
             .collect(),
-        heat: (0..n * 17 * (hs * hs) as usize).map(f).collect(),
+        heatmaps: (0..n * 17 * (hs * hs) as usize).map(f).collect(),
         crops: (0..n * (cs * cs * 3) as usize)
             .map(|k| (k as u64 + i) as u8)
             .collect(),
@@ -171,12 +143,7 @@ pub fn check_meshes(i: u64, m: &Meshes<'_>) -> Result<(), String> {
     }
 }
 
-pub struct ContactsBuf {
-    pub pairs: Vec<PairRecord>,
-    pub seg: Vec<f32>,
-    pub sig: Vec<f32>,
-}
-
+/// The Contacts of frame `i` (one pair).
 pub fn contacts_for(i: u64) -> ContactsBuf {
     ContactsBuf {
         pairs: vec![PairRecord {
@@ -185,22 +152,12 @@ pub fn contacts_for(i: u64) -> ContactsBuf {
             probability: 0.75,
             reserved: 0,
         }],
-        seg: (0..2 * REGION_COUNT)
+        segmentation: (0..2 * REGION_COUNT)
             .map(|k| (k as f32 + i as f32) / 200.0)
             .collect(),
-        sig: (0..REGION_COUNT * REGION_COUNT)
+        signature: (0..REGION_COUNT * REGION_COUNT)
             .map(|k| ((k as u64 + i) % 97) as f32 / 97.0)
             .collect(),
-    }
-}
-
-impl ContactsBuf {
-    pub fn view(&self) -> Contacts<'_> {
-        Contacts {
-            pairs: &self.pairs,
-            segmentation: &self.seg,
-            signature: &self.sig,
-        }
     }
 }
 
@@ -226,7 +183,7 @@ pub fn check_scene(i: u64, s: &Scene<'_>) -> Result<(), String> {
     let people = people_for(i);
     if s.info == scene_info()
         && s.persons == people.persons.as_slice()
-        && s.bone_rotations == people.bones.as_slice()
+        && s.bone_rotations == people.bone_rotations.as_slice()
         && check_meshes(i, &s.meshes).is_ok()
     {
         Ok(())

@@ -5,10 +5,12 @@
 //! Inputs are plain interleaved RGB bytes ([`RgbImage`]); all image coordinates are continuous pixel
 //! coordinates (pixel `i` covers `[i, i + 1)`).
 
+mod heatmaps;
 mod resample;
 
 use std::path::Path;
 
+pub use heatmaps::{keypoint_heatmaps, rgb_crop};
 pub use resample::{resample, Window};
 
 use crate::{
@@ -48,6 +50,26 @@ pub const COCO_KEYPOINTS: [&str; 17] = [
     "right_knee",
     "left_ankle",
     "right_ankle",
+];
+
+/// The COCO-17 skeleton: pairs of indices into [`COCO_KEYPOINTS`].
+pub const COCO_SKELETON: [(usize, usize); 16] = [
+    (0, 1),
+    (0, 2),
+    (1, 3),
+    (2, 4),
+    (5, 6),
+    (5, 7),
+    (7, 9),
+    (6, 8),
+    (8, 10),
+    (5, 11),
+    (6, 12),
+    (11, 12),
+    (11, 13),
+    (13, 15),
+    (12, 14),
+    (14, 16),
 ];
 
 /// BlazePose's 33 landmark names, in its order.

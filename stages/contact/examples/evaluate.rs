@@ -21,12 +21,12 @@ use std::time::Instant;
 
 use anyhow::{bail, Context as _};
 use troupe_body::{BodyModel, BodyParams};
-use troupe_contact::{ContactConfig, ContactEstimator, PairContact, PersonInput, REGIONS};
+use troupe_contact::{ContactConfig, ContactEstimator, PairContact, PersonInput};
 use troupe_geometry::metrics::{
     binary_scores, contact_segmentation_scores, contact_signature_scores, BinaryScores,
 };
 use troupe_preprocess::{PreprocessConfig, Preprocessor};
-use troupe_schemas::PinholeCamera;
+use troupe_schemas::{PinholeCamera, REGION_COUNT};
 
 struct Person {
     id: u32,
@@ -304,11 +304,11 @@ fn score(
                 let closest = p.distance.iter().copied().fold(f32::INFINITY, f32::min);
                 let on_truth = regions
                     .iter()
-                    .map(|r| p.distance[r[0] * REGIONS + r[1]])
+                    .map(|r| p.distance[r[0] * REGION_COUNT + r[1]])
                     .fold(f32::INFINITY, f32::min);
                 let adj_truth: u32 = regions
                     .iter()
-                    .map(|r| p.adjacency[r[0] * REGIONS + r[1]])
+                    .map(|r| p.adjacency[r[0] * REGION_COUNT + r[1]])
                     .sum();
                 let adj_pairs = p.adjacency.iter().filter(|&&x| x > 0).count();
                 eprintln!(
@@ -318,10 +318,10 @@ fn score(
                     regions.len()
                 );
             }
-            let mut gs = vec![false; REGIONS * REGIONS];
-            let (mut ga, mut gb) = (vec![false; REGIONS], vec![false; REGIONS]);
+            let mut gs = vec![false; REGION_COUNT * REGION_COUNT];
+            let (mut ga, mut gb) = (vec![false; REGION_COUNT], vec![false; REGION_COUNT]);
             for r in regions {
-                gs[r[0] * REGIONS + r[1]] = true;
+                gs[r[0] * REGION_COUNT + r[1]] = true;
                 ga[r[0]] = true;
                 gb[r[1]] = true;
             }

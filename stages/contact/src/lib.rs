@@ -17,14 +17,12 @@
 use std::fmt;
 
 use serde::{Deserialize, Serialize};
-use troupe_schemas::{Contacts, MeshKind, Meshes, PairRecord, People};
+use troupe_schemas::{ContactsBuf, MeshKind, Meshes, PairRecord, People, REGION_COUNT};
 
 pub mod log;
 
-/// Contact regions of the body model.
-pub const REGIONS: usize = 75;
 /// Entries of one signature.
-pub const SIGNATURE_LEN: usize = REGIONS * REGIONS;
+pub const SIGNATURE_LEN: usize = REGION_COUNT * REGION_COUNT;
 
 /// The stage's configuration (`[stage.config]` in a graph file; every key optional).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -191,9 +189,9 @@ pub struct PairContact {
     /// Probability that the two touch at all.
     pub probability: f32,
     /// Per-region probability of a (row maxima of the signature).
-    pub segmentation_a: [f32; REGIONS],
+    pub segmentation_a: [f32; REGION_COUNT],
     /// Per-region probability of b (column maxima).
-    pub segmentation_b: [f32; REGIONS],
+    pub segmentation_b: [f32; REGION_COUNT],
     /// `75 x 75`, row = region of a, column = region of b.
     pub signature: Vec<f32>,
     /// Closest distance per region pair (metres after the depth discount; infinite beyond
@@ -225,8 +223,8 @@ impl PairContact {
             person_a,
             person_b,
             probability: 0.0,
-            segmentation_a: [0.0; REGIONS],
-            segmentation_b: [0.0; REGIONS],
+            segmentation_a: [0.0; REGION_COUNT],
+            segmentation_b: [0.0; REGION_COUNT],
             signature: vec![0.0; SIGNATURE_LEN],
             distance: vec![f32::INFINITY; SIGNATURE_LEN],
             adjacency: vec![0; SIGNATURE_LEN],
@@ -237,7 +235,7 @@ impl PairContact {
     pub fn region_pairs(&self, threshold: f32) -> Vec<[usize; 2]> {
         (0..SIGNATURE_LEN)
             .filter(|&i| self.signature[i] >= threshold)
-            .map(|i| [i / REGIONS, i % REGIONS])
+            .map(|i| [i / REGION_COUNT, i % REGION_COUNT])
             .collect()
     }
 }
@@ -417,7 +415,7 @@ impl Prepared {
         for i in (0..p.positions.len()).step_by(config.vertex_stride) {
             let r = p.vertex_regions[i] as usize;
             let v = p.positions[i];
-            if r >= REGIONS || !v.iter().all(|x| x.is_finite()) {
+            if r >= REGION_COUNT || !v.iter().all(|x| x.is_finite()) {
                 continue;
             }
             points.push([v[0], v[1], v[2] * k]);
@@ -447,7 +445,7 @@ fn region_distances(a: &Prepared, b: &Prepared, grid: &Grid, max: f32, d2: &mut 
     };
     for (i, &p) in a.points.iter().enumerate() {
         let ra = a.regions[i] as usize;
-        let row = &mut d2[ra * REGIONS..(ra + 1) * REGIONS];
+        let row = &mut d2[ra * REGION_COUNT..(ra + 1) * REGION_COUNT];
         let mut best = max2;
         let mut nearest = u32::MAX;
         grid.for_near(p, |j| {
@@ -479,7 +477,7 @@ fn region_distances(a: &Prepared, b: &Prepared, grid: &Grid, max: f32, d2: &mut 
         if i != u32::MAX {
             let i = i as usize;
             if inside(b.points[j], a.points[i], a.normals[i]) {
-                d2[a.regions[i] as usize * REGIONS + b.regions[j] as usize] = 0.0;
+                d2[a.regions[i] as usize * REGION_COUNT + b.regions[j] as usize] = 0.0;
             }
         }
     }
@@ -515,12 +513,12 @@ pub fn adjacency_counts(
     }
     let (x0, y0) = (x0.saturating_sub(radius), y0.saturating_sub(radius));
     let (x1, y1) = ((x1 + radius).min(width - 1), (y1 + radius).min(height - 1));
-    let mut seen = [u32::MAX; REGIONS + 1];
+    let mut seen = [u32::MAX; REGION_COUNT + 1];
     let mut stamp = 0u32;
     for y in y0..=y1 {
         for x in x0..=x1 {
             let ra = a[y * width + x];
-            if ra == 0 || ra as usize > REGIONS {
+            if ra == 0 || ra as usize > REGION_COUNT {
                 continue;
             }
             stamp += 1;
@@ -530,9 +528,9 @@ pub fn adjacency_counts(
             for wy in wy0..=wy1 {
                 for &rb in &b[wy * width + wx0..=wy * width + wx1] {
                     let rb = rb as usize;
-                    if rb != 0 && rb <= REGIONS && seen[rb] != stamp {
+                    if rb != 0 && rb <= REGION_COUNT && seen[rb] != stamp {
                         seen[rb] = stamp;
-                        counts[ra * REGIONS + rb - 1] += 1;
+                        counts[ra * REGION_COUNT + rb - 1] += 1;
                     }
                 }
             }
@@ -604,9 +602,9 @@ impl ContactEstimator {
                 adjacency_counts(ma, mb, width, height, radius, &mut adjacency);
                 let mut reverse = vec![0u32; SIGNATURE_LEN];
                 adjacency_counts(mb, ma, width, height, radius, &mut reverse);
-                for r in 0..REGIONS {
-                    for s in 0..REGIONS {
-                        adjacency[r * REGIONS + s] += reverse[s * REGIONS + r];
+                for r in 0..REGION_COUNT {
+                    for s in 0..REGION_COUNT {
+                        adjacency[r * REGION_COUNT + s] += reverse[s * REGION_COUNT + r];
                     }
                 }
             }
@@ -626,7 +624,7 @@ impl ContactEstimator {
             let logit = (c.contact_distance_m - d) / c.distance_scale_m + c.adjacency_weight * adj;
             let p = sigmoid(logit);
             out.signature[i] = p;
-            let (r, s) = (i / REGIONS, i % REGIONS);
+            let (r, s) = (i / REGION_COUNT, i % REGION_COUNT);
             out.segmentation_a[r] = out.segmentation_a[r].max(p);
             out.segmentation_b[s] = out.segmentation_b[s].max(p);
             out.probability = out.probability.max(p);
@@ -713,38 +711,19 @@ pub fn person_inputs<'a>(
     (inputs, missing)
 }
 
-/// Owned buffers of a [`Contacts`] message.
-#[derive(Debug, Clone, Default)]
-pub struct ContactsBuf {
-    pub pairs: Vec<PairRecord>,
-    pub segmentation: Vec<f32>,
-    pub signature: Vec<f32>,
-}
-
-impl ContactsBuf {
-    pub fn from_pairs(pairs: &[PairContact]) -> Self {
-        let mut b = Self::default();
-        for p in pairs {
-            b.pairs.push(PairRecord {
-                person_a: p.person_a,
-                person_b: p.person_b,
-                probability: p.probability,
-                reserved: 0,
-            });
-            b.segmentation.extend_from_slice(&p.segmentation_a);
-            b.segmentation.extend_from_slice(&p.segmentation_b);
-            b.signature.extend_from_slice(&p.signature);
-        }
-        b
+/// The `Contacts` message of `pairs`.
+pub fn contacts_message(pairs: &[PairContact]) -> ContactsBuf {
+    let mut b = ContactsBuf::default();
+    for p in pairs {
+        let pair = PairRecord {
+            person_a: p.person_a,
+            person_b: p.person_b,
+            probability: p.probability,
+            reserved: 0,
+        };
+        b.push(pair, &p.segmentation_a, &p.segmentation_b, &p.signature);
     }
-
-    pub fn view(&self) -> Contacts<'_> {
-        Contacts {
-            pairs: &self.pairs,
-            segmentation: &self.segmentation,
-            signature: &self.signature,
-        }
-    }
+    b
 }
 
 /// The per-frame JSON written with `write_json`.
@@ -770,7 +749,8 @@ pub struct FrameJson {
 
 impl FrameJson {
     pub fn new(frame_index: u64, threshold: f32, pairs: &[PairContact]) -> Self {
-        let above = |s: &[f32; REGIONS]| (0..REGIONS).filter(|&r| s[r] >= threshold).collect();
+        let above =
+            |s: &[f32; REGION_COUNT]| (0..REGION_COUNT).filter(|&r| s[r] >= threshold).collect();
         Self {
             format: "troupe-contacts/1".into(),
             frame_index,

@@ -5,7 +5,9 @@
 
 use troupe_graph::recording::rerun;
 
-use crate::{PairContact, PersonInput, REGIONS};
+use troupe_schemas::REGION_COUNT;
+
+use crate::{PairContact, PersonInput};
 
 /// Pixels per signature entry in the logged image.
 pub const SIGNATURE_SCALE: usize = 4;
@@ -19,12 +21,12 @@ pub fn heat(p: f32) -> [u8; 3] {
 
 /// The signature as an RGB image, `75 * scale` a side (row r = region r of a, from the top).
 pub fn signature_image(signature: &[f32], scale: usize) -> (Vec<u8>, usize) {
-    let side = REGIONS * scale;
+    let side = REGION_COUNT * scale;
     let mut img = vec![0u8; side * side * 3];
     for y in 0..side {
         for x in 0..side {
             let p = signature
-                .get((y / scale) * REGIONS + x / scale)
+                .get((y / scale) * REGION_COUNT + x / scale)
                 .copied()
                 .unwrap_or(0.0);
             img[(y * side + x) * 3..(y * side + x) * 3 + 3].copy_from_slice(&heat(p));
@@ -36,7 +38,7 @@ pub fn signature_image(signature: &[f32], scale: usize) -> (Vec<u8>, usize) {
 /// Per-vertex colours of a body by its regions' contact probability.
 pub fn contact_colours(
     vertex_regions: &[u16],
-    region_probability: &[f32; REGIONS],
+    region_probability: &[f32; REGION_COUNT],
 ) -> Vec<[u8; 4]> {
     vertex_regions
         .iter()
@@ -53,8 +55,8 @@ pub fn contact_colours(
 }
 
 /// Each person's largest segmentation probability per region over all pairs.
-pub fn person_region_probability(person_id: u32, pairs: &[PairContact]) -> [f32; REGIONS] {
-    let mut out = [0.0f32; REGIONS];
+pub fn person_region_probability(person_id: u32, pairs: &[PairContact]) -> [f32; REGION_COUNT] {
+    let mut out = [0.0f32; REGION_COUNT];
     for p in pairs {
         let seg = if p.person_a == person_id {
             &p.segmentation_a
@@ -63,7 +65,7 @@ pub fn person_region_probability(person_id: u32, pairs: &[PairContact]) -> [f32;
         } else {
             continue;
         };
-        for r in 0..REGIONS {
+        for r in 0..REGION_COUNT {
             out[r] = out[r].max(seg[r]);
         }
     }

@@ -6,19 +6,23 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context as _;
-use troupe_contact::{log, person_inputs, ContactConfig, ContactEstimator, ContactsBuf, FrameJson};
-use troupe_graph::stage::{self, Port, StageSpec};
-use troupe_schemas::{Meshes, People};
+use troupe_contact::{
+    contacts_message, log, person_inputs, ContactConfig, ContactEstimator, FrameJson,
+};
+use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_schemas::{ContactsSchema, FrameSchema, Meshes, MeshesSchema, People, PeopleSchema};
+
+/// Joined but not read by this estimator (a learned one reads the image).
+const FRAMES: Input<FrameSchema> = Input::optional("frames");
+const PEOPLE: Input<PeopleSchema> = Input::required("people");
+const MESHES: Input<MeshesSchema> = Input::required("meshes");
+const CONTACTS: Output<ContactsSchema> = Output::new("contacts");
 
 const SPEC: StageSpec = StageSpec {
     stage: "contact",
     about: "per pair of people: contact probability, 75-region segmentations and 75x75 signature (non-learned baseline: 3D proximity of the initial bodies + 2D part-mask adjacency)",
-    inputs: &[
-        Port::optional("frames", "FRAM"),
-        Port::required("people", "PEOP"),
-        Port::required("meshes", "MESH"),
-    ],
-    outputs: &[Port::output("contacts", "CONT")],
+    inputs: &[FRAMES.port(), PEOPLE.port(), MESHES.port()],
+    outputs: &[CONTACTS.port()],
 };
 
 /// Writes `value` to `path` through a temporary file and a rename.
@@ -39,8 +43,8 @@ fn main() -> ExitCode {
         let estimator = ContactEstimator::new(config.clone())?;
         let json_dir = stage.ctx.out_dir.join("contacts");
         stage.for_each_frame(|ctx, joined| {
-            let people: People = joined.get("people")?;
-            let meshes: Meshes = joined.get("meshes")?;
+            let people: People = joined.get(PEOPLE)?;
+            let meshes: Meshes = joined.get(MESHES)?;
             let start = Instant::now();
             let (inputs, missing) = person_inputs(&people, &meshes);
             for id in &missing {
@@ -70,8 +74,8 @@ fn main() -> ExitCode {
                 ms
             );
             eprintln!("info: {summary}");
-            let buf = ContactsBuf::from_pairs(&pairs);
-            ctx.send("contacts", joined.key, joined.timestamp_ns(), &buf.view())?;
+            let buf = contacts_message(&pairs);
+            ctx.send(CONTACTS, joined.key, joined.timestamp_ns(), &buf.view())?;
             if config.write_json {
                 let name = if joined.key.stream_id == 0 {
                     format!("frame_{:06}.json", joined.key.frame_index)

@@ -4,7 +4,8 @@
 mod common;
 
 use common::{close_scenes, TruthBodies};
-use troupe_contact::{ContactConfig, ContactEstimator, PersonInput, REGIONS};
+use troupe_contact::{ContactConfig, ContactEstimator, PersonInput};
+use troupe_schemas::REGION_COUNT;
 
 #[test]
 fn touching_truth_bodies_get_contact_in_the_truth_regions() {
@@ -13,7 +14,9 @@ fn touching_truth_bodies_get_contact_in_the_truth_regions() {
         let dir = close_scenes().join(format!("close_{index:05}"));
         let t = TruthBodies::load(&dir);
         let truth = t.truth.signature(0, 1);
-        let truth_pairs: Vec<usize> = (0..REGIONS * REGIONS).filter(|&i| truth[i] > 0.5).collect();
+        let truth_pairs: Vec<usize> = (0..REGION_COUNT * REGION_COUNT)
+            .filter(|&i| truth[i] > 0.5)
+            .collect();
         assert!(
             !truth_pairs.is_empty(),
             "{}: a close scene has contacts",
@@ -35,7 +38,7 @@ fn touching_truth_bodies_get_contact_in_the_truth_regions() {
             assert!(
                 p.signature[i] >= 0.5,
                 "{index}: truth pair {:?} has p = {} (distance {} m)",
-                [i / REGIONS, i % REGIONS],
+                [i / REGION_COUNT, i % REGION_COUNT],
                 p.signature[i],
                 p.distance[i]
             );
@@ -48,7 +51,7 @@ fn touching_truth_bodies_get_contact_in_the_truth_regions() {
             truth_pairs.len()
         );
         let [seg_a, seg_b] = t.truth.segmentation(0, 1);
-        for r in 0..REGIONS {
+        for r in 0..REGION_COUNT {
             if seg_a[r] > 0.5 {
                 assert!(p.segmentation_a[r] >= 0.5, "{index}: region {r} of a");
             }
@@ -120,7 +123,7 @@ fn the_pipeline_defaults_find_contact_between_touching_bodies() {
             p.probability
         );
         let truth = t.truth.signature(0, 1);
-        let hits = (0..REGIONS * REGIONS)
+        let hits = (0..REGION_COUNT * REGION_COUNT)
             .filter(|&i| truth[i] > 0.5 && p.signature[i] >= 0.5)
             .count();
         assert!(hits > 0, "{index}: no truth region pair found");
@@ -145,11 +148,11 @@ fn pairs_are_ordered_by_person_id_and_mismatched_inputs_are_errors() {
     let direct = est
         .estimate_all(&[t.input(0), t.input(1)], t.size())
         .unwrap();
-    for r in 0..REGIONS {
-        for s in 0..REGIONS {
+    for r in 0..REGION_COUNT {
+        for s in 0..REGION_COUNT {
             assert_eq!(
-                pairs[0].signature[s * REGIONS + r],
-                direct[0].signature[r * REGIONS + s]
+                pairs[0].signature[s * REGION_COUNT + r],
+                direct[0].signature[r * REGION_COUNT + s]
             );
         }
     }
@@ -166,7 +169,7 @@ fn pairs_are_ordered_by_person_id_and_mismatched_inputs_are_errors() {
 
 #[test]
 fn contacts_message_of_three_people_round_trips_with_the_right_shape() {
-    use troupe_contact::ContactsBuf;
+    use troupe_contact::contacts_message;
     use troupe_schemas::{encode_to_vec, Contacts, Decode, MessageHeader};
     let est = ContactEstimator::new(ContactConfig::exact_bodies()).unwrap();
     let t = TruthBodies::load(&close_scenes().join("close_00000"));
@@ -182,32 +185,32 @@ fn contacts_message_of_three_people_round_trips_with_the_right_shape() {
     let pairs = est
         .estimate_all(&[c, t.input(1), t.input(0)], t.size())
         .unwrap();
-    let buf = ContactsBuf::from_pairs(&pairs);
+    let buf = contacts_message(&pairs);
     let mut header = MessageHeader::default();
     let bytes = encode_to_vec(&buf.view(), &mut header);
     let msg = Contacts::decode(&header, bytes.as_slice()).unwrap();
     let ids: Vec<(u32, u32)> = msg.pairs.iter().map(|p| (p.person_a, p.person_b)).collect();
     assert_eq!(ids, [(0, 1), (0, 2), (1, 2)]);
-    assert_eq!(msg.segmentation.len(), 3 * 2 * REGIONS);
-    assert_eq!(msg.signature.len(), 3 * REGIONS * REGIONS);
+    assert_eq!(msg.segmentation.len(), 3 * 2 * REGION_COUNT);
+    assert_eq!(msg.signature.len(), 3 * REGION_COUNT * REGION_COUNT);
     assert!(msg.pairs[0].probability > 0.9);
     assert!(msg.pairs[1].probability < 0.05 && msg.pairs[2].probability < 0.05);
     for (i, p) in msg.pairs.iter().enumerate() {
         let sig = msg.signature_of(i);
-        let seg = &msg.segmentation[i * 2 * REGIONS..(i + 1) * 2 * REGIONS];
+        let seg = &msg.segmentation[i * 2 * REGION_COUNT..(i + 1) * 2 * REGION_COUNT];
         let row_max = |r: usize| {
-            (0..REGIONS)
-                .map(|s| sig[r * REGIONS + s])
+            (0..REGION_COUNT)
+                .map(|s| sig[r * REGION_COUNT + s])
                 .fold(0.0, f32::max)
         };
         let col_max = |s: usize| {
-            (0..REGIONS)
-                .map(|r| sig[r * REGIONS + s])
+            (0..REGION_COUNT)
+                .map(|r| sig[r * REGION_COUNT + s])
                 .fold(0.0, f32::max)
         };
-        for r in 0..REGIONS {
+        for r in 0..REGION_COUNT {
             assert_eq!(seg[r], row_max(r));
-            assert_eq!(seg[REGIONS + r], col_max(r));
+            assert_eq!(seg[REGION_COUNT + r], col_max(r));
         }
         assert_eq!(p.probability, sig.iter().copied().fold(0.0, f32::max));
     }

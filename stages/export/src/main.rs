@@ -10,21 +10,24 @@ use troupe_export::{
 use troupe_geometry::io::write_bytes_atomically;
 use troupe_geometry::TriMesh;
 use troupe_graph::recording::rerun;
-use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_graph::stage::{self, Input, StageSpec};
 use troupe_schemas::scene_file::{
     BodyEntry, PersonEntry, BODY_COORDINATE_FRAME, MESH_COORDINATE_FRAME, SCENE_FILE_FORMAT,
 };
-use troupe_schemas::{Contacts, Frame, Meshes, People, SceneFile};
+use troupe_schemas::{
+    Contacts, ContactsSchema, Frame, FrameSchema, Meshes, MeshesSchema, People, PeopleSchema,
+    SceneFile,
+};
+
+const FRAMES: Input<FrameSchema> = Input::required("frames");
+const MESHES: Input<MeshesSchema> = Input::optional("meshes");
+const PEOPLE: Input<PeopleSchema> = Input::optional("people");
+const CONTACTS: Input<ContactsSchema> = Input::optional("contacts");
 
 const SPEC: StageSpec = StageSpec {
     stage: "export",
     about: "writes per-person OBJ/PLY/GLB, a scene GLB and scene.json for every frame",
-    inputs: &[
-        Port::required("frames", "FRAM"),
-        Port::optional("meshes", "MESH"),
-        Port::optional("people", "PEOP"),
-        Port::optional("contacts", "CONT"),
-    ],
+    inputs: &[FRAMES.port(), MESHES.port(), PEOPLE.port(), CONTACTS.port()],
     outputs: &[],
 };
 
@@ -36,14 +39,14 @@ fn main() -> ExitCode {
         // Loaded once, before the first frame (the keypoints of every person in scene.json).
         let keypointer = Keypointer::load(&config.body_model).map_err(anyhow::Error::msg)?;
         stage.for_each_frame(|ctx, joined| {
-            let frame: Frame = joined.get("frames")?;
-            let meshes: Option<Meshes> = if joined.has("meshes") {
-                Some(joined.get("meshes")?)
+            let frame: Frame = joined.get(FRAMES)?;
+            let meshes: Option<Meshes> = if joined.has(MESHES) {
+                Some(joined.get(MESHES)?)
             } else {
                 None
             };
-            let people: Option<People> = if joined.has("people") {
-                Some(joined.get("people")?)
+            let people: Option<People> = if joined.has(PEOPLE) {
+                Some(joined.get(PEOPLE)?)
             } else {
                 None
             };
@@ -61,8 +64,8 @@ fn main() -> ExitCode {
                 overlay_file: None,
                 contacts: None,
             };
-            if joined.has("contacts") {
-                let contacts: Contacts = joined.get("contacts")?;
+            if joined.has(CONTACTS) {
+                let contacts: Contacts = joined.get(CONTACTS)?;
                 scene.contacts = Some(contact_entries(&contacts));
             }
             let mut file_meshes = Vec::new();

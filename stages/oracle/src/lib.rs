@@ -18,14 +18,14 @@ use std::path::{Path, PathBuf};
 
 use troupe_body::{BodyModel, BodyParams};
 use troupe_geometry::TriMesh;
-use troupe_nn::perception::{BoundingBox, RgbImage, SquareCrop};
-use troupe_preprocess::{heatmaps, person_color, PeopleBuf};
+use troupe_nn::perception::{keypoint_heatmaps, rgb_crop, BoundingBox, RgbImage, SquareCrop};
 use troupe_schemas::{
-    MeshKind, MeshesBuf, PairRecord, PeopleInfo, PersonRecord, PinholeCamera, REGION_COUNT,
+    person_color, ContactsBuf, MeshKind, MeshesBuf, PairRecord, PeopleBuf, PeopleInfo,
+    PersonRecord, PinholeCamera,
 };
 use troupe_synth::rng::Rng;
 use troupe_synth::truth::{
-    region_contacts, segmentation_of, signature_of, ContactTruth, SceneTruth, REGIONS,
+    region_contacts, segmentation_of, signature_of, ContactTruth, SceneTruth,
 };
 
 /// Colour of the vertices of contact regions in the logged meshes.
@@ -422,14 +422,14 @@ impl Oracle {
                 truth: person.params_camera.clone(),
                 params,
                 bbox,
-                heatmaps: heatmaps::keypoint_heatmaps(
+                heatmaps: keypoint_heatmaps(
                     &keypoints_2d,
                     &crop,
                     hs,
                     self.config.heatmap_sigma,
                     0.5,
                 ),
-                crop: heatmaps::rgb_crop(rgb, &crop),
+                crop: rgb_crop(rgb, &crop),
                 keypoints_2d,
                 mesh,
                 contact_regions: Vec::new(),
@@ -480,7 +480,7 @@ impl Oracle {
 
 impl OracleFrame {
     /// The `People` message's info and buffers (no 3D keypoints: `keypoint_3d_count` is 0).
-    pub fn people(&self) -> (PeopleInfo, PeopleBuf) {
+    pub fn people(&self) -> PeopleBuf {
         let bone_count = self.persons.first().map_or(0, |p| p.params.body_pose.len());
         let info = PeopleInfo {
             person_count: self.persons.len() as u32,
@@ -493,7 +493,7 @@ impl OracleFrame {
             crop_size: self.crop_size as u32,
             camera: self.camera,
         };
-        let mut b = PeopleBuf::default();
+        let mut b = PeopleBuf::new(info);
         for (i, p) in self.persons.iter().enumerate() {
             let t = p.params.translation;
             let root = self.camera.project(t.map(|x| x as f32));
@@ -518,8 +518,7 @@ impl OracleFrame {
             b.heatmaps.extend_from_slice(&p.heatmaps);
             b.crops.extend_from_slice(&p.crop);
         }
-        b.info = Some(info);
-        (info, b)
+        b
     }
 
     /// The `Meshes` message: one mesh per person (kind Body or Clothed), labelled by region, with
@@ -555,29 +554,26 @@ impl OracleFrame {
         m
     }
 
-    /// The `Contacts` message's arrays: every pair a < b, probability 1 when in contact, else 0,
-    /// with the ground-truth segmentations (a's then b's) and signature.
-    pub fn contacts(&self) -> (Vec<PairRecord>, Vec<f32>, Vec<f32>) {
-        debug_assert_eq!(REGIONS, REGION_COUNT);
+    /// The `Contacts` message: every pair a < b, probability 1 when in contact, else 0, with the
+    /// ground-truth segmentations and signature.
+    pub fn contacts(&self) -> ContactsBuf {
         let n = self.persons.len();
-        let (mut pairs, mut seg, mut sig) = (Vec::new(), Vec::new(), Vec::new());
-        for a in 0..n {
-            for b in a + 1..n {
-                let s = signature_of(&self.contacts, a, b);
+        let mut b = ContactsBuf::default();
+        for i in 0..n {
+            for j in i + 1..n {
+                let s = signature_of(&self.contacts, i, j);
                 let touching = s.iter().any(|&v| v > 0.0);
-                pairs.push(PairRecord {
-                    person_a: a as u32,
-                    person_b: b as u32,
+                let pair = PairRecord {
+                    person_a: i as u32,
+                    person_b: j as u32,
                     probability: if touching { 1.0 } else { 0.0 },
                     reserved: 0,
-                });
-                let [sa, sb] = segmentation_of(&self.contacts, a, b);
-                seg.extend(sa);
-                seg.extend(sb);
-                sig.extend(s);
+                };
+                let [sa, sb] = segmentation_of(&self.contacts, i, j);
+                b.push(pair, &sa, &sb, &s);
             }
         }
-        (pairs, seg, sig)
+        b
     }
 
     /// Per-vertex colours of person `i`'s mesh for logging: the person's colour, contact regions

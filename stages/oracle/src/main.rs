@@ -6,21 +6,23 @@ use std::process::ExitCode;
 
 use anyhow::Context as _;
 use troupe_graph::recording::{rerun, segmentation_image};
-use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_nn::perception::COCO_SKELETON;
 use troupe_oracle::{Oracle, OracleConfig, OracleFrame};
-use troupe_preprocess::log::COCO_SKELETON;
-use troupe_preprocess::person_color;
-use troupe_schemas::{Contacts, Frame, Meshes, People};
+use troupe_schemas::{
+    person_color, ContactsSchema, Frame, FrameSchema, Meshes, MeshesSchema, PeopleSchema,
+};
+
+const FRAMES: Input<FrameSchema> = Input::required("frames");
+const PEOPLE: Output<PeopleSchema> = Output::new("people");
+const MESHES: Output<MeshesSchema> = Output::new("meshes");
+const CONTACTS: Output<ContactsSchema> = Output::new("contacts");
 
 const SPEC: StageSpec = StageSpec {
     stage: "oracle",
     about: "ground truth of troupe synth scenes (people, body or clothed meshes, contacts) in place of preprocess, optionally with noisy bodies",
-    inputs: &[Port::required("frames", "FRAM")],
-    outputs: &[
-        Port::output("people", "PEOP"),
-        Port::output("meshes", "MESH"),
-        Port::output("contacts", "CONT"),
-    ],
+    inputs: &[FRAMES.port()],
+    outputs: &[PEOPLE.port(), MESHES.port(), CONTACTS.port()],
 };
 
 fn main() -> ExitCode {
@@ -30,23 +32,17 @@ fn main() -> ExitCode {
         let root = std::env::current_dir().context("current folder")?;
         let oracle = Oracle::load(config, &root)?;
         stage.for_each_frame(|ctx, joined| {
-            let frame: Frame = joined.get("frames")?;
+            let frame: Frame = joined.get(FRAMES)?;
             let (w, h) = (frame.info.width as usize, frame.info.height as usize);
             let result = oracle.process(frame.name, frame.pixels, w, h)?;
             let ts = joined.timestamp_ns();
-            let (info, buf) = result.people();
-            let people: People = buf.view(info);
-            ctx.send("people", joined.key, ts, &people)?;
+            ctx.send(PEOPLE, joined.key, ts, &result.people().view())?;
             let meshes = result.meshes(oracle.config.mesh);
             let view: Meshes = meshes.view();
-            ctx.send("meshes", joined.key, ts, &view)?;
-            let (pairs, segmentation, signature) = result.contacts();
-            let contacts = Contacts {
-                pairs: &pairs,
-                segmentation: &segmentation,
-                signature: &signature,
-            };
-            ctx.send("contacts", joined.key, ts, &contacts)?;
+            ctx.send(MESHES, joined.key, ts, &view)?;
+            let contacts = result.contacts();
+            ctx.send(CONTACTS, joined.key, ts, &contacts.view())?;
+            let pairs = &contacts.pairs;
             let touching = pairs.iter().filter(|p| p.probability > 0.5).count();
             eprintln!(
                 "info: frame {}: {} ({} people, {} of {} pairs in contact)",

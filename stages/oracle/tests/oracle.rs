@@ -48,8 +48,9 @@ fn the_oracle_sends_the_truth() {
     let f = o.process(image.to_str().unwrap(), &rgb, 160, 120).unwrap();
     let truth = SceneTruth::load(&dir).unwrap();
     assert_eq!(f.persons.len(), 2);
-    let (info, buf) = f.people();
-    let people = buf.view(info);
+    let buf = f.people();
+    let people = buf.view();
+    let info = people.info;
     assert_eq!(info.person_count, 2);
     assert_eq!((info.mask_width, info.mask_height), (160, 120));
     assert_eq!(info.bone_count, 23);
@@ -83,7 +84,8 @@ fn the_oracle_sends_the_truth() {
     assert_eq!(meshes.meshes[0].vertex_count, 12_272);
     assert_eq!(meshes.vertex_labels.len(), 2 * 12_272);
     // Contacts: one pair, in contact (every close scene of this seed touches).
-    let (pairs, seg, sig) = f.contacts();
+    let contacts = f.contacts();
+    let (pairs, seg, sig) = (&contacts.pairs, &contacts.segmentation, &contacts.signature);
     assert_eq!(pairs.len(), 1);
     assert_eq!(pairs[0].probability, 1.0);
     assert_eq!(seg.len(), 2 * 75);

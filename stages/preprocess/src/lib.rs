@@ -15,7 +15,6 @@
 
 pub mod config;
 pub mod fit;
-pub mod heatmaps;
 pub mod hidden;
 pub mod log;
 pub mod masks;
@@ -27,11 +26,11 @@ use std::time::Instant;
 
 use troupe_body::BodyModel;
 use troupe_nn::perception::{
-    BlazePose, BoundingBox, Landmark, MoveNet, MoveNetOptions, MoveNetSize, Person, RgbImage,
-    SelfieSegmentation, SquareCrop, CROP_SIZE, MOVENET_MAX_PEOPLE,
+    keypoint_heatmaps, rgb_crop, BlazePose, BoundingBox, Landmark, MoveNet, MoveNetOptions,
+    MoveNetSize, Person, RgbImage, SelfieSegmentation, SquareCrop, CROP_SIZE, MOVENET_MAX_PEOPLE,
 };
 use troupe_nn::SessionOptions;
-use troupe_schemas::{MeshKind, MeshesBuf, People, PeopleInfo, PersonRecord, PinholeCamera};
+use troupe_schemas::{MeshKind, MeshesBuf, PeopleBuf, PeopleInfo, PersonRecord, PinholeCamera};
 
 pub use config::PreprocessConfig;
 use fit::{BodyFit, FitOptions, Fitter, PersonObservation};
@@ -128,39 +127,9 @@ pub struct FrameResult {
 
 pub use troupe_schemas::person_color;
 
-/// Owned buffers of a [`People`] message.
-#[derive(Debug, Clone, Default)]
-pub struct PeopleBuf {
-    pub info: Option<PeopleInfo>,
-    pub persons: Vec<PersonRecord>,
-    pub keypoints_2d: Vec<f32>,
-    pub keypoints_3d: Vec<f32>,
-    pub bone_rotations: Vec<f32>,
-    pub masks: Vec<u8>,
-    pub part_masks: Vec<u8>,
-    pub heatmaps: Vec<f32>,
-    pub crops: Vec<u8>,
-}
-
-impl PeopleBuf {
-    pub fn view(&self, info: PeopleInfo) -> People<'_> {
-        People {
-            info,
-            persons: &self.persons,
-            keypoints_2d: &self.keypoints_2d,
-            keypoints_3d: &self.keypoints_3d,
-            bone_rotations: &self.bone_rotations,
-            masks: &self.masks,
-            part_masks: &self.part_masks,
-            heatmaps: &self.heatmaps,
-            crops: &self.crops,
-        }
-    }
-}
-
 impl FrameResult {
-    /// The `People` message's info and buffers.
-    pub fn people(&self, bone_count: usize) -> (PeopleInfo, PeopleBuf) {
+    /// The `People` message.
+    pub fn people(&self, bone_count: usize) -> PeopleBuf {
         let n = self.persons.len();
         let info = PeopleInfo {
             person_count: n as u32,
@@ -173,7 +142,7 @@ impl FrameResult {
             crop_size: self.crop_size as u32,
             camera: self.camera,
         };
-        let mut b = PeopleBuf::default();
+        let mut b = PeopleBuf::new(info);
         for p in &self.persons {
             let f = &p.fit;
             let shape: [f32; 6] = std::array::from_fn(|i| f.params.shape[i] as f32);
@@ -198,8 +167,7 @@ impl FrameResult {
             b.heatmaps.extend_from_slice(&p.heatmaps);
             b.crops.extend_from_slice(&p.crop);
         }
-        b.info = Some(info);
-        (info, b)
+        b
     }
 
     /// The `Meshes` message: one Body mesh per person (the output topology), labelled by region.
@@ -576,14 +544,14 @@ impl Preprocessor {
                 person_id: i as u32,
                 score: p.score,
                 bbox: p.bbox,
-                heatmaps: heatmaps::keypoint_heatmaps(
+                heatmaps: keypoint_heatmaps(
                     &kp,
                     &crop,
                     hs,
                     self.config.heatmap_sigma,
                     self.config.min_keypoint_score,
                 ),
-                crop: heatmaps::rgb_crop(image, &crop),
+                crop: rgb_crop(image, &crop),
                 keypoints_2d: kp,
                 landmarks: pose.to_image(&bcrop),
                 blazepose_crop: bcrop,

@@ -3,29 +3,10 @@
 //! and the posed bodies in `world/` (the camera frame, seen through the source's `world/camera`).
 
 use troupe_graph::recording::{rerun, segmentation_image};
+use troupe_nn::perception::COCO_SKELETON;
 use troupe_schemas::MeshesBuf;
 
 use crate::{person_color, FrameResult};
-
-/// COCO-17 skeleton (pairs of keypoint indices).
-pub const COCO_SKELETON: [(usize, usize); 16] = [
-    (0, 1),
-    (0, 2),
-    (1, 3),
-    (2, 4),
-    (5, 6),
-    (5, 7),
-    (7, 9),
-    (6, 8),
-    (8, 10),
-    (5, 11),
-    (6, 12),
-    (11, 12),
-    (11, 13),
-    (13, 15),
-    (12, 14),
-    (14, 16),
-];
 
 /// BlazePose landmark pairs drawn in 3D (shoulders, arms, torso, legs, feet).
 const BLAZEPOSE_SKELETON: [(usize, usize); 18] = [

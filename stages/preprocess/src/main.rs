@@ -4,15 +4,19 @@
 use std::process::ExitCode;
 
 use anyhow::Context as _;
-use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_preprocess::{log, PreprocessConfig, Preprocessor};
-use troupe_schemas::{Frame, Meshes, People};
+use troupe_schemas::{Frame, FrameSchema, Meshes, MeshesSchema, PeopleSchema};
+
+const FRAMES: Input<FrameSchema> = Input::required("frames");
+const PEOPLE: Output<PeopleSchema> = Output::new("people");
+const MESHES: Output<MeshesSchema> = Output::new("meshes");
 
 const SPEC: StageSpec = StageSpec {
     stage: "preprocess",
     about: "people, 2D/3D keypoints, masks, part masks, heatmaps, crops and initial bodies (IK + 2D fit) per frame",
-    inputs: &[Port::required("frames", "FRAM")],
-    outputs: &[Port::output("people", "PEOP"), Port::output("meshes", "MESH")],
+    inputs: &[FRAMES.port()],
+    outputs: &[PEOPLE.port(), MESHES.port()],
 };
 
 fn main() -> ExitCode {
@@ -23,7 +27,7 @@ fn main() -> ExitCode {
         let mut pre = Preprocessor::load(config, &root)?;
         let bone_count = pre.fit_body.body_bones().len();
         stage.for_each_frame(|ctx, joined| {
-            let frame: Frame = joined.get("frames")?;
+            let frame: Frame = joined.get(FRAMES)?;
             let (w, h) = (frame.info.width as usize, frame.info.height as usize);
             let result = pre.process(frame.pixels, w, h, frame.info.camera)?;
             for warning in &result.warnings {
@@ -35,13 +39,12 @@ fn main() -> ExitCode {
                 joined.key.frame_index, result.persons.len(), t.total_ms, t.movenet_ms,
                 t.blazepose_ms, t.masks_ms, t.fitting_ms, t.rendering_ms, t.heatmaps_ms
             );
-            let (info, buf) = result.people(bone_count);
-            let people: People = buf.view(info);
+            let people = result.people(bone_count);
             let ts = joined.timestamp_ns();
-            ctx.send("people", joined.key, ts, &people)?;
+            ctx.send(PEOPLE, joined.key, ts, &people.view())?;
             let meshes = result.meshes(&pre.mesh_body);
             let view: Meshes = meshes.view();
-            ctx.send("meshes", joined.key, ts, &view)?;
+            ctx.send(MESHES, joined.key, ts, &view)?;
             if ctx.recorder.enabled() {
                 let logged = log::Logged::new(&result, frame.pixels, &meshes);
                 ctx.recorder.log_frame(joined.key, move |rec| logged.log(rec));

@@ -142,8 +142,8 @@ fn the_person_cut_by_the_border_uses_only_keypoints_inside_the_image() {
 #[test]
 fn people_message_holds_masks_part_masks_heatmaps_and_crops() {
     let r = result();
-    let (info, buf) = r.people(23);
-    let people = buf.view(info);
+    let buf = r.people(23);
+    let people = buf.view();
     let mut header = MessageHeader::default();
     let payload = encode_to_vec(&people, &mut header);
     let back = People::decode(&header, payload.as_slice()).expect("a valid People message");

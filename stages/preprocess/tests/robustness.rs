@@ -29,8 +29,8 @@ fn an_image_without_people_gives_no_people_and_a_warning() {
         "{:?}",
         r.warnings
     );
-    let (info, buf) = r.people(23);
-    assert_eq!(info.person_count, 0);
+    let buf = r.people(23);
+    assert_eq!(buf.view().info.person_count, 0);
     assert!(buf.persons.is_empty() && buf.masks.is_empty());
     assert!(r.meshes(&preprocessor(256).mesh_body).meshes.is_empty());
 }

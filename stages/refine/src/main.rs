@@ -5,18 +5,20 @@
 use std::process::ExitCode;
 
 use anyhow::Context as _;
-use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_refine::{log, RefineConfig, Refiner};
-use troupe_schemas::{Contacts, Meshes, People};
+use troupe_schemas::{Contacts, ContactsSchema, Meshes, MeshesSchema, People, PeopleSchema};
+
+const PEOPLE_IN: Input<PeopleSchema> = Input::required("people");
+const CONTACTS: Input<ContactsSchema> = Input::required("contacts");
+const PEOPLE_OUT: Output<PeopleSchema> = Output::new("people");
+const MESHES: Output<MeshesSchema> = Output::new("meshes");
 
 const SPEC: StageSpec = StageSpec {
     stage: "refine",
     about: "contact- and penetration-aware refinement of the people predicted to touch (L_opt over pose, shape, translation)",
-    inputs: &[
-        Port::required("people", "PEOP"),
-        Port::required("contacts", "CONT"),
-    ],
-    outputs: &[Port::output("people", "PEOP"), Port::output("meshes", "MESH")],
+    inputs: &[PEOPLE_IN.port(), CONTACTS.port()],
+    outputs: &[PEOPLE_OUT.port(), MESHES.port()],
 };
 
 fn main() -> ExitCode {
@@ -30,8 +32,8 @@ fn main() -> ExitCode {
             eprintln!("warning: {note}");
         }
         stage.for_each_frame(|ctx, joined| {
-            let people: People = joined.get("people")?;
-            let contacts: Contacts = joined.get("contacts")?;
+            let people: People = joined.get(PEOPLE_IN)?;
+            let contacts: Contacts = joined.get(CONTACTS)?;
             let out = refiner.refine(&people, &contacts)?;
             let text = troupe_refine::summary(joined.key.frame_index, &people, &out);
             eprintln!("{text}");
@@ -39,10 +41,10 @@ fn main() -> ExitCode {
             refined.persons = &out.persons;
             refined.bone_rotations = &out.bone_rotations;
             let ts = joined.timestamp_ns();
-            ctx.send("people", joined.key, ts, &refined)?;
+            ctx.send(PEOPLE_OUT, joined.key, ts, &refined)?;
             let meshes = refiner.meshes(&out.persons, &out.vertices_after);
             let view: Meshes = meshes.view();
-            ctx.send("meshes", joined.key, ts, &view)?;
+            ctx.send(MESHES, joined.key, ts, &view)?;
             if ctx.recorder.enabled() {
                 let logged =
                     log::Logged::new(&out, &refiner.config.weights, refiner.model.faces(), text);

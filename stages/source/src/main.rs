@@ -5,15 +5,17 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::anyhow;
 use troupe_graph::recording::rerun;
-use troupe_graph::stage::{self, Port, StageSpec};
-use troupe_schemas::{Frame, FrameKey};
+use troupe_graph::stage::{self, Output, StageSpec};
+use troupe_schemas::{Frame, FrameKey, FrameSchema};
 use troupe_source::{decode_image, list_images, OnError, SourceConfig};
+
+const FRAMES: Output<FrameSchema> = Output::new("frames");
 
 const SPEC: StageSpec = StageSpec {
     stage: "source",
     about: "reads PNG/JPEG images (files, lists, folders) and sends them as Frames with a pinhole camera",
     inputs: &[],
-    outputs: &[Port::output("frames", "FRAM")],
+    outputs: &[FRAMES.port()],
 };
 
 fn main() -> ExitCode {
@@ -64,7 +66,7 @@ fn main() -> ExitCode {
                 pixels: &decoded.pixels,
                 name: &name,
             };
-            ctx.send("frames", key, timestamp_ns, &frame)?;
+            ctx.send(FRAMES, key, timestamp_ns, &frame)?;
             if ctx.recorder.enabled() {
                 let info = decoded.info;
                 let pixels = decoded.pixels;

@@ -2,19 +2,25 @@
 
 use std::process::ExitCode;
 
-use troupe_graph::stage::{self, Port, StageSpec};
-use troupe_schemas::{Contacts, Frame, Meshes, People, Scene};
+use troupe_graph::stage::{self, Input, StageSpec};
+use troupe_schemas::{ContactsSchema, Frame, FrameSchema, MeshesSchema, PeopleSchema, SceneSchema};
 use troupe_tests::*;
+
+const FRAMES: Input<FrameSchema> = Input::required("frames");
+const PEOPLE: Input<PeopleSchema> = Input::optional("people");
+const MESHES: Input<MeshesSchema> = Input::optional("meshes");
+const CONTACTS: Input<ContactsSchema> = Input::optional("contacts");
+const SCENE: Input<SceneSchema> = Input::optional("scene");
 
 const SPEC: StageSpec = StageSpec {
     stage: "test-check",
     about: "test stage: verifies known content and reports what arrived",
     inputs: &[
-        Port::required("frames", "FRAM"),
-        Port::optional("people", "PEOP"),
-        Port::optional("meshes", "MESH"),
-        Port::optional("contacts", "CONT"),
-        Port::optional("scene", "SCEN"),
+        FRAMES.port(),
+        PEOPLE.port(),
+        MESHES.port(),
+        CONTACTS.port(),
+        SCENE.port(),
     ],
     outputs: &[],
 };
@@ -33,22 +39,19 @@ fn main() -> ExitCode {
                 Ok(()) => *report.intact.entry(schema.into()).or_default() += 1,
                 Err(e) => report.errors.push(e),
             };
-            let f: Frame = joined.get("frames")?;
+            let f: Frame = joined.get(FRAMES)?;
             note("FRAM", check_frame(i, &f));
-            if joined.has("people") {
-                note("PEOP", check_people(i, &joined.get::<People>("people")?));
+            if joined.has(PEOPLE) {
+                note("PEOP", check_people(i, &joined.get(PEOPLE)?));
             }
-            if joined.has("meshes") {
-                note("MESH", check_meshes(i, &joined.get::<Meshes>("meshes")?));
+            if joined.has(MESHES) {
+                note("MESH", check_meshes(i, &joined.get(MESHES)?));
             }
-            if joined.has("contacts") {
-                note(
-                    "CONT",
-                    check_contacts(i, &joined.get::<Contacts>("contacts")?),
-                );
+            if joined.has(CONTACTS) {
+                note("CONT", check_contacts(i, &joined.get(CONTACTS)?));
             }
-            if joined.has("scene") {
-                note("SCEN", check_scene(i, &joined.get::<Scene>("scene")?));
+            if joined.has(SCENE) {
+                note("SCEN", check_scene(i, &joined.get(SCENE)?));
             }
             if delay_ms > 0 {
                 std::thread::sleep(std::time::Duration::from_millis(delay_ms));

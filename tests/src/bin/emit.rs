@@ -3,20 +3,28 @@
 use std::process::ExitCode;
 use std::time::Duration;
 
-use troupe_graph::stage::{self, Port, StageSpec};
-use troupe_schemas::{Frame, FrameKey, Scene};
+use troupe_graph::stage::{self, Output, StageSpec};
+use troupe_schemas::{
+    ContactsSchema, Frame, FrameKey, FrameSchema, MeshesSchema, PeopleSchema, Scene, SceneSchema,
+};
 use troupe_tests::*;
+
+const FRAMES: Output<FrameSchema> = Output::new("frames");
+const PEOPLE: Output<PeopleSchema> = Output::new("people");
+const MESHES: Output<MeshesSchema> = Output::new("meshes");
+const CONTACTS: Output<ContactsSchema> = Output::new("contacts");
+const SCENE: Output<SceneSchema> = Output::new("scene");
 
 const SPEC: StageSpec = StageSpec {
     stage: "test-emit",
     about: "test stage: emits frames of known content on every output",
     inputs: &[],
     outputs: &[
-        Port::output("frames", "FRAM"),
-        Port::output("people", "PEOP"),
-        Port::output("meshes", "MESH"),
-        Port::output("contacts", "CONT"),
-        Port::output("scene", "SCEN"),
+        FRAMES.port(),
+        PEOPLE.port(),
+        MESHES.port(),
+        CONTACTS.port(),
+        SCENE.port(),
     ],
 };
 
@@ -50,28 +58,28 @@ fn main() -> ExitCode {
                 pixels: &pixels,
                 name: &name,
             };
-            if ctx.is_connected("frames") {
-                ctx.send("frames", key, i, &frame)?;
+            if ctx.is_connected(FRAMES) {
+                ctx.send(FRAMES, key, i, &frame)?;
             }
             let people = people_for(i);
             let meshes = meshes_for(i);
-            if ctx.is_connected("people") {
-                ctx.send("people", key, i, &people.view())?;
+            if ctx.is_connected(PEOPLE) {
+                ctx.send(PEOPLE, key, i, &people.view())?;
             }
-            if ctx.is_connected("meshes") {
-                ctx.send("meshes", key, i, &meshes.view())?;
+            if ctx.is_connected(MESHES) {
+                ctx.send(MESHES, key, i, &meshes.view())?;
             }
-            if ctx.is_connected("contacts") {
-                ctx.send("contacts", key, i, &contacts_for(i).view())?;
+            if ctx.is_connected(CONTACTS) {
+                ctx.send(CONTACTS, key, i, &contacts_for(i).view())?;
             }
-            if ctx.is_connected("scene") {
+            if ctx.is_connected(SCENE) {
                 let scene = Scene {
                     info: scene_info(),
                     persons: &people.persons,
-                    bone_rotations: &people.bones,
+                    bone_rotations: &people.bone_rotations,
                     meshes: meshes.view(),
                 };
-                ctx.send("scene", key, i, &scene)?;
+                ctx.send(SCENE, key, i, &scene)?;
             }
             if c.delay_ms > 0 {
                 std::thread::sleep(Duration::from_millis(c.delay_ms));

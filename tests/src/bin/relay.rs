@@ -4,15 +4,18 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::bail;
-use troupe_graph::stage::{self, Port, StageSpec};
-use troupe_schemas::Frame;
+use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_schemas::{Frame, FrameSchema};
 use troupe_tests::write_pid;
+
+const FRAMES_IN: Input<FrameSchema> = Input::required("frames");
+const FRAMES_OUT: Output<FrameSchema> = Output::new("frames");
 
 const SPEC: StageSpec = StageSpec {
     stage: "test-relay",
     about: "test stage: forwards frames",
-    inputs: &[Port::required("frames", "FRAM")],
-    outputs: &[Port::output("frames", "FRAM")],
+    inputs: &[FRAMES_IN.port()],
+    outputs: &[FRAMES_OUT.port()],
 };
 
 #[derive(serde::Deserialize)]
@@ -30,7 +33,7 @@ fn main() -> ExitCode {
             let c: Config = stage.ctx.config()?;
             write_pid(&stage.ctx.out_dir, &stage.ctx.stage_id)?;
             stage.for_each_frame(|ctx, joined| {
-                let frame: Frame = joined.get("frames")?;
+                let frame: Frame = joined.get(FRAMES_IN)?;
                 if joined.key.frame_index as i64 == c.fail_at {
                     eprintln!("relay: about to fail on purpose");
                     bail!("failing on purpose at frame {}", c.fail_at);
@@ -38,7 +41,7 @@ fn main() -> ExitCode {
                 if c.delay_ms > 0 {
                     std::thread::sleep(Duration::from_millis(c.delay_ms));
                 }
-                ctx.send("frames", joined.key, joined.timestamp_ns(), &frame)
+                ctx.send(FRAMES_OUT, joined.key, joined.timestamp_ns(), &frame)
             })
         },
     )

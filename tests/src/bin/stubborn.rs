@@ -6,13 +6,16 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use troupe_graph::stage::{self, Port, StageSpec};
+use troupe_graph::stage::{self, Input, StageSpec};
+use troupe_schemas::FrameSchema;
 use troupe_tests::write_pid;
+
+const FRAMES: Input<FrameSchema> = Input::required("frames");
 
 const SPEC: StageSpec = StageSpec {
     stage: "test-stubborn",
     about: "test stage: holds an input open and ignores SIGTERM",
-    inputs: &[Port::required("frames", "FRAM")],
+    inputs: &[FRAMES.port()],
     outputs: &[],
 };
 

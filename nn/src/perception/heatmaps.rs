@@ -1,7 +1,7 @@
 //! Keypoint heatmaps (one Gaussian per keypoint) and the person's RGB crop, both over the same square
 //! crop of the person.
 
-use troupe_nn::perception::{RgbImage, SquareCrop};
+use super::{RgbImage, SquareCrop};
 
 /// `17 x size x size` heatmaps in [0, 1]: keypoint k (image pixels) becomes a Gaussian of standard
 /// deviation `sigma` heatmap pixels centred on its place in `crop`; keypoints below `min_score` give an
