@@ -1,0 +1,111 @@
+//! Whole runs ([`evaluate`]: the graph over the data set, then the scores and their files), and
+//! what the `troupe eval` and `troupe perturb` binaries share.
+
+use std::path::{Path, PathBuf};
+
+use troupe_body::BodyModel;
+
+use crate::{
+    evaluate_export, export_dir, read_export, run_graph, summarise, write_outputs, Dataset,
+    EvalError, EvalOptions, ExportResults, GraphPlan, Report,
+};
+
+/// What [`evaluate`] runs.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    pub graph: PathBuf,
+    pub dataset: PathBuf,
+    /// Output folder: `eval.json`, `eval.csv` and the run's files under `run/`.
+    pub out: PathBuf,
+    pub options: EvalOptions,
+    pub workers: usize,
+    /// `troupe run`'s `--rerun` (`off` or `save`).
+    pub rerun: String,
+    /// More `--set stage.key=value` overrides of the graph.
+    pub sets: Vec<String>,
+    /// The 12k body model (face regions, topology check).
+    pub model: PathBuf,
+}
+
+/// Runs the graph over the data set, scores every export stage and writes `eval.json` and
+/// `eval.csv`; returns the report and the seconds spent running and scoring.
+pub fn evaluate(e: &Evaluation, model: &BodyModel) -> Result<(Report, f64, f64), EvalError> {
+    let dataset = Dataset::open(&e.dataset)?;
+    let plan = GraphPlan::new(&e.graph)?;
+    let run_dir = e.out.join("run");
+    if run_dir.join("exports").exists() {
+        std::fs::remove_dir_all(run_dir.join("exports")).map_err(|x| EvalError::File {
+            path: run_dir.join("exports"),
+            why: format!("cannot clear the previous run's exports: {x}"),
+        })?;
+    }
+    eprintln!(
+        "troupe eval: {} {} of {} through {} (exports: {})",
+        dataset.items.len(),
+        if dataset.has_truth {
+            "scenes"
+        } else {
+            "images"
+        },
+        e.dataset.display(),
+        e.graph.display(),
+        plan.exports.join(", ")
+    );
+    let t0 = std::time::Instant::now();
+    run_graph(&plan, &dataset, &run_dir, &e.model, &e.sets, &e.rerun)?;
+    let run_s = t0.elapsed().as_secs_f64();
+    let t1 = std::time::Instant::now();
+    let mut exports = Vec::new();
+    for id in &plan.exports {
+        let frames = read_export(&export_dir(&run_dir, id))?;
+        let scenes = evaluate_export(&dataset, &frames, model, &e.options, e.workers)?;
+        exports.push(ExportResults {
+            export: id.clone(),
+            summaries: summarise(&scenes),
+            scenes,
+        });
+    }
+    let score_s = t1.elapsed().as_secs_f64();
+    let report = Report {
+        format: "troupe-eval/1",
+        graph: e.graph.to_string_lossy().into_owned(),
+        dataset: e.dataset.to_string_lossy().into_owned(),
+        samples: e.options.samples,
+        has_truth: dataset.has_truth,
+        exports,
+    };
+    write_outputs(&e.out, &report)?;
+    Ok((report, run_s, score_s))
+}
+
+/// Loads the body model named by an [`Evaluation`].
+pub fn load_model(path: &Path) -> Result<BodyModel, EvalError> {
+    BodyModel::load(path).map_err(|x| EvalError::File {
+        path: path.to_path_buf(),
+        why: format!(
+            "cannot load the body model: {x} (run from the repository root or pass --model)"
+        ),
+    })
+}
+
+/// The exit status of an eval command: 0 done, 2 bad command line, 1 any other error (printed
+/// once, prefixed with the command's name).
+pub fn exit_code(command: &str, result: Result<(), EvalError>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{command}: {e}");
+            if matches!(e, EvalError::Usage(_)) {
+                std::process::ExitCode::from(2)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+/// Writes to standard output, ignoring a closed pipe (`troupe eval ... | head`).
+pub fn say(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stdout().write_all(text.as_bytes());
+}
