@@ -282,22 +282,9 @@ impl Run<'_, '_> {
         Ok(e)
     }
 
+    /// The phase's objective: the weighted terms in `mask`.
     fn value(&self, terms: &Terms, mask: TermMask) -> f64 {
-        let w = &self.objective.weights;
-        let mut v = 0.0;
-        if mask.contact {
-            v += w.contact * terms.contact;
-        }
-        if mask.penetration {
-            v += w.penetration * terms.penetration;
-        }
-        if mask.prior {
-            v += w.prior * terms.prior;
-        }
-        if mask.regularisation {
-            v += w.regularisation * terms.regularisation;
-        }
-        v
+        terms.weighted(&self.objective.weights, mask)
     }
 
     /// Moves `params` by `scale` x `steps` (columns of each person) and keeps the move, with its

@@ -106,10 +106,23 @@ pub struct Terms {
 impl Terms {
     /// L_opt = sum of the weighted terms.
     pub fn total(&self, w: &Weights) -> f64 {
-        w.contact * self.contact
-            + w.penetration * self.penetration
-            + w.prior * self.prior
-            + w.regularisation * self.regularisation
+        self.weighted(w, TermMask::ALL)
+    }
+
+    /// The sum of the weighted terms in `mask`, in the order contact, penetration, prior,
+    /// regularisation (0 when the mask is empty): L_opt with every term, a phase's objective with
+    /// its own. The one place the weights meet the terms' values.
+    pub(crate) fn weighted(&self, w: &Weights, mask: TermMask) -> f64 {
+        [
+            (mask.contact, w.contact * self.contact),
+            (mask.penetration, w.penetration * self.penetration),
+            (mask.prior, w.prior * self.prior),
+            (mask.regularisation, w.regularisation * self.regularisation),
+        ]
+        .into_iter()
+        .filter_map(|(on, v)| on.then_some(v))
+        .reduce(|sum, v| sum + v)
+        .unwrap_or(0.0)
     }
 }
 
@@ -533,6 +546,40 @@ impl Objective<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_weighted_sum_takes_the_terms_of_its_mask_in_order() {
+        let t = Terms {
+            contact: 0.3,
+            penetration: 0.7,
+            prior: -11.0,
+            regularisation: 0.05,
+        };
+        let w = Weights::default();
+        let (c, p, g, r) = (
+            w.contact * t.contact,
+            w.penetration * t.penetration,
+            w.prior * t.prior,
+            w.regularisation * t.regularisation,
+        );
+        assert_eq!(t.total(&w).to_bits(), (c + p + g + r).to_bits());
+        assert_eq!(
+            t.weighted(&w, TermMask::ALL).to_bits(),
+            t.total(&w).to_bits()
+        );
+        assert_eq!(
+            t.weighted(&w, TermMask::CONTACT_PENETRATION).to_bits(),
+            (c + p).to_bits()
+        );
+        assert_eq!(t.weighted(&w, TermMask::CONTACT).to_bits(), c.to_bits());
+        let none = TermMask {
+            contact: false,
+            penetration: false,
+            prior: false,
+            regularisation: false,
+        };
+        assert_eq!(t.weighted(&w, none).to_bits(), 0.0f64.to_bits());
+    }
 
     /// Two neutral bodies 10 cm apart (overlapping), with one signature entry.
     fn overlapping_pair(model: &BodyModel) -> (Vec<BodyParams>, Vec<PairSignature>) {
