@@ -89,7 +89,7 @@ fn main() -> anyhow::Result<()> {
         };
         let objective = objective_on(&model, &topology);
         let coarse_objective = coarse.as_ref().map(|(m, t)| objective_on(m, t));
-        let r = refine_group_with(&objective, coarse_objective.as_ref(), &config.solve())?;
+        let r = refine_group_with(&objective, coarse_objective.as_ref(), &config.solve)?;
         if std::env::var_os("REFINE_CHECK").is_some() {
             // The result's terms by a fresh objective (no snapshots of earlier evaluations).
             let fresh = objective_on(&model, &topology);

@@ -75,7 +75,7 @@ fn main() -> anyhow::Result<()> {
         vec![common::truth_signature(&truth, 0, 1)],
         &config,
     );
-    let r = refine_group(&objective, &config.solve())?;
+    let r = refine_group(&objective, &config.solve)?;
     let gt: Vec<BodyParams> = truth
         .people
         .iter()

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use crate::objective::{Objective, Weights, DEFAULT_CONTACT_TOLERANCE_M};
-use crate::solve::{PhaseOptions, SolveOptions};
+use crate::solve::SolveOptions;
 
 /// How signature entries weight L_contact's region pairs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -57,24 +57,11 @@ pub struct RefineConfig {
     /// Penetration depth along each vertex's own inward normal instead of to the closest surface
     /// point ([`crate::Objective::penetration_along_normal`]).
     pub penetration_along_normal: bool,
-    /// Phase 1: translations alone by L_contact (the paper's first equation).
-    pub translation: PhaseOptions,
-    /// Phase 2: pose, shape and translation by L_opt.
-    pub joint: PhaseOptions,
-    /// Smallest distance (metres) of the reweighted L1 terms in the optimiser's model (the
-    /// objective itself stays exact).
-    pub distance_floor_m: f64,
-    /// Initial Levenberg-Marquardt damping.
-    pub initial_damping: f64,
-    /// Phase 1 by lambda_c L_contact + lambda_p L_penet instead of L_contact alone (the paper).
-    pub translation_penetration: bool,
-    /// Phase 1 moves each person's root along its camera ray only (one depth value per person,
-    /// keeping the image alignment) instead of a free 3D translation.
-    pub translation_ray: bool,
-    /// After an accepted step, up to this many tries of twice the step, kept while L_opt (or
-    /// phase 1's objective) keeps falling; the next iteration's first trial starts at half the
-    /// length reached.
-    pub step_expansions: usize,
+    /// The optimiser's options ([`SolveOptions`]: `translation`, `joint`, `distance_floor_m`,
+    /// `initial_damping`, `translation_penetration`, `translation_ray`, `step_expansions`), keys
+    /// of this table itself (flattened), not a `solve` table.
+    #[serde(flatten)]
+    pub solve: SolveOptions,
 }
 
 impl RefineConfig {
@@ -101,24 +88,10 @@ impl RefineConfig {
             .with_contact_closest(self.contact_closest)
             .with_penetration_along_normal(self.penetration_along_normal)
     }
-
-    /// The optimiser's options.
-    pub fn solve(&self) -> SolveOptions {
-        SolveOptions {
-            translation: self.translation,
-            joint: self.joint,
-            distance_floor_m: self.distance_floor_m,
-            initial_damping: self.initial_damping,
-            translation_penetration: self.translation_penetration,
-            translation_ray: self.translation_ray,
-            step_expansions: self.step_expansions,
-        }
-    }
 }
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        let d = SolveOptions::default();
         Self {
             body_model: "models/body/anny_notoes.safetensors".into(),
             translation_body_model: None,
@@ -132,13 +105,71 @@ impl Default for RefineConfig {
             contact_share: 1.0,
             contact_closest: 10.0,
             penetration_along_normal: true,
-            translation: d.translation,
-            joint: d.joint,
-            distance_floor_m: d.distance_floor_m,
-            initial_damping: d.initial_damping,
-            translation_penetration: d.translation_penetration,
-            translation_ray: d.translation_ray,
-            step_expansions: d.step_expansions,
+            solve: SolveOptions::default(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solve::PhaseOptions;
+
+    #[test]
+    fn the_solve_options_are_keys_of_the_config_table_itself() {
+        let json = serde_json::to_value(RefineConfig::default()).unwrap();
+        let keys: Vec<&str> = json
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(|k| k.as_str())
+            .collect();
+        for key in [
+            "translation",
+            "joint",
+            "distance_floor_m",
+            "initial_damping",
+            "translation_penetration",
+            "translation_ray",
+            "step_expansions",
+        ] {
+            assert!(keys.contains(&key), "{key} in {keys:?}");
+        }
+        assert!(!keys.contains(&"solve"), "{keys:?}");
+        let config: RefineConfig = serde_json::from_value(serde_json::json!({
+            "joint": { "iterations": 30 },
+            "step_expansions": 1,
+            "contact_closest": 3,
+        }))
+        .unwrap();
+        assert_eq!(config.solve.joint.iterations, 30);
+        // Keys left out take the defaults (a table's missing keys its own type's, as before;
+        // graph files arrive with every key, the graph check fills them in from `--describe`).
+        assert_eq!(
+            config.solve.translation,
+            SolveOptions::default().translation
+        );
+        assert_eq!(
+            config.solve.joint.max_damping,
+            PhaseOptions::default().max_damping
+        );
+        assert_eq!(config.solve.step_expansions, 1);
+        assert_eq!(config.contact_closest, 3.0);
+        assert_eq!(
+            serde_json::from_value::<RefineConfig>(json).unwrap(),
+            RefineConfig::default()
+        );
+    }
+
+    #[test]
+    fn an_unknown_key_is_refused() {
+        for bad in [
+            serde_json::json!({ "step_expansion": 1 }),
+            serde_json::json!({ "solve": { "step_expansions": 1 } }),
+            serde_json::json!({ "joint": { "iteration": 1 } }),
+        ] {
+            let e = serde_json::from_value::<RefineConfig>(bad.clone());
+            assert!(e.is_err(), "{bad} accepted");
         }
     }
 }

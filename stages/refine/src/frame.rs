@@ -381,7 +381,6 @@ impl Refiner {
         }
         let mut vertices_after = vertices_before.clone();
         let mut outcomes = Vec::new();
-        let solve = self.config.solve();
         for (gi, group) in groups.into_iter().enumerate() {
             let members: Vec<BodyParams> =
                 group.members.iter().map(|&m| initial[m].clone()).collect();
@@ -403,8 +402,12 @@ impl Refiner {
                 group.pairs.clone(),
                 self.config.weights,
             ));
-            let result = refine_group_with(&objective, translation_objective.as_ref(), &solve)
-                .map_err(|source| RefineError::Objective { group: gi, source })?;
+            let result = refine_group_with(
+                &objective,
+                translation_objective.as_ref(),
+                &self.config.solve,
+            )
+            .map_err(|source| RefineError::Objective { group: gi, source })?;
             if !result.kept_initial {
                 for (k, &m) in group.members.iter().enumerate() {
                     let p = &result.params[k];
@@ -463,15 +466,15 @@ fn check(c: &RefineConfig) -> Result<(), RefineError> {
         ("weights.prior", w.prior),
         ("weights.regularisation", w.regularisation),
         ("weights.shape_regularisation", w.shape_regularisation),
-        ("distance_floor_m", c.distance_floor_m),
-        ("initial_damping", c.initial_damping),
+        ("distance_floor_m", c.solve.distance_floor_m),
+        ("initial_damping", c.solve.initial_damping),
         ("contact_tolerance_m", c.contact_tolerance_m),
     ] {
         if !v.is_finite() || v < 0.0 {
             return bad(format!("{name} = {v} must be a finite number >= 0"));
         }
     }
-    if c.distance_floor_m <= 0.0 {
+    if c.solve.distance_floor_m <= 0.0 {
         return bad("distance_floor_m must be positive (e.g. 0.005)".into());
     }
     for (name, v) in [

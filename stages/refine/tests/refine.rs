@@ -181,7 +181,7 @@ fn must_show(seed: u64, scenes: &[u64]) {
             vec![common::truth_signature(&truth, 0, 1)],
             &config,
         );
-        let r = refine_group(&objective, &config.solve()).unwrap();
+        let r = refine_group(&objective, &config.solve).unwrap();
         let after = common::deep_share(&model, &r.params, 0.005);
         let gap = common::worst_truth_gap(&model, &truth, &r.params);
         eprintln!(
@@ -241,7 +241,7 @@ fn reported_terms_equal_a_fresh_evaluation() {
         )
     };
     let objective = make();
-    let r = refine_group(&objective, &config.solve()).unwrap();
+    let r = refine_group(&objective, &config.solve).unwrap();
     let fresh = make().terms(&r.params).unwrap();
     assert!(r.after.penetration > 0.0 || fresh.penetration == 0.0);
     assert!(
@@ -291,8 +291,8 @@ fn separated_people_are_untouched() {
     let dir = tempfile::tempdir().unwrap();
     let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
     let mut config = common::measured_config();
-    config.joint.iterations = 5;
-    config.translation.iterations = 5;
+    config.solve.joint.iterations = 5;
+    config.solve.translation.iterations = 5;
     let refiner = Refiner::new(config, &common::repo_root(), None).unwrap();
     let mut params = common::disturbed(&truth, 0.06, 0.03, 9);
     let mut far = params[0].clone();
@@ -526,10 +526,10 @@ fn three_people_are_optimised_jointly() {
         entries: sig.entries.clone(),
     };
     let mut config = common::measured_config();
-    config.joint.iterations = 8;
-    config.translation.iterations = 8;
+    config.solve.joint.iterations = 8;
+    config.solve.translation.iterations = 8;
     let objective = common::objective(&model, &topology, params.clone(), vec![sig, other], &config);
-    let r = refine_group(&objective, &config.solve()).unwrap();
+    let r = refine_group(&objective, &config.solve).unwrap();
     assert!(!r.kept_initial);
     assert!(
         r.l_opt_after < r.l_opt_before,
