@@ -6,12 +6,12 @@ use std::time::Instant;
 
 use nalgebra::{Matrix3, Vector3};
 use troupe_body::{BodyModel, BodyParams};
-use troupe_schemas::{Contacts, MeshKind, MeshesBuf, People, PersonRecord};
+use troupe_schemas::{Contacts, MeshKind, MeshesBuf, People, PersonRecord, REGION_COUNT};
 
 use crate::config::{RefineConfig, SignatureWeighting};
 use crate::objective::{
     normalise_by_faces, region_pair_faces, Objective, ObjectiveError, PairSignature, PoseEnergy,
-    SignatureEntry, Topology, REGION_COUNT,
+    SignatureEntry, Topology,
 };
 use crate::solve::{refine_group_with, GroupResult};
 

@@ -17,7 +17,7 @@ pub use frame::{
 };
 pub use objective::{
     normalise_by_faces, Objective, ObjectiveError, PairSignature, PoseEnergy, SignatureEntry,
-    Terms, Topology, Weights, DEFAULT_CONTACT_TOLERANCE_M, REGION_COUNT,
+    Terms, Topology, Weights, DEFAULT_CONTACT_TOLERANCE_M,
 };
 pub use solve::{
     refine_group, refine_group_with, GroupResult, IterationRecord, Phase, PhaseOptions,

@@ -7,9 +7,11 @@ mod common;
 use troupe_body::{BodyModel, BodyParams};
 use troupe_refine::{
     refine_group, FrameOutput, Objective, PairSignature, Phase, PoseEnergy, RefineConfig, Refiner,
-    SignatureEntry, Topology, Weights, REGION_COUNT,
+    SignatureEntry, Topology, Weights,
 };
-use troupe_schemas::{Contacts, PairRecord, People, PeopleInfo, PersonRecord, PinholeCamera};
+use troupe_schemas::{
+    Contacts, PairRecord, People, PeopleInfo, PersonRecord, PinholeCamera, REGION_COUNT,
+};
 use troupe_synth::scene::Category;
 
 /// A quadratic "prior" (0.5 sum c_i x_i^2) to check L_gmm's wiring and gradient.

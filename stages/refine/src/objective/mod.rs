@@ -40,9 +40,6 @@ pub use penetration::Topology;
 use penetration::{Inside, Snapshot};
 pub use prior::PoseEnergy;
 
-/// Number of contact regions of the body model.
-pub const REGION_COUNT: usize = 75;
-
 /// The weights of L_opt (the paper's lambda_c, lambda_p, lambda_g, lambda_r).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

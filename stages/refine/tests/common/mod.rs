@@ -5,7 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use troupe_body::{BodyModel, BodyParams};
-use troupe_refine::{PairSignature, SignatureEntry, REGION_COUNT};
+use troupe_refine::{PairSignature, SignatureEntry};
+use troupe_schemas::REGION_COUNT;
 use troupe_synth::scene::{Category, Generator, SynthOptions};
 use troupe_synth::truth::SceneTruth;
 
