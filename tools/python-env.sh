@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Makes the project's Python environment `.venv` at the repository root, with the two runtime pieces
-# Troupe needs from PyPI: the ONNX Runtime library that the stages load (onnxruntime) and the Rerun
-# viewer and CLI (rerun-sdk). Idempotent: does nothing when both are already there at these versions.
+# Makes the project's Python environment `.venv` at the repository root (or in the folder given, as
+# tools/install.sh does for an installation's home), with the two runtime pieces Troupe needs from
+# PyPI: the ONNX Runtime library that the stages load (onnxruntime) and the Rerun viewer and CLI
+# (rerun-sdk). Idempotent: does nothing when both are already there at these versions.
 set -euo pipefail
 root=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")/.." && pwd)
-cd "$root"
+cd "${1:-$root}"
 want="onnxruntime==1.31.1 rerun-sdk==0.36.3"
 if [ -x .venv/bin/python ] && .venv/bin/python - <<'PY' 2>/dev/null
 import importlib.metadata as m

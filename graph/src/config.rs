@@ -4,6 +4,8 @@
 //! Tables merge key by key at every depth, so `joint = { iterations = 30 }` keeps the stage's own
 //! `joint.tolerance`; any other value (numbers, strings, arrays) replaces what was there.
 
+use std::path::Path;
+
 use serde_json::{Map, Value};
 
 /// Merges `over` into `base`: objects key by key, recursively; anything else replaces.
@@ -53,6 +55,28 @@ pub fn set(config: &mut Map<String, Value>, path: &[String], value: Value) {
         table = next;
     }
     merge(table.entry(last.clone()).or_insert(Value::Null), &value);
+}
+
+/// Makes the relative file paths at `keys` (dotted, `"weights.file"`) of `config` absolute against
+/// `base`: a string, or every string of a list; other values (`null`, absent keys) stay.
+pub fn resolve_paths(config: &mut Value, keys: &[String], base: &Path) {
+    let absolute = |v: &mut Value| {
+        if let Value::String(s) = v {
+            if !s.is_empty() && Path::new(s.as_str()).is_relative() {
+                *s = base.join(s.as_str()).to_string_lossy().into_owned();
+            }
+        }
+    };
+    for key in keys {
+        let slot = key
+            .split('.')
+            .try_fold(&mut *config, |v, k| v.as_object_mut()?.get_mut(k));
+        match slot {
+            Some(Value::Array(items)) => items.iter_mut().for_each(absolute),
+            Some(v) => absolute(v),
+            None => {}
+        }
+    }
 }
 
 /// A config key that the stage does not have, or a table where the stage has a value (or the
@@ -180,6 +204,33 @@ mod tests {
             Value::Object(config),
             json!({ "weights": { "prior": 0.5, "contact": 800 }, "joint": { "iterations": 30 } })
         );
+    }
+
+    #[test]
+    fn relative_paths_become_absolute_against_the_base() {
+        let mut config = refine_like();
+        config["joint"]["file"] = json!("j.bin");
+        config["abs"] = json!("/data/x.png");
+        let keys: Vec<String> = [
+            "prior",
+            "translation_body_model",
+            "paths",
+            "joint.file",
+            "abs",
+            "missing.key",
+        ]
+        .map(String::from)
+        .to_vec();
+        resolve_paths(&mut config, &keys, Path::new("/home/t"));
+        assert_eq!(
+            config["prior"],
+            json!("/home/t/models/prior/pose_gmm.safetensors")
+        );
+        assert_eq!(config["translation_body_model"], Value::Null);
+        assert_eq!(config["paths"], json!(["/home/t/a", "/home/t/b"]));
+        assert_eq!(config["joint"]["file"], json!("/home/t/j.bin"));
+        assert_eq!(config["abs"], json!("/data/x.png"));
+        assert_eq!(config["joint"]["iterations"], json!(60));
     }
 
     #[test]

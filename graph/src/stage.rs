@@ -13,6 +13,7 @@
 //!     about: "counts frames",
 //!     inputs: &[FRAMES.port()],
 //!     outputs: &[],
+//!     paths: &[],
 //! };
 //!
 //! fn main() -> std::process::ExitCode {
@@ -163,6 +164,11 @@ pub struct StageSpec {
     pub about: &'static str,
     pub inputs: &'static [Port],
     pub outputs: &'static [Port],
+    /// Config keys (dotted into nested tables) whose values are file paths, a string or a list of
+    /// strings: the launcher makes relative ones absolute (a default against the Troupe home, a
+    /// graph file's value against the graph file's folder, a `--set` value against the current
+    /// folder; `troupe_schemas::home`).
+    pub paths: &'static [&'static str],
 }
 
 impl StageSpec {
@@ -678,6 +684,16 @@ impl Context {
             .get(output.name)
             .is_some_and(|(_, s)| !s.is_empty())
     }
+}
+
+/// The folder that the relative file paths left in a stage's config resolve against: the Troupe
+/// home (`troupe_schemas::home`), else the current folder. The launcher makes the paths it knows of
+/// ([`StageSpec::paths`]) absolute, so this matters for stages started some other way.
+pub fn files_root() -> std::path::PathBuf {
+    troupe_schemas::home::home()
+        .map(std::path::Path::to_path_buf)
+        .or_else(|_| std::env::current_dir())
+        .unwrap_or_default()
 }
 
 /// A new run id: 16 hex digits from the clock and the process id.

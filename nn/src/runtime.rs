@@ -159,10 +159,13 @@ fn venv_library(venv: &Path) -> Option<PathBuf> {
     None
 }
 
-/// The folders searched for `.venv`: the current folder and the executable's folder (each with its
-/// ancestors).
+/// The folders searched for `.venv`: the installation's home (`troupe_schemas::home`), the current
+/// folder and the executable's folder (each with its ancestors).
 fn default_roots() -> Vec<PathBuf> {
     let mut roots = Vec::new();
+    if let Ok(home) = troupe_schemas::home::home() {
+        roots.push(home.to_path_buf());
+    }
     if let Ok(dir) = std::env::current_dir() {
         roots.push(dir);
     }

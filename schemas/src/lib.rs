@@ -24,6 +24,7 @@
 //! assert_eq!(back.info.width, 4);
 //! ```
 
+pub mod home;
 pub mod scene_file;
 mod wire;
 
@@ -502,6 +503,17 @@ impl<'a> Meshes<'a> {
     pub fn iter(&self) -> impl Iterator<Item = MeshView<'a>> + '_ {
         (0..self.len()).map(|i| self.mesh(i))
     }
+
+    /// An owned copy, e.g. to log after the received sample is released.
+    pub fn to_buf(&self) -> MeshesBuf {
+        MeshesBuf {
+            meshes: self.meshes.to_vec(),
+            positions: self.positions.to_vec(),
+            triangles: self.triangles.to_vec(),
+            vertex_labels: self.vertex_labels.to_vec(),
+            vertex_colors: self.vertex_colors.to_vec(),
+        }
+    }
 }
 
 /// Owned buffers to build a [`Meshes`] message mesh by mesh.
@@ -516,6 +528,7 @@ pub struct MeshesBuf {
 
 impl MeshesBuf {
     /// Appends one mesh. Labels and colours must be given for every mesh or for none.
+    #[allow(clippy::too_many_arguments)] // a mesh's seven parts, each named at the call
     pub fn push(
         &mut self,
         person_id: u32,

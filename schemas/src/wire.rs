@@ -234,14 +234,14 @@ impl<'a> Arrays<'a> {
                 payload.len()
             )));
         }
-        if payload.as_ptr() as usize % ARRAY_ALIGN != 0 {
+        if !(payload.as_ptr() as usize).is_multiple_of(ARRAY_ALIGN) {
             return Err(ReadError::Malformed {
                 schema: S::NAME.into(),
                 what: format!("payload is not {ARRAY_ALIGN}-byte aligned"),
             });
         }
         for (i, a) in header.arrays[..S::ARRAY_COUNT].iter().enumerate() {
-            if a.offset as usize % ARRAY_ALIGN != 0 {
+            if !(a.offset as usize).is_multiple_of(ARRAY_ALIGN) {
                 return Err(ReadError::Malformed {
                     schema: S::NAME.into(),
                     what: format!("array {i} starts at unaligned offset {}", a.offset),

@@ -33,7 +33,7 @@ inputs.frames = "relay.frames"
 fn three_stage_graph_ends_by_itself_with_every_frame() {
     let run = run_graph_ok(&three_stage_graph(20, 0, ""), &[]);
     let (r, out) = (&run.result, &run.out);
-    let report = read_report(&out, "check");
+    let report = read_report(out, "check");
     assert_eq!(report.frames, (0..20).collect::<Vec<u64>>());
     assert_eq!(report.intact.get("FRAM"), Some(&20));
     assert!(report.errors.is_empty(), "{:?}", report.errors);
@@ -47,7 +47,7 @@ fn three_stage_graph_ends_by_itself_with_every_frame() {
         "left behind: {:?}",
         leftovers(&r.run_id())
     );
-    for pid in all_pids(&out) {
+    for pid in all_pids(out) {
         assert!(!alive(pid), "process {pid} of the run is still alive");
     }
 }
@@ -69,7 +69,7 @@ inputs = { frames = "emit.frames", people = "emit.people", meshes = "emit.meshes
         &[],
     );
     let out = &run.out;
-    let report = read_report(&out, "check");
+    let report = read_report(out, "check");
     assert!(report.errors.is_empty(), "{:?}", report.errors);
     for schema in ["FRAM", "PEOP", "MESH", "CONT", "SCEN"] {
         assert_eq!(
@@ -99,7 +99,7 @@ inputs.frames = "emit.frames"
         &[],
     );
     let out = &run.out;
-    let report = read_report(&out, "check");
+    let report = read_report(out, "check");
     assert_eq!(report.intact.get("FRAM"), Some(&3), "{:?}", report);
 }
 
@@ -121,11 +121,11 @@ inputs.frames = { from = "emit.frames", policy = "latest", depth = 1 }
         &[],
     );
     let out = &run.out;
-    let report = read_report(&out, "check");
+    let report = read_report(out, "check");
     assert!(report.errors.is_empty(), "{:?}", report.errors);
     let n = report.frames.len();
     assert!(
-        n >= 1 && n < 200,
+        (1..200).contains(&n),
         "latest should skip frames of a fast producer, got {n}"
     );
     assert!(
@@ -160,7 +160,7 @@ fn a_failing_stage_names_itself_its_status_and_its_last_lines() {
         "{:?}",
         leftovers(&r.run_id())
     );
-    for pid in all_pids(&out) {
+    for pid in all_pids(out) {
         assert!(!alive(pid), "process {pid} of the run is still alive");
     }
 }

@@ -23,6 +23,7 @@ const SPEC: StageSpec = StageSpec {
     about: "per pair of people: contact probability, 75-region segmentations and 75x75 signature (non-learned baseline: 3D proximity of the initial bodies + 2D part-mask adjacency)",
     inputs: &[FRAMES.port(), PEOPLE.port(), MESHES.port()],
     outputs: &[CONTACTS.port()],
+    paths: &[],
 };
 
 /// Writes `value` to `path` through a temporary file and a rename.

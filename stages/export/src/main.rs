@@ -29,6 +29,7 @@ const SPEC: StageSpec = StageSpec {
     about: "writes per-person OBJ/PLY/GLB, a scene GLB and scene.json for every frame",
     inputs: &[FRAMES.port(), MESHES.port(), PEOPLE.port(), CONTACTS.port()],
     outputs: &[],
+    paths: &["body_model"],
 };
 
 fn main() -> ExitCode {
@@ -37,7 +38,8 @@ fn main() -> ExitCode {
         let config: ExportConfig = stage.ctx.config()?;
         let root = stage.ctx.out_dir.join(&config.dir);
         // Loaded once, before the first frame (the keypoints of every person in scene.json).
-        let keypointer = Keypointer::load(&config.body_model).map_err(anyhow::Error::msg)?;
+        let body_model = stage::files_root().join(&config.body_model);
+        let keypointer = Keypointer::load(&body_model).map_err(anyhow::Error::msg)?;
         stage.for_each_frame(|ctx, joined| {
             let frame: Frame = joined.get(FRAMES)?;
             let meshes: Option<Meshes> = if joined.has(MESHES) {
@@ -140,25 +142,15 @@ fn main() -> ExitCode {
                     scene.people.len(),
                     dir.display()
                 );
-                let logged: Vec<(u32, Vec<[f32; 3]>, Vec<[u32; 3]>, [u8; 4])> = meshes
-                    .iter()
-                    .flat_map(|m| m.iter())
-                    .map(|m| {
-                        (
-                            m.record.person_id,
-                            m.positions.to_vec(),
-                            m.triangles.to_vec(),
-                            m.record.color,
-                        )
-                    })
-                    .collect();
+                let logged = meshes.map(|m| m.to_buf()).unwrap_or_default();
                 ctx.recorder.log_frame(joined.key, move |rec| {
                     rec.log_static("world", &rerun::ViewCoordinates::RDF()).ok();
-                    for (id, positions, triangles, color) in logged {
+                    for m in logged.view().iter() {
+                        let (id, color) = (m.record.person_id, m.record.color);
                         rec.log(
                             format!("world/people/{id}/mesh"),
-                            &rerun::Mesh3D::new(positions)
-                                .with_triangle_indices(triangles)
+                            &rerun::Mesh3D::new(m.positions.iter().copied())
+                                .with_triangle_indices(m.triangles.iter().copied())
                                 .with_albedo_factor(rerun::Rgba32::from_unmultiplied_rgba(
                                     color[0], color[1], color[2], color[3],
                                 )),

@@ -4,7 +4,6 @@
 
 use std::process::ExitCode;
 
-use anyhow::Context as _;
 use troupe_graph::recording::{rerun, segmentation_image};
 use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_nn::perception::COCO_SKELETON;
@@ -23,13 +22,14 @@ const SPEC: StageSpec = StageSpec {
     about: "ground truth of troupe synth scenes (people, body or clothed meshes, contacts) in place of preprocess, optionally with noisy bodies",
     inputs: &[FRAMES.port()],
     outputs: &[PEOPLE.port(), MESHES.port(), CONTACTS.port()],
+    paths: &["body_model"],
 };
 
 fn main() -> ExitCode {
     let defaults = serde_json::to_value(OracleConfig::default()).unwrap_or_default();
     stage::main(&SPEC, defaults, |stage| {
         let config: OracleConfig = stage.ctx.config()?;
-        let root = std::env::current_dir().context("current folder")?;
+        let root = stage::files_root();
         let oracle = Oracle::load(config, &root)?;
         stage.for_each_frame(|ctx, joined| {
             let frame: Frame = joined.get(FRAMES)?;

@@ -46,8 +46,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let config: PreprocessConfig = serde_json::from_value(config)?;
     let root = Path::new(".");
-    let model = BodyModel::load(&root.join("models/body/anny_notoes.safetensors"))?;
-    let fit_model = BodyModel::load(&root.join(&config.fit_body))?;
+    let model = BodyModel::load(root.join("models/body/anny_notoes.safetensors"))?;
+    let fit_model = BodyModel::load(root.join(&config.fit_body))?;
     let mut pre = Preprocessor::load(config, root)?;
     let mut rest_ratio = Vec::new();
     let mut ik_ratio = Vec::new();
@@ -98,13 +98,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let mut best = (f64::INFINITY, 0);
             for (t, (kp, _)) in truths.iter().enumerate() {
                 let mut d = Vec::new();
-                for k in 0..17 {
-                    if p.keypoints_2d[k][2] >= 0.3 {
-                        let q = project(&cam, kp[k]);
+                for (seen, &truth) in p.keypoints_2d.iter().zip(kp.iter()) {
+                    if seen[2] >= 0.3 {
+                        let q = project(&cam, truth);
                         d.push(
-                            ((q[0] - p.keypoints_2d[k][0] as f64).powi(2)
-                                + (q[1] - p.keypoints_2d[k][1] as f64).powi(2))
-                            .sqrt(),
+                            ((q[0] - seen[0] as f64).powi(2) + (q[1] - seen[1] as f64).powi(2))
+                                .sqrt(),
                         );
                     }
                 }

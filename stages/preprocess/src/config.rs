@@ -181,10 +181,12 @@ impl PreprocessConfig {
                 self.max_overlap
             ));
         }
+        // NaN is refused too
+        let between_0_and_1 = |x: f64| x > 0.0 && x < 1.0;
         if !(1.0..=2.5).contains(&self.stature_m)
-            || !(self.stature_sd > 0.0 && self.stature_sd < 1.0)
-            || !(self.fit_scale_sd > 0.0 && self.fit_scale_sd < 1.0)
-            || !(self.relative_scale_sd > 0.0 && self.relative_scale_sd < 1.0)
+            || !between_0_and_1(self.stature_sd)
+            || !between_0_and_1(self.fit_scale_sd)
+            || !between_0_and_1(self.relative_scale_sd)
         {
             return bad(format!(
                 "stature_m = {} must be between 1 and 2.5 (metres), stature_sd = {}, fit_scale_sd = {} and \

@@ -370,6 +370,7 @@ impl Fitter {
     /// `scale` about the camera centre (its stature `scale` times the first fit's, its root `scale`
     /// times as far), then fitted to the 2D keypoints once more with the upright priors along `up`
     /// (camera frame) instead of the camera's -y.
+    #[allow(clippy::too_many_arguments)]
     pub fn refit_in_scene(
         &self,
         model: &BodyModel,

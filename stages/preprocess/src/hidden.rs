@@ -109,7 +109,7 @@ pub fn unexplained_regions(
             });
         }
     }
-    out.sort_by(|a, b| b.area.cmp(&a.area));
+    out.sort_by_key(|r| std::cmp::Reverse(r.area));
     out
 }
 
@@ -268,7 +268,7 @@ mod tests {
         // the selfie mask covers x < 30; the found person explains x < 20; a 2-pixel speck at x 40
         let selfie = mask(50, 20, |x, y| x < 30 || (x == 40 && y < 2));
         let found = mask(50, 20, |x, _| x < 20);
-        let regions = unexplained_regions(&selfie, &[found.clone()], 0.5, 0.5, 10);
+        let regions = unexplained_regions(&selfie, std::slice::from_ref(&found), 0.5, 0.5, 10);
         assert_eq!(regions.len(), 1, "{regions:?}");
         let r = regions[0];
         assert_eq!(r.area, 10 * 20);

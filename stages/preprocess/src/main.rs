@@ -3,7 +3,6 @@
 
 use std::process::ExitCode;
 
-use anyhow::Context as _;
 use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_preprocess::{log, PreprocessConfig, Preprocessor};
 use troupe_schemas::{Frame, FrameSchema, Meshes, MeshesSchema, PeopleSchema};
@@ -17,13 +16,14 @@ const SPEC: StageSpec = StageSpec {
     about: "people, 2D/3D keypoints, masks, part masks, heatmaps, crops and initial bodies (IK + 2D fit) per frame",
     inputs: &[FRAMES.port()],
     outputs: &[PEOPLE.port(), MESHES.port()],
+    paths: &["movenet", "blazepose", "selfie", "fit_body", "mesh_body"],
 };
 
 fn main() -> ExitCode {
     let defaults = serde_json::to_value(PreprocessConfig::default()).unwrap_or_default();
     stage::main(&SPEC, defaults, |stage| {
         let config: PreprocessConfig = stage.ctx.config()?;
-        let root = std::env::current_dir().context("current folder")?;
+        let root = stage::files_root();
         let mut pre = Preprocessor::load(config, &root)?;
         let bone_count = pre.fit_body.body_bones().len();
         stage.for_each_frame(|ctx, joined| {

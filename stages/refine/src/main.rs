@@ -4,7 +4,6 @@
 
 use std::process::ExitCode;
 
-use anyhow::Context as _;
 use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_refine::{log, RefineConfig, Refiner};
 use troupe_schemas::{Contacts, ContactsSchema, Meshes, MeshesSchema, People, PeopleSchema};
@@ -19,13 +18,14 @@ const SPEC: StageSpec = StageSpec {
     about: "contact- and penetration-aware refinement of the people predicted to touch (L_opt over pose, shape, translation)",
     inputs: &[PEOPLE_IN.port(), CONTACTS.port()],
     outputs: &[PEOPLE_OUT.port(), MESHES.port()],
+    paths: &["body_model", "translation_body_model", "prior"],
 };
 
 fn main() -> ExitCode {
     let defaults = serde_json::to_value(RefineConfig::default()).unwrap_or_default();
     stage::main(&SPEC, defaults, |stage| {
         let config: RefineConfig = stage.ctx.config()?;
-        let root = std::env::current_dir().context("current folder")?;
+        let root = stage::files_root();
         let mut notes = Vec::new();
         let refiner = Refiner::load(config, &root, &mut notes)?;
         for note in &notes {

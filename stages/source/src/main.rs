@@ -16,6 +16,7 @@ const SPEC: StageSpec = StageSpec {
     about: "reads PNG/JPEG images (files, lists, folders) and sends them as Frames with a pinhole camera",
     inputs: &[],
     outputs: &[FRAMES.port()],
+    paths: &["paths"],
 };
 
 fn main() -> ExitCode {

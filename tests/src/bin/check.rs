@@ -23,6 +23,7 @@ const SPEC: StageSpec = StageSpec {
         SCENE.port(),
     ],
     outputs: &[],
+    paths: &[],
 };
 
 fn main() -> ExitCode {

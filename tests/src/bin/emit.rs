@@ -26,6 +26,7 @@ const SPEC: StageSpec = StageSpec {
         CONTACTS.port(),
         SCENE.port(),
     ],
+    paths: &[],
 };
 
 #[derive(serde::Deserialize)]

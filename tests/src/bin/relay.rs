@@ -16,6 +16,7 @@ const SPEC: StageSpec = StageSpec {
     about: "test stage: forwards frames",
     inputs: &[FRAMES_IN.port()],
     outputs: &[FRAMES_OUT.port()],
+    paths: &[],
 };
 
 #[derive(serde::Deserialize)]

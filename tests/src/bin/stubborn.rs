@@ -17,6 +17,7 @@ const SPEC: StageSpec = StageSpec {
     about: "test stage: holds an input open and ignores SIGTERM",
     inputs: &[FRAMES.port()],
     outputs: &[],
+    paths: &[],
 };
 
 #[derive(serde::Deserialize)]
