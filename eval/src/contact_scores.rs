@@ -3,7 +3,8 @@
 
 use troupe_geometry::metrics;
 use troupe_schemas::scene_file::ContactEntry;
-use troupe_synth::truth::{signature_of, ContactTruth, REGIONS};
+use troupe_schemas::REGION_COUNT;
+use troupe_synth::truth::{signature_of, ContactTruth};
 
 use crate::{EvalError, PairScores, PredictedPerson};
 
@@ -29,12 +30,12 @@ pub(crate) fn pair_scores(
             let gt = signature_of(truth, a, b);
             let pr = signature_of(predicted, a, b);
             let seg = |s: &[f32]| -> Vec<bool> {
-                let mut v = vec![false; 2 * REGIONS];
-                for ra in 0..REGIONS {
-                    for rb in 0..REGIONS {
-                        if s[ra * REGIONS + rb] > 0.5 {
+                let mut v = vec![false; 2 * REGION_COUNT];
+                for ra in 0..REGION_COUNT {
+                    for rb in 0..REGION_COUNT {
+                        if s[ra * REGION_COUNT + rb] > 0.5 {
                             v[ra] = true;
-                            v[REGIONS + rb] = true;
+                            v[REGION_COUNT + rb] = true;
                         }
                     }
                 }

@@ -18,9 +18,6 @@ use troupe_geometry::sdf::MeshSdf;
 use troupe_geometry::TriMesh;
 use troupe_schemas::REGION_COUNT;
 
-// TEMP(issue 17): the old name, until eval moves to REGION_COUNT.
-pub use troupe_schemas::REGION_COUNT as REGIONS;
-
 use crate::SynthError;
 
 /// One scene folder's ground truth.
