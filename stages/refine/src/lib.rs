@@ -7,7 +7,6 @@
 pub mod config;
 pub mod frame;
 pub mod objective;
-mod par;
 pub mod solve;
 
 pub use config::{RefineConfig, SignatureWeighting};

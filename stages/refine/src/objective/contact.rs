@@ -2,7 +2,7 @@
 //! touching regions (module documentation of [`crate::objective`]).
 
 use super::{norm, sub, BodyState, Objective, SignatureEntry, VertexForces};
-use crate::par::par_map;
+use rayon::prelude::*;
 use troupe_body::BodyModel;
 
 /// Default tolerance of L_contact's hinge (metres), chosen by measurement (README).
@@ -203,7 +203,7 @@ impl Objective<'_> {
                 ));
             }
         }
-        let parts = par_map(&jobs, 2, |&(p, q, rp, rq, weight)| {
+        let correspondences = |&(p, q, rp, rq, weight): &(usize, usize, usize, usize, f64)| {
             let fp = &regions[rp].faces;
             let fq = &regions[rq].faces;
             let cq: Vec<[f64; 3]> = fq.iter().map(|&f| states[q].centres[f as usize]).collect();
@@ -246,7 +246,13 @@ impl Objective<'_> {
             }
             out.extend(closest);
             out
-        });
+        };
+        // At least 2 (ordered region pairs) per task; in the jobs' order.
+        let parts: Vec<Vec<Correspondence>> = jobs
+            .par_iter()
+            .with_min_len(2)
+            .map(correspondences)
+            .collect();
         parts.into_iter().flatten().collect()
     }
 }

@@ -27,7 +27,7 @@ use std::collections::HashMap;
 use std::sync::Mutex;
 use troupe_body::{BodyModel, BodyParams, ParamsError, RestBody};
 
-use crate::par::par_map;
+use rayon::prelude::*;
 
 pub mod contact;
 pub mod penetration;
@@ -365,13 +365,13 @@ impl<'a> Objective<'a> {
         params: &[BodyParams],
         previous: Option<&[BodyState]>,
     ) -> Result<Vec<BodyState>, ObjectiveError> {
-        // One person per core.
-        let people: Vec<usize> = (0..params.len()).collect();
-        par_map(&people, 1, |&i| {
-            BodyState::new(self.model, params[i].clone(), previous.map(|s| &s[i]))
-        })
-        .into_iter()
-        .collect()
+        // One person per task; the first error in the people's order.
+        (0..params.len())
+            .into_par_iter()
+            .map(|i| BodyState::new(self.model, params[i].clone(), previous.map(|s| &s[i])))
+            .collect::<Vec<_>>()
+            .into_iter()
+            .collect()
     }
 
     /// Evaluates the terms in `mask` (the others are 0).
@@ -473,7 +473,6 @@ impl<'a> Objective<'a> {
         } = forces;
         let cols = self.model.parameter_count();
         let m = columns.len();
-        let people: Vec<usize> = (0..n).collect();
         let per_person = |p: usize| -> Result<GradientHessian, ObjectiveError> {
             let list: Vec<u32> = (0..nv as u32).filter(|&v| touched[p][v as usize]).collect();
             let mut g = vec![0.0; m];
@@ -511,8 +510,11 @@ impl<'a> Objective<'a> {
             }
             Ok((g, h))
         };
-        // One person per core.
-        par_map(&people, 1, |&p| per_person(p))
+        // One person per task; the first error in the people's order.
+        (0..n)
+            .into_par_iter()
+            .map(per_person)
+            .collect::<Vec<_>>()
             .into_iter()
             .collect()
     }

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use troupe_body::BodyModel;
 
 use super::{cross, dot, norm, sub, BodyState, Objective, ObjectiveError, VertexForces};
-use crate::par::par_map;
+use rayon::prelude::*;
 
 /// A vertex of one person inside another's body.
 #[derive(Debug, Clone, Copy)]
@@ -381,7 +381,8 @@ impl Objective<'_> {
             };
             let mut found = Vec::with_capacity(candidates.len());
             for block in candidates.chunks(PENETRATION_BLOCK) {
-                let part = par_map(block, 256, query);
+                // At least 256 candidates per task; in the candidates' order.
+                let part: Vec<_> = block.par_iter().with_min_len(256).map(query).collect();
                 total += part
                     .iter()
                     .filter_map(|(_, inside)| inside.as_ref().map(|v| v.depth))
