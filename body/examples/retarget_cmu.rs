@@ -17,6 +17,9 @@
 //! mean direction residual) and, with `--views`, `<out>_views.json` (mocap points and posed body
 //! joints of a few frames, for `tools/fit_pose_prior_view.py`).
 
+// run by hand on known data: a panic with its message is the report, a NaN shows in the output
+#![allow(clippy::unwrap_used, clippy::disallowed_methods)]
+
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};

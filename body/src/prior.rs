@@ -473,12 +473,19 @@ impl Hinge {
             let u = p(m) - p(a);
             let v = p(e) - p(m);
             let axis = if upper == "upperleg01" {
-                nalgebra::Vector3::x()
+                Some(nalgebra::Vector3::x())
             } else {
-                u.normalize().cross(&-nalgebra::Vector3::y()).normalize()
+                u.try_normalize(0.0)
+                    .and_then(|u| u.cross(&-nalgebra::Vector3::y()).try_normalize(0.0))
             };
-            let uu = (u - axis * axis.dot(&u)).normalize();
-            let vv = (v - axis * axis.dot(&v)).normalize();
+            // a limb of zero length, or along the hinge axis, has no bend to measure
+            let Some(axis) = axis else { continue };
+            let (Some(uu), Some(vv)) = (
+                (u - axis * axis.dot(&u)).try_normalize(0.0),
+                (v - axis * axis.dot(&v)).try_normalize(0.0),
+            ) else {
+                continue;
+            };
             let bend = axis.dot(&uu.cross(&vv)).atan2(uu.dot(&vv));
             out.push(Hinge {
                 bone: name.clone(),

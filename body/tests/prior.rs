@@ -1,6 +1,8 @@
 //! The shipped pose prior (`models/prior/pose_gmm.safetensors`): loading, bones, energy and its
 //! derivatives, residual form, plausible against implausible poses, bad files.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 mod common;
 
 use std::collections::HashMap;

@@ -663,7 +663,7 @@ mod tests {
         // vertices against the exact sphere B; B's tessellation (sagitta < 0.05 cm at f = 20)
         // is the only difference.
         let a = TriMesh::icosphere(1.0, 20);
-        let dir = Vector3::from(a.positions[0]).normalize() * 1.8;
+        let dir = Vector3::from(a.positions[0]).try_normalize(0.0).unwrap() * 1.8;
         let b = a.translated(dir.into());
         let p = penetration(&[&a, &b]).unwrap();
         let depths: Vec<f64> = a

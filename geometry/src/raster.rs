@@ -705,7 +705,8 @@ fn shade_band(s: &Shading, band: OutBand) {
         normal = if len > 1e-12 {
             normal / len
         } else {
-            -point.normalize()
+            // a degenerate triangle: face the camera
+            -point.try_normalize(0.0).unwrap_or(Vector3::z())
         };
         band.normal[i] = normal.into();
         let color = match &mesh.colors {
@@ -749,11 +750,9 @@ fn resolve(
             })
             .collect(),
         labels: meshes.iter().map(|m| m.triangle_labels()).collect(),
-        light: if light.norm() > 0.0 {
-            light.normalize()
-        } else {
-            Vector3::new(0.0, 0.0, -1.0)
-        },
+        light: light
+            .try_normalize(0.0)
+            .unwrap_or(Vector3::new(0.0, 0.0, -1.0)),
         ambient: options.ambient.clamp(0.0, 1.0),
         default_color: options.default_color.map(|c| c as f32),
     };

@@ -11,6 +11,8 @@
 //! ping-pong (one message in flight); throughput runs keep up to 4 in flight and count messages per
 //! second, filling included.
 
+#![allow(clippy::unwrap_used)] // run by hand: a panic with its message is the report
+
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::process::{Command, Stdio};

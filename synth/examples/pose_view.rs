@@ -1,6 +1,8 @@
 //! Renders one dressed body in a given pose, front and side, to check pose templates:
 //! `cargo run --release -p troupe-synth --example pose_view -- OUT.png [bone=rx,ry,rz ...]`.
 
+#![allow(clippy::unwrap_used)] // run by hand: a panic with its message is the report
+
 use image::RgbImage;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use troupe_geometry::raster::{render, PinholeCamera, RenderOptions};

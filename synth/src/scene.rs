@@ -1381,8 +1381,12 @@ fn make_camera(
         rng.normal(0.05) as f32,
         rng.normal(0.08) as f32,
     );
-    let z = (target - eye).normalize();
-    let x = z.cross(&Vector3::z()).normalize();
+    // the eye is `dist` from the group, at an elevation of -0.1 to 0.35 rad: never straight above
+    let z = (target - eye).try_normalize(0.0).unwrap_or(Vector3::x());
+    let x = z
+        .cross(&Vector3::z())
+        .try_normalize(0.0)
+        .unwrap_or(Vector3::y());
     let y = z.cross(&x);
     let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
     let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));

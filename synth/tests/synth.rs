@@ -1,6 +1,8 @@
 //! Generates 10 scenes of every category on the real body model and garments, writes them, and
 //! checks the layout and the ground truth; the same seed must give byte-identical folders.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 use std::path::{Path, PathBuf};
 
 use troupe_geometry::metrics::penetration;

@@ -1,5 +1,7 @@
 //! `troupe check`: each class of graph error names the file, the line and what to write instead.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 mod common;
 
 use common::*;

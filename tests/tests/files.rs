@@ -1,6 +1,8 @@
 //! What a run writes: export's mesh files and scene.json, the source on real and broken images, and
 //! the Rerun recording.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 mod common;
 
 use std::path::{Path, PathBuf};

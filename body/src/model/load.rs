@@ -442,20 +442,19 @@ fn read_fitted(
 /// Per bone, the fitted bones among itself and its ancestors (indices into `fitted`), itself
 /// first.
 fn fitted_ancestors(fitted: &[usize], parents: &[Option<usize>]) -> Vec<Vec<usize>> {
-    let n_bones = parents.len();
-    let mut fitted_ancestors = vec![Vec::new(); n_bones];
-    for b in 0..n_bones {
-        let mut chain = vec![];
-        let mut cur = Some(b);
-        while let Some(c) = cur {
-            if let Some(f) = fitted.iter().position(|&x| x == c) {
-                chain.push(f);
+    (0..parents.len())
+        .map(|b| {
+            let mut chain = vec![];
+            let mut cur = Some(b);
+            while let Some(c) = cur {
+                if let Some(f) = fitted.iter().position(|&x| x == c) {
+                    chain.push(f);
+                }
+                cur = parents[c];
             }
-            cur = parents[c];
-        }
-        fitted_ancestors[b] = chain;
-    }
-    fitted_ancestors
+            chain
+        })
+        .collect()
 }
 
 /// The contact regions: each vertex's and face's region, each region's mirror image, and each

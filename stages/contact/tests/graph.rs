@@ -3,6 +3,8 @@
 //! stage's JSON output is checked. Needs the stage binaries built beside this crate's (`cargo build
 //! --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-oracle -p troupe-contact`).
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 mod common;
 
 use std::path::Path;

@@ -1,6 +1,8 @@
 //! The oracle on generated scenes: what it sends is the truth (or the disturbed truth), and frames
 //! that are not synth scenes are refused with the file named.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 use std::path::{Path, PathBuf};
 
 use troupe_oracle::{MeshChoice, Oracle, OracleConfig};

@@ -7,6 +7,9 @@
 //! `target/release/examples/diagnose_synth DATASET_DIR [KEY=VALUE ...]`, where the pairs set
 //! [`PreprocessConfig`] keys given as JSON values (e.g. `movenet_size=512`).
 
+// run by hand on known data: a panic with its message is the report, a NaN shows in the output
+#![allow(clippy::unwrap_used, clippy::disallowed_methods)]
+
 use std::path::{Path, PathBuf};
 
 use troupe_body::BodyModel;

@@ -128,7 +128,7 @@ fn body_frame(
     r_sho: Vector3<f64>,
 ) -> Option<Matrix3<f64>> {
     let left = ((l_hip - r_hip) + (l_sho - r_sho)).try_normalize(1e-9)?;
-    let up = (0.5 * (l_sho + r_sho) - 0.5 * (l_hip + r_hip)).normalize();
+    let up = (0.5 * (l_sho + r_sho) - 0.5 * (l_hip + r_hip)).try_normalize(1e-9)?;
     let up = (up - left * left.dot(&up)).try_normalize(1e-9)?;
     let back = up.cross(&left);
     Some(Matrix3::from_columns(&[left, back, up]))

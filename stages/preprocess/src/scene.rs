@@ -290,7 +290,9 @@ mod tests {
     fn standing(pitch: f64, height: f64, x: f64, dist: f64, stature: f64) -> Vec<[f64; 3]> {
         let up = up_from_pitch_roll(pitch, 0.0);
         // forward along the ground: the camera's z projected onto the plane
-        let fwd = (Vector3::z() - up * up.dot(&Vector3::z())).normalize();
+        let fwd = (Vector3::z() - up * up.dot(&Vector3::z()))
+            .try_normalize(0.0)
+            .unwrap();
         let right = Vector3::x();
         let foot = -height * up + dist * fwd + x * right;
         [0.0, 0.25, 0.5, 0.75, 1.0]

@@ -1,5 +1,7 @@
 //! Helpers for the end-to-end tests: find the built binaries, write graph files, run `troupe` under a
 //! watchdog, and look for what a run left behind.
+
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
