@@ -256,8 +256,8 @@ impl VertexForces {
     /// Adds force `f` and curvature `s` to vertex `v` of person `p`.
     fn add(&mut self, p: usize, v: u32, f: [f64; 3], s: f64) {
         let v = v as usize;
-        for d in 0..3 {
-            self.force[p][v][d] += f[d];
+        for (x, fd) in self.force[p][v].iter_mut().zip(f) {
+            *x += fd;
         }
         self.curvature[p][v] += s;
         self.touched[p][v] = true;
