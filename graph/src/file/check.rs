@@ -13,6 +13,10 @@ use super::{
 use crate::config::{self, KeyProblem};
 use crate::describe::{describe_executable, Describe};
 
+/// Finds a stage's executable and asks it for its `--describe` (in a real run,
+/// [`describe_executable`]).
+type Describer<'a> = dyn FnMut(&str, &Path) -> Result<(PathBuf, Describe), String> + 'a;
+
 /// Reads and checks a graph file: parses it, finds each executable, asks it for `--describe`, and
 /// checks ids, inputs, types, queue settings, config keys and cycles.
 pub fn load_graph(path: &Path, overrides: &[Override]) -> Result<ResolvedGraph, GraphErrors> {
@@ -32,7 +36,7 @@ pub fn check_graph_bytes(
     path: &Path,
     bytes: &[u8],
     overrides: &[Override],
-    describe: &mut dyn FnMut(&str, &Path) -> Result<(PathBuf, Describe), String>,
+    describe: &mut Describer<'_>,
 ) -> Result<ResolvedGraph, GraphErrors> {
     match std::str::from_utf8(bytes) {
         Ok(text) => check_graph_text(path, text, overrides, describe),
@@ -56,7 +60,7 @@ pub fn check_graph_text(
     path: &Path,
     text: &str,
     overrides: &[Override],
-    describe: &mut dyn FnMut(&str, &Path) -> Result<(PathBuf, Describe), String>,
+    describe: &mut Describer<'_>,
 ) -> Result<ResolvedGraph, GraphErrors> {
     let mut check = Checker {
         path,
@@ -211,7 +215,7 @@ impl Checker<'_> {
     fn describe_stages(
         &mut self,
         raw: &GraphFile,
-        describe: &mut dyn FnMut(&str, &Path) -> Result<(PathBuf, Describe), String>,
+        describe: &mut Describer<'_>,
     ) -> HashMap<String, (PathBuf, Describe)> {
         let mut described: HashMap<String, (PathBuf, Describe)> = HashMap::new();
         let graph_dir = self.path.parent().unwrap_or(Path::new("."));
@@ -667,10 +671,7 @@ fn topological_order(stages: &[ResolvedStage]) -> Result<Vec<usize>, Vec<String>
     // walk predecessors from a stage left over until one repeats
     let mut at = (0..stages.len()).find(|&i| indegree[i] > 0).unwrap_or(0);
     let mut seen = vec![at];
-    loop {
-        let Some(&p) = preds[at].iter().find(|&&p| indegree[p] > 0) else {
-            break;
-        };
+    while let Some(&p) = preds[at].iter().find(|&&p| indegree[p] > 0) {
         if let Some(pos) = seen.iter().position(|&s| s == p) {
             // seen walks against the flow; turn it round and start at the stage written first
             let mut cycle: Vec<usize> = seen[pos..].to_vec();
