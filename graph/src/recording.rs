@@ -155,3 +155,55 @@ pub fn segmentation_image(ids: Vec<u8>, size: [u32; 2]) -> rerun::SegmentationIm
     )
     .with_opacity(0.5)
 }
+
+/// One person as a detector saw them, for [`log_person_2d`].
+pub struct Person2d<'a> {
+    /// Pixels: x0, y0, x1, y1.
+    pub bbox: [f32; 4],
+    pub label: String,
+    /// Pixels and score.
+    pub keypoints: &'a [[f32; 3]],
+    /// Pairs of keypoint indices to join with lines (e.g. `troupe_nn::perception::COCO_SKELETON`).
+    pub skeleton: &'a [(usize, usize)],
+    /// Keypoints scored below this are not drawn, nor the lines that end on them.
+    pub min_score: f32,
+    pub color: [u8; 4],
+}
+
+/// Logs `person`'s box (labelled), keypoints and skeleton under `{base}/box`, `{base}/keypoints`
+/// and `{base}/skeleton`: one look for the people of every stage.
+pub fn log_person_2d(rec: &rerun::RecordingStream, base: &str, person: &Person2d<'_>) {
+    let [r, g, b, a] = person.color;
+    let colour = rerun::Color::from_unmultiplied_rgba(r, g, b, a);
+    let [x0, y0, x1, y1] = person.bbox;
+    rec.log(
+        format!("{base}/box"),
+        &rerun::Boxes2D::from_mins_and_sizes([[x0, y0]], [[x1 - x0, y1 - y0]])
+            .with_colors([colour])
+            .with_labels([person.label.as_str()]),
+    )
+    .ok();
+    let kp = person.keypoints;
+    let seen = |k: usize| kp.get(k).filter(|p| p[2] >= person.min_score);
+    let points: Vec<[f32; 2]> = (0..kp.len())
+        .filter_map(seen)
+        .map(|p| [p[0], p[1]])
+        .collect();
+    rec.log(
+        format!("{base}/keypoints"),
+        &rerun::Points2D::new(points)
+            .with_colors([colour])
+            .with_radii([3.0]),
+    )
+    .ok();
+    let lines: Vec<[[f32; 2]; 2]> = person
+        .skeleton
+        .iter()
+        .filter_map(|&(a, b)| Some([seen(a)?, seen(b)?].map(|p| [p[0], p[1]])))
+        .collect();
+    rec.log(
+        format!("{base}/skeleton"),
+        &rerun::LineStrips2D::new(lines).with_colors([colour]),
+    )
+    .ok();
+}

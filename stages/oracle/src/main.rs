@@ -4,7 +4,7 @@
 
 use std::process::ExitCode;
 
-use troupe_graph::recording::{rerun, segmentation_image};
+use troupe_graph::recording::{log_person_2d, rerun, segmentation_image, Person2d};
 use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_nn::perception::COCO_SKELETON;
 use troupe_oracle::{Oracle, OracleConfig, OracleFrame};
@@ -156,47 +156,17 @@ impl Logged {
             .ok();
         }
         for (i, p) in self.persons.into_iter().enumerate() {
-            let c = person_color(i);
-            let colour = rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3]);
             let base = format!("{image}/people/{i}");
-            rec.log(
-                format!("{base}/box"),
-                &rerun::Boxes2D::from_mins_and_sizes(
-                    [[p.bbox[0], p.bbox[1]]],
-                    [[p.bbox[2] - p.bbox[0], p.bbox[3] - p.bbox[1]]],
-                )
-                .with_colors([colour])
-                .with_labels([format!("person {i} (truth)")]),
-            )
-            .ok();
-            let seen: Vec<[f32; 2]> = p
-                .keypoints
-                .iter()
-                .filter(|k| k[2] > 0.0)
-                .map(|k| [k[0], k[1]])
-                .collect();
-            rec.log(
-                format!("{base}/keypoints"),
-                &rerun::Points2D::new(seen)
-                    .with_colors([colour])
-                    .with_radii([3.0]),
-            )
-            .ok();
-            let strips: Vec<Vec<[f32; 2]>> = COCO_SKELETON
-                .iter()
-                .filter(|(a, b)| p.keypoints[*a][2] > 0.0 && p.keypoints[*b][2] > 0.0)
-                .map(|&(a, b)| {
-                    vec![
-                        [p.keypoints[a][0], p.keypoints[a][1]],
-                        [p.keypoints[b][0], p.keypoints[b][1]],
-                    ]
-                })
-                .collect();
-            rec.log(
-                format!("{base}/skeleton"),
-                &rerun::LineStrips2D::new(strips).with_colors([colour]),
-            )
-            .ok();
+            let person = Person2d {
+                bbox: p.bbox,
+                label: format!("person {i} (truth)"),
+                keypoints: &p.keypoints,
+                skeleton: &COCO_SKELETON,
+                // the truth's keypoints score 1 in the image, 0 outside it
+                min_score: 0.5,
+                color: person_color(i),
+            };
+            log_person_2d(rec, &base, &person);
             let colours: Vec<rerun::Color> = p
                 .colours
                 .iter()

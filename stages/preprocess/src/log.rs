@@ -2,7 +2,7 @@
 //! person, masks and part masks as segmentation images, keypoint heatmaps, BlazePose's 3D landmarks,
 //! and the posed bodies in `world/` (the camera frame, seen through the source's `world/camera`).
 
-use troupe_graph::recording::{rerun, segmentation_image};
+use troupe_graph::recording::{log_person_2d, rerun, segmentation_image, Person2d};
 use troupe_nn::perception::COCO_SKELETON;
 use troupe_schemas::MeshesBuf;
 
@@ -148,50 +148,16 @@ impl Logged {
         rec.log(format!("{image}/part_masks"), &seg(self.part_ids))
             .ok();
         for p in self.persons {
-            let c = rerun::Color::from_unmultiplied_rgba(
-                p.color[0], p.color[1], p.color[2], p.color[3],
-            );
             let base = format!("{image}/people/{}", p.id);
-            rec.log(
-                format!("{base}/box"),
-                &rerun::Boxes2D::from_mins_and_sizes(
-                    [[p.bbox[0], p.bbox[1]]],
-                    [[p.bbox[2] - p.bbox[0], p.bbox[3] - p.bbox[1]]],
-                )
-                .with_colors([c])
-                .with_labels([format!("person {}", p.id)]),
-            )
-            .ok();
-            let seen: Vec<[f32; 2]> = p
-                .keypoints
-                .iter()
-                .filter(|k| k[2] >= self.min_score)
-                .map(|k| [k[0], k[1]])
-                .collect();
-            rec.log(
-                format!("{base}/keypoints"),
-                &rerun::Points2D::new(seen)
-                    .with_colors([c])
-                    .with_radii([3.0]),
-            )
-            .ok();
-            let strips: Vec<Vec<[f32; 2]>> = COCO_SKELETON
-                .iter()
-                .filter(|(a, b)| {
-                    p.keypoints[*a][2] >= self.min_score && p.keypoints[*b][2] >= self.min_score
-                })
-                .map(|&(a, b)| {
-                    vec![
-                        [p.keypoints[a][0], p.keypoints[a][1]],
-                        [p.keypoints[b][0], p.keypoints[b][1]],
-                    ]
-                })
-                .collect();
-            rec.log(
-                format!("{base}/skeleton"),
-                &rerun::LineStrips2D::new(strips).with_colors([c]),
-            )
-            .ok();
+            let person = Person2d {
+                bbox: p.bbox,
+                label: format!("person {}", p.id),
+                keypoints: &p.keypoints,
+                skeleton: &COCO_SKELETON,
+                min_score: self.min_score,
+                color: p.color,
+            };
+            log_person_2d(rec, &base, &person);
             rec.log(
                 format!("{base}/fitted_keypoints"),
                 &rerun::Points2D::new(p.projected.to_vec())
@@ -204,6 +170,8 @@ impl Logged {
                 &rerun::Image::from_l8(p.heatmap, [self.heatmap_size, self.heatmap_size]),
             )
             .ok();
+            let [r, g, b, a] = p.color;
+            let c = rerun::Color::from_unmultiplied_rgba(r, g, b, a);
             let lines: Vec<Vec<[f32; 3]>> = BLAZEPOSE_SKELETON
                 .iter()
                 .map(|&(a, b)| vec![p.landmarks_3d[a], p.landmarks_3d[b]])
