@@ -59,7 +59,7 @@ pub fn set(config: &mut Map<String, Value>, path: &[String], value: Value) {
 
 /// Makes the relative file paths at `keys` (dotted, `"weights.file"`) of `config` absolute against
 /// `base`: a string, or every string of a list; other values (`null`, absent keys) stay.
-pub fn resolve_paths(config: &mut Value, keys: &[String], base: &Path) {
+pub fn resolve_paths(config: &mut Map<String, Value>, keys: &[String], base: &Path) {
     let absolute = |v: &mut Value| {
         if let Value::String(s) = v {
             if !s.is_empty() && Path::new(s.as_str()).is_relative() {
@@ -68,9 +68,11 @@ pub fn resolve_paths(config: &mut Value, keys: &[String], base: &Path) {
         }
     };
     for key in keys {
-        let slot = key
-            .split('.')
-            .try_fold(&mut *config, |v, k| v.as_object_mut()?.get_mut(k));
+        let mut parts = key.split('.');
+        let first = parts.next().and_then(|k| config.get_mut(k));
+        let slot = parts
+            .try_fold(first, |v, k| Some(v?.as_object_mut()?.get_mut(k)))
+            .flatten();
         match slot {
             Some(Value::Array(items)) => items.iter_mut().for_each(absolute),
             Some(v) => absolute(v),
@@ -221,7 +223,7 @@ mod tests {
         ]
         .map(String::from)
         .to_vec();
-        resolve_paths(&mut config, &keys, Path::new("/home/t"));
+        resolve_paths(config.as_object_mut().unwrap(), &keys, Path::new("/home/t"));
         assert_eq!(
             config["prior"],
             json!("/home/t/models/prior/pose_gmm.safetensors")

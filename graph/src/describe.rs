@@ -24,6 +24,10 @@ pub struct Describe {
     pub outputs: Vec<PortDescribe>,
     /// Config keys and their defaults, as a JSON object.
     pub config: serde_json::Value,
+    /// The config keys (dotted into nested tables) that hold file paths, which the launcher makes
+    /// absolute (`StageSpec::paths`).
+    #[serde(default)]
+    pub paths: Vec<String>,
 }
 
 /// Finds `exec`: a path (relative to the graph file's folder or the current folder) when it holds a

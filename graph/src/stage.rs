@@ -188,6 +188,7 @@ impl StageSpec {
             inputs: ports(self.inputs),
             outputs: ports(self.outputs),
             config: config_defaults.clone(),
+            paths: self.paths.iter().map(|p| p.to_string()).collect(),
         }
     }
 }

@@ -66,6 +66,7 @@ fn describe(exec: &str, _graph_dir: &Path) -> Result<(PathBuf, Describe), String
             inputs,
             outputs,
             config,
+            paths: vec!["paths".into()],
         },
     ))
 }

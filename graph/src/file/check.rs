@@ -401,12 +401,37 @@ impl Checker<'_> {
             .map(|c| c.span().start)
             .unwrap_or(st.id.span().start);
         let stage_overrides: Vec<&Override> = overrides.iter().filter(|o| o.stage == *id).collect();
+        let mut set = serde_json::Map::new();
         for o in &stage_overrides {
             let value = serde_json::to_value(&o.value).unwrap_or(serde_json::Value::Null);
-            config::set(&mut given, &o.path(), value);
+            config::set(&mut set, &o.path(), value);
+        }
+        // relative file paths: the graph file's against its folder, `--set` ones against the
+        // current folder, the stage's defaults against the Troupe home
+        let mut defaults = known.describe(id).map(|d| d.config.clone());
+        if let Some(d) = known.describe(id) {
+            let cwd = std::env::current_dir().unwrap_or_default();
+            let graph_dir = cwd.join(self.path.parent().unwrap_or(Path::new("")));
+            config::resolve_paths(&mut given, &d.paths, &graph_dir);
+            config::resolve_paths(&mut set, &d.paths, &cwd);
+            if let Some(serde_json::Value::Object(defaults)) = defaults.as_mut() {
+                match troupe_schemas::home::home() {
+                    Ok(home) => config::resolve_paths(defaults, &d.paths, home),
+                    Err(e) if !d.paths.is_empty() => self.report(
+                        Some(st.id.span().start),
+                        format!(
+                            "stage `{id}`: its default file paths have nowhere to resolve: {e}"
+                        ),
+                    ),
+                    Err(_) => {}
+                }
+            }
+        }
+        for (key, value) in set {
+            config::set(&mut given, std::slice::from_ref(&key), value);
         }
         let mut config = serde_json::Value::Object(given.clone());
-        if let Some(d) = known.describe(id) {
+        if let (Some(d), Some(defaults)) = (known.describe(id), defaults) {
             if let Some(defaults) = d.config.as_object() {
                 for problem in config::key_problems(&given, defaults) {
                     let path = problem.path();
@@ -428,7 +453,7 @@ impl Checker<'_> {
                     self.report(at, format!("{prefix}{}", key_problem_message(id, &problem)));
                 }
             }
-            config = config::merged(&d.config, &config);
+            config = config::merged(&defaults, &config);
         }
         config
     }
@@ -710,7 +735,9 @@ mod tests {
                     "joint": { "iterations": 60, "tolerance": 0.01, "max_damping": 1000.0 },
                     "weights": { "contact": 500.0, "prior": 0.001 },
                     "prior": "models/prior/pose_gmm.safetensors",
+                    "paths": [],
                 }),
+                paths: vec!["prior".into(), "paths".into()],
             },
         ))
     }
@@ -733,7 +760,26 @@ mod tests {
             json!({ "iterations": 30, "tolerance": 0.01, "max_damping": 1000.0 })
         );
         assert_eq!(config["weights"], json!({ "contact": 800, "prior": 0.001 }));
-        assert_eq!(config["prior"], json!("models/prior/pose_gmm.safetensors"));
+        let home = troupe_schemas::home::home().unwrap();
+        let prior = home.join("models/prior/pose_gmm.safetensors");
+        assert_eq!(config["prior"], json!(prior.to_str().unwrap()));
+    }
+
+    #[test]
+    fn relative_paths_resolve_against_the_graph_file_the_current_folder_or_the_home() {
+        let text = "[[stage]]\nid = \"r\"\nexec = \"x\"\nconfig = { paths = [\"a.png\", \"/abs/b.png\"] }\n";
+        let overrides: Vec<Override> = vec!["r.prior=\"mine.safetensors\"".parse().unwrap()];
+        let graphs = Path::new("/srv/graphs/g.toml");
+        let g = check_graph_text(graphs, text, &overrides, &mut describe_nested).unwrap();
+        let config = &g.stages[0].config;
+        // written in the graph file: beside it; absolute: as it is
+        assert_eq!(config["paths"], json!(["/srv/graphs/a.png", "/abs/b.png"]));
+        // given with --set: in the current folder
+        let cwd = std::env::current_dir().unwrap();
+        let mine = cwd.join("mine.safetensors");
+        assert_eq!(config["prior"], json!(mine.to_str().unwrap()));
+        // a stage's default: in the home (the previous test); a value that is no path stays
+        assert_eq!(config["weights"]["contact"], json!(500.0));
     }
 
     #[test]

@@ -58,7 +58,7 @@ fn an_image_without_people_gives_an_empty_scene_and_a_warning() {
     let graph = dir.path().join("empty.toml");
     let text = std::fs::read_to_string(repo().join("graph/graphs/image.toml"))
         .unwrap()
-        .replace("examples/basketball1.png", png.to_str().unwrap());
+        .replace("../../examples/basketball1.png", png.to_str().unwrap());
     std::fs::write(&graph, text).unwrap();
     let out = dir.path().join("out");
     let (ok, stderr) = run(&graph, &out);

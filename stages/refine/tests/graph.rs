@@ -4,6 +4,8 @@
 //! `cargo build --bins -p troupe-graph -p troupe-source -p troupe-preprocess -p troupe-contact
 //! -p troupe-oracle -p troupe-export -p troupe-refine`.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 mod common;
 
 use std::path::Path;
@@ -44,13 +46,15 @@ fn basketball1_through_the_whole_pipeline() {
         binary(b);
     }
     let dir = tempfile::tempdir().unwrap();
+    // the graph file is written in `dir`: the image by its absolute path
+    let image = troupe_tests::process::repo_root().join("examples/basketball1.png");
     let stderr = run(
-        r#"name = "refine-test"
+        &r#"name = "refine-test"
 
 [[stage]]
 id = "source"
 exec = "troupe-source"
-config = { paths = ["examples/basketball1.png"], fov_deg = 60 }
+config = { paths = ["IMAGE"], fov_deg = 60 }
 
 [[stage]]
 id = "preprocess"
@@ -76,7 +80,8 @@ exec = "troupe-export"
 inputs.frames = "source.frames"
 inputs.people = "refine.people"
 inputs.meshes = "refine.meshes"
-"#,
+"#
+        .replace("IMAGE", image.to_str().unwrap()),
         dir.path(),
     );
     assert!(

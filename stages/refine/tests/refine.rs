@@ -2,6 +2,8 @@
 //! against finite differences, the must-show on disturbed scenes, separated people left
 //! untouched bit for bit.
 
+#![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
+
 mod common;
 
 use troupe_body::{BodyModel, BodyParams};
@@ -541,8 +543,8 @@ fn three_people_are_optimised_jointly() {
     );
     let exact = objective.terms(&r.params).unwrap().total(&config.weights);
     assert!((exact - r.l_opt_after).abs() <= 1e-9 * exact.abs().max(1.0));
-    for k in 0..3 {
-        assert_ne!(r.params[k], params[k], "person {k} did not move");
+    for (k, (after, before)) in r.params.iter().zip(&params).enumerate() {
+        assert_ne!(after, before, "person {k} did not move");
     }
 }
 
