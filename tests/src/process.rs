@@ -145,3 +145,94 @@ pub fn run_graph(graph: &Path, out: &Path, extra: &[&str]) -> Finished {
     args.extend_from_slice(extra);
     run_troupe(&args)
 }
+
+/// A stage of a [`pipeline`]: its id, its executable (`troupe-<id>` unless [`Stage::exec`] says
+/// otherwise) and its config (the inside of an inline table; none when empty).
+pub struct Stage {
+    id: String,
+    exec: String,
+    config: String,
+}
+
+/// The stage `id` run by `troupe-<id>`, without config.
+pub fn stage(id: &str) -> Stage {
+    Stage {
+        id: id.to_string(),
+        exec: format!("troupe-{id}"),
+        config: String::new(),
+    }
+}
+
+impl Stage {
+    /// Runs the stage by `exec` instead of `troupe-<id>`.
+    pub fn exec(mut self, exec: &str) -> Self {
+        self.exec = exec.to_string();
+        self
+    }
+
+    /// Configures the stage: `config` is the inside of an inline table (`key = value, ...`).
+    pub fn config(mut self, config: &str) -> Self {
+        self.config = config.to_string();
+        self
+    }
+}
+
+/// The text of a graph file named `name` that runs a `troupe-source` stage `source` (configured
+/// with `source_config`) and then `stages` in order, each wired by its executable to the latest
+/// stage before it that makes what it takes:
+/// - `troupe-preprocess`, `troupe-oracle`: frames from the source; they make people and meshes
+///   (the oracle contacts too);
+/// - `troupe-contact`: frames from the source, people and meshes; it makes contacts;
+/// - `troupe-refine`: people and contacts; it makes people and meshes;
+/// - `troupe-export`: frames from the source, people and meshes.
+///
+/// Asserts first that `troupe` and every stage's binary are built (naming the fix when not).
+pub fn pipeline(name: &str, source_config: &str, stages: &[Stage]) -> String {
+    binary("troupe");
+    binary("troupe-source");
+    let mut text = format!("name = {name:?}\n");
+    text += &stage_text("source", "troupe-source", &[], source_config);
+    let (mut bodies, mut contacts): (Option<&str>, Option<&str>) = (None, None);
+    for s in stages {
+        binary(&s.exec);
+        let made_by = |what: &str, by: Option<&str>| {
+            let by =
+                by.unwrap_or_else(|| panic!("pipeline: no stage before `{}` makes {what}", s.id));
+            format!("{by}.{what}")
+        };
+        let inputs: Vec<(&str, String)> = match s.exec.as_str() {
+            "troupe-preprocess" | "troupe-oracle" => vec![("frames", "source.frames".into())],
+            "troupe-contact" | "troupe-export" => vec![
+                ("frames", "source.frames".into()),
+                ("people", made_by("people", bodies)),
+                ("meshes", made_by("meshes", bodies)),
+            ],
+            "troupe-refine" => vec![
+                ("people", made_by("people", bodies)),
+                ("contacts", made_by("contacts", contacts)),
+            ],
+            other => panic!("pipeline: no wiring for `{other}`"),
+        };
+        text += &stage_text(&s.id, &s.exec, &inputs, &s.config);
+        match s.exec.as_str() {
+            "troupe-preprocess" | "troupe-refine" => bodies = Some(s.id.as_str()),
+            "troupe-oracle" => (bodies, contacts) = (Some(s.id.as_str()), Some(s.id.as_str())),
+            "troupe-contact" => contacts = Some(s.id.as_str()),
+            _ => {}
+        }
+    }
+    text
+}
+
+/// One `[[stage]]` table: `inputs` are (input, `stage.output`) pairs, `config` the inside of an
+/// inline table (none when empty).
+fn stage_text(id: &str, exec: &str, inputs: &[(&str, String)], config: &str) -> String {
+    let mut text = format!("\n[[stage]]\nid = {id:?}\nexec = {exec:?}\n");
+    for (input, from) in inputs {
+        text += &format!("inputs.{input} = {from:?}\n");
+    }
+    if !config.is_empty() {
+        text += &format!("config = {{ {config} }}\n");
+    }
+    text
+}

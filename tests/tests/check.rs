@@ -298,3 +298,59 @@ fn troupe_runs_extension_commands_such_as_synth() {
         r.stderr
     );
 }
+
+#[test]
+fn the_pipelines_the_stage_tests_build_check_and_are_wired_by_what_each_stage_makes() {
+    let source = r#"paths = ["examples/basketball1.png"], fov_deg = 60"#;
+    let measured = pipeline(
+        "measured",
+        source,
+        &[
+            stage("preprocess"),
+            stage("contact"),
+            stage("refine").config("joint = { iterations = 10 }"),
+            stage("export"),
+        ],
+    );
+    let truth = pipeline(
+        "truth",
+        source,
+        &[
+            stage("oracle"),
+            stage("refine"),
+            stage("initial").exec("troupe-export"),
+        ],
+    );
+    for (text, wires) in [
+        (
+            &measured,
+            [
+                "id = \"contact\"\nexec = \"troupe-contact\"\ninputs.frames = \"source.frames\"\ninputs.people = \"preprocess.people\"\ninputs.meshes = \"preprocess.meshes\"\n",
+                "inputs.people = \"preprocess.people\"\ninputs.contacts = \"contact.contacts\"\nconfig = { joint = { iterations = 10 } }\n",
+                "id = \"export\"\nexec = \"troupe-export\"\ninputs.frames = \"source.frames\"\ninputs.people = \"refine.people\"\ninputs.meshes = \"refine.meshes\"\n",
+            ],
+        ),
+        (
+            &truth,
+            [
+                "id = \"oracle\"\nexec = \"troupe-oracle\"\ninputs.frames = \"source.frames\"\n",
+                "inputs.people = \"oracle.people\"\ninputs.contacts = \"oracle.contacts\"\n",
+                "id = \"initial\"\nexec = \"troupe-export\"\ninputs.frames = \"source.frames\"\ninputs.people = \"refine.people\"\n",
+            ],
+        ),
+    ] {
+        for wire in wires {
+            assert!(text.contains(wire), "{wire}\nnot in\n{text}");
+        }
+        let dir = temp();
+        let path = write_graph(dir.path(), "g.toml", text);
+        let r = run_troupe(&["check", path.to_str().unwrap()]);
+        assert!(r.status.success(), "{}\n{text}", r.stderr);
+    }
+}
+
+#[test]
+#[should_panic(expected = "pipeline: no stage before `refine` makes contacts")]
+fn a_pipeline_stage_with_nothing_to_take_from_is_refused() {
+    pipeline("x", "", &[stage("preprocess"), stage("refine")]);
+}

@@ -11,43 +11,21 @@ use std::path::Path;
 
 use common::{close_scenes, repo};
 use troupe_contact::FrameJson;
-use troupe_tests::process::{binary, run_graph_text};
+use troupe_tests::process::{pipeline, run_graph_text, stage};
 
 /// Runs source -> preprocess -> contact on `image` with `fov_deg`; returns frame 0's contacts and
 /// the launcher's stderr.
 fn run(image: &Path, fov_deg: f32, out: &Path) -> (FrameJson, String) {
-    let text = format!(
-        r#"name = "contact-test"
-
-[[stage]]
-id = "source"
-exec = "troupe-source"
-config = {{ paths = [{image:?}], fov_deg = {fov_deg} }}
-
-[[stage]]
-id = "preprocess"
-exec = "troupe-preprocess"
-inputs.frames = "source.frames"
-
-[[stage]]
-id = "contact"
-exec = "troupe-contact"
-inputs.frames = "source.frames"
-inputs.people = "preprocess.people"
-inputs.meshes = "preprocess.meshes"
-"#
+    let source = format!("paths = [{image:?}], fov_deg = {fov_deg}");
+    let text = pipeline(
+        "contact-test",
+        &source,
+        &[stage("preprocess"), stage("contact")],
     );
-    run_graph(
-        &text,
-        &["troupe-source", "troupe-preprocess", "troupe-contact"],
-        out,
-    )
+    run_graph(&text, out)
 }
 
-fn run_graph(text: &str, stages: &[&str], out: &Path) -> (FrameJson, String) {
-    for b in stages {
-        binary(b);
-    }
+fn run_graph(text: &str, out: &Path) -> (FrameJson, String) {
     let stderr =
         run_graph_text(text, &out.join("contact.toml"), out, &["--rerun", "save"]).success();
     let p = out.join("contacts/frame_000000.json");
@@ -118,34 +96,21 @@ fn graph_fed_by_the_oracle_finds_the_truth_contacts() {
     // source -> oracle (truth bodies and part masks of the scene) -> contact with the exact preset
     let scene = close_scenes().join("close_00001");
     let out = tempfile::tempdir().unwrap();
-    let text = format!(
-        r#"name = "contact-oracle-test"
-
-[[stage]]
-id = "source"
-exec = "troupe-source"
-config = {{ paths = [{:?}], intrinsics_file = "scene.json", max_side = 4096 }}
-
-[[stage]]
-id = "oracle"
-exec = "troupe-oracle"
-inputs.frames = "source.frames"
-
-[[stage]]
-id = "contact"
-exec = "troupe-contact"
-inputs.frames = "source.frames"
-inputs.people = "oracle.people"
-inputs.meshes = "oracle.meshes"
-config = {{ contact_distance_m = 0.015, depth_discount = 1.0, offset_tolerance_m = 0.0 }}
-"#,
+    let source = format!(
+        r#"paths = [{:?}], intrinsics_file = "scene.json", max_side = 4096"#,
         scene.join("rgb.png")
     );
-    let (json, stderr) = run_graph(
-        &text,
-        &["troupe-source", "troupe-oracle", "troupe-contact"],
-        out.path(),
+    let text = pipeline(
+        "contact-oracle-test",
+        &source,
+        &[
+            stage("oracle"),
+            stage("contact").config(
+                "contact_distance_m = 0.015, depth_discount = 1.0, offset_tolerance_m = 0.0",
+            ),
+        ],
     );
+    let (json, stderr) = run_graph(&text, out.path());
     check_shape(&json, 2);
     let truth = troupe_synth::truth::SceneTruth::load(&scene).unwrap();
     // the truth in the camera frame, as the oracle sends it (docs/eval.md)

@@ -11,7 +11,7 @@ mod common;
 use std::path::Path;
 
 use troupe_synth::scene::Category;
-use troupe_tests::process::{binary, run_graph_text};
+use troupe_tests::process::{pipeline, run_graph_text, stage};
 
 /// Runs `graph_text` (written to `out/graph.toml`) from the repository root into `out/run`;
 /// returns stderr.
@@ -36,54 +36,20 @@ fn l_opt(stderr: &str) -> Option<(f64, f64)> {
 
 #[test]
 fn basketball1_through_the_whole_pipeline() {
-    for b in [
-        "troupe-source",
-        "troupe-preprocess",
-        "troupe-contact",
-        "troupe-export",
-        "troupe-refine",
-    ] {
-        binary(b);
-    }
     let dir = tempfile::tempdir().unwrap();
     // the graph file is written in `dir`: the image by its absolute path
     let image = troupe_tests::process::repo_root().join("examples/basketball1.png");
-    let stderr = run(
-        &r#"name = "refine-test"
-
-[[stage]]
-id = "source"
-exec = "troupe-source"
-config = { paths = ["IMAGE"], fov_deg = 60 }
-
-[[stage]]
-id = "preprocess"
-exec = "troupe-preprocess"
-inputs.frames = "source.frames"
-
-[[stage]]
-id = "contact"
-exec = "troupe-contact"
-inputs.frames = "source.frames"
-inputs.people = "preprocess.people"
-inputs.meshes = "preprocess.meshes"
-
-[[stage]]
-id = "refine"
-exec = "troupe-refine"
-inputs.people = "preprocess.people"
-inputs.contacts = "contact.contacts"
-
-[[stage]]
-id = "export"
-exec = "troupe-export"
-inputs.frames = "source.frames"
-inputs.people = "refine.people"
-inputs.meshes = "refine.meshes"
-"#
-        .replace("IMAGE", image.to_str().unwrap()),
-        dir.path(),
+    let text = pipeline(
+        "refine-test",
+        &format!("paths = [{image:?}], fov_deg = 60"),
+        &[
+            stage("preprocess"),
+            stage("contact"),
+            stage("refine"),
+            stage("export"),
+        ],
     );
+    let stderr = run(&text, dir.path());
     assert!(
         stderr.contains("[refine] info: frame 0: 2 people"),
         "{stderr}"
@@ -99,46 +65,19 @@ inputs.meshes = "refine.meshes"
 
 #[test]
 fn noisy_truth_of_a_close_scene_is_refined() {
-    for b in [
-        "troupe-source",
-        "troupe-oracle",
-        "troupe-export",
-        "troupe-refine",
-    ] {
-        binary(b);
-    }
     let dir = tempfile::tempdir().unwrap();
     let generator = common::generator();
     let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
     let image = truth.dir.join("rgb.png");
-    let text = format!(
-        r#"name = "refine-oracle-test"
-
-[[stage]]
-id = "source"
-exec = "troupe-source"
-config = {{ paths = [{image:?}], intrinsics_file = "scene.json", max_side = 4096 }}
-
-[[stage]]
-id = "oracle"
-exec = "troupe-oracle"
-inputs.frames = "source.frames"
-config = {{ pose_noise_rad = 0.03, translation_noise_m = 0.03, seed = 5 }}
-
-[[stage]]
-id = "refine"
-exec = "troupe-refine"
-inputs.people = "oracle.people"
-inputs.contacts = "oracle.contacts"
-config = {{ translation = {{ iterations = 10 }}, joint = {{ iterations = 10 }} }}
-
-[[stage]]
-id = "export"
-exec = "troupe-export"
-inputs.frames = "source.frames"
-inputs.people = "refine.people"
-inputs.meshes = "refine.meshes"
-"#
+    let text = pipeline(
+        "refine-oracle-test",
+        &format!(r#"paths = [{image:?}], intrinsics_file = "scene.json", max_side = 4096"#),
+        &[
+            stage("oracle").config("pose_noise_rad = 0.03, translation_noise_m = 0.03, seed = 5"),
+            stage("refine")
+                .config("translation = { iterations = 10 }, joint = { iterations = 10 }"),
+            stage("export"),
+        ],
     );
     let stderr = run(&text, dir.path());
     eprintln!("{stderr}");
