@@ -6,7 +6,7 @@ use std::process::{Command, Output};
 
 use troupe_synth::output::write_scene;
 use troupe_synth::scene::{Category, Generator, SynthOptions};
-use troupe_tests::process::{binary, repo_root as root};
+use troupe_tests::process::{binary, pipeline, repo_root as root, stage};
 
 fn eval(args: &[&str]) -> Output {
     for b in ["troupe", "troupe-source", "troupe-oracle", "troupe-export"] {
@@ -30,6 +30,12 @@ fn text(o: &Output) -> String {
 
 /// `count` scenes of every category at `size` pixels.
 fn dataset(dir: &Path, count: u64, size: u32) {
+    dataset_of(dir, &Category::ALL, count, size);
+}
+
+/// Scenes `0..count` of seed 21 of each of `categories` at `size` pixels, each in its folder
+/// `<category>_<index>` of `dir`.
+fn dataset_of(dir: &Path, categories: &[Category], count: u64, size: u32) {
     let g = Generator::load(
         &root().join("models/body/anny_notoes.safetensors"),
         &root().join("assets/makehuman"),
@@ -39,13 +45,52 @@ fn dataset(dir: &Path, count: u64, size: u32) {
         width: size,
         height: size,
     };
-    for c in Category::ALL {
+    for &c in categories {
         for i in 0..count {
             let scene = g.generate(c, 21, i, &options).expect("generate");
             write_scene(&g, &scene, &dir.join(format!("{}_{i:05}", c.name())), 21, i)
                 .expect("write");
         }
     }
+}
+
+/// `troupe eval` of the shipped oracle graph on `data` into `out`, plus `extra` arguments.
+fn eval_oracle(data: &Path, out: &Path, extra: &[&str]) -> Output {
+    let (data, out) = (
+        data.to_str().expect("UTF-8 path"),
+        out.to_str().expect("UTF-8 path"),
+    );
+    let mut args = vec![
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data,
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    eval(&args)
+}
+
+/// Like [`eval_oracle`], and asserts that it succeeded; returns its `eval.json`.
+fn eval_oracle_ok(data: &Path, out: &Path, extra: &[&str]) -> serde_json::Value {
+    let o = eval_oracle(data, out, extra);
+    assert!(o.status.success(), "{}", text(&o));
+    report(out)
+}
+
+/// The stderr of `o`, after asserting that it failed.
+fn failed(o: Output) -> String {
+    assert!(!o.status.success(), "{}", text(&o));
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The summary of all categories of the first export of `report`.
+fn all_summary(report: &serde_json::Value) -> &serde_json::Value {
+    report["exports"][0]["summaries"]
+        .as_array()
+        .and_then(|rows| rows.last())
+        .unwrap_or_else(|| panic!("no summaries in {report}"))
 }
 
 fn report(out: &Path) -> serde_json::Value {
@@ -65,14 +110,7 @@ fn ground_truth_fed_back_scores_perfectly() {
     let data = tmp.path().join("data");
     dataset(&data, 10, 128);
     let out = tmp.path().join("eval");
-    let o = eval(&[
-        "--graph",
-        "graph/graphs/oracle.toml",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = eval_oracle(&data, &out, &[]);
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     for c in ["single", "occluded", "interacting", "close", "three", "all"] {
@@ -183,57 +221,35 @@ fn clothed_meshes_and_pose_noise() {
     dataset(&data, 1, 128);
     // Clothed ground truth fed back is compared with the clothed truth.
     let out = tmp.path().join("clothed");
-    let o = eval(&[
-        "--graph",
-        "graph/graphs/oracle.toml",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--samples",
-        "2000",
-        "--set",
-        "oracle.mesh=\"clothed\"",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let r = report(&out);
+    let r = eval_oracle_ok(
+        &data,
+        &out,
+        &["--samples", "2000", "--set", "oracle.mesh=\"clothed\""],
+    );
     assert_eq!(r["samples"], 2000);
-    let all = r["exports"][0]["summaries"]
-        .as_array()
-        .unwrap()
-        .last()
-        .unwrap()
-        .clone();
+    let all = all_summary(&r);
     assert_eq!(all["category"], "all");
     assert_eq!(all["matched"], 9);
-    assert!(f(&all, "chamfer_cm") < 1e-3, "{all}");
+    assert!(f(all, "chamfer_cm") < 1e-3, "{all}");
     // The keypoints come from the body parameters, which a clothed mesh shares with its body.
-    assert!(f(&all, "mpjpe_cm") < 1e-3, "{all}");
+    assert!(f(all, "mpjpe_cm") < 1e-3, "{all}");
     let scenes = r["exports"][0]["scenes"].as_array().unwrap();
     assert!(scenes
         .iter()
         .flat_map(|s| s["matched"].as_array().unwrap())
         .all(|p| p["kind"] == "clothed"));
     // Disturbed bodies: the surfaces move by centimetres, the exported contacts stay the truth's.
-    let out = tmp.path().join("noisy");
-    let o = eval(&[
-        "--graph",
-        "graph/graphs/oracle.toml",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
+    let noisy = [
         "--samples",
         "2000",
         "--set",
         "oracle.pose_noise_rad=0.1",
         "--set",
         "oracle.translation_noise_m=0.05",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let r = report(&out);
+    ];
+    let r = eval_oracle_ok(&data, &tmp.path().join("noisy"), &noisy);
     let rows = r["exports"][0]["summaries"].as_array().unwrap();
-    let all = rows.last().unwrap();
+    let all = all_summary(&r);
     assert!(f(all, "chamfer_cm") > 1.0, "{all}");
     assert!(f(all, "root_error_cm") > 1.0, "{all}");
     // Joints move with the pose noise; the alignment removes the translation but not the pose.
@@ -248,33 +264,8 @@ fn clothed_meshes_and_pose_noise() {
         "{close}"
     );
     // The same seed gives the same noise.
-    let again = tmp.path().join("noisy2");
-    let o = eval(&[
-        "--graph",
-        "graph/graphs/oracle.toml",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        again.to_str().unwrap(),
-        "--samples",
-        "2000",
-        "--set",
-        "oracle.pose_noise_rad=0.1",
-        "--set",
-        "oracle.translation_noise_m=0.05",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    assert_eq!(
-        f(
-            report(&again)["exports"][0]["summaries"]
-                .as_array()
-                .unwrap()
-                .last()
-                .unwrap(),
-            "chamfer_cm"
-        ),
-        f(all, "chamfer_cm")
-    );
+    let again = eval_oracle_ok(&data, &tmp.path().join("noisy2"), &noisy);
+    assert_eq!(f(all_summary(&again), "chamfer_cm"), f(all, "chamfer_cm"));
 }
 
 #[test]
@@ -283,28 +274,17 @@ fn broken_graphs_and_empty_datasets_are_named() {
     let empty = tmp.path().join("empty");
     std::fs::create_dir_all(&empty).unwrap();
     let out = tmp.path().join("out");
-    let o = eval(&[
-        "--graph",
-        "graph/graphs/oracle.toml",
-        "--dataset",
-        empty.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(!o.status.success());
-    let e = String::from_utf8_lossy(&o.stderr);
+    let e = failed(eval_oracle(&empty, &out, &[]));
     assert!(
         e.contains("empty") && e.contains("nothing to evaluate"),
         "{e}"
     );
-    let o = eval(&[
+    let e = failed(eval(&[
         "--graph",
         "graph/graphs/oracle.toml",
         "--dataset",
         tmp.path().join("missing").to_str().unwrap(),
-    ]);
-    assert!(!o.status.success());
-    let e = String::from_utf8_lossy(&o.stderr);
+    ]));
     assert!(e.contains("missing") && e.contains("cannot read"), "{e}");
     // A data set to try graphs on.
     let data = tmp.path().join("data");
@@ -329,40 +309,28 @@ fn broken_graphs_and_empty_datasets_are_named() {
     for (name, body, expect) in graphs {
         let g = tmp.path().join(name);
         std::fs::write(&g, body).unwrap();
-        let o = eval(&[
+        let e = failed(eval(&[
             "--graph",
             g.to_str().unwrap(),
             "--dataset",
             data.to_str().unwrap(),
             "--out",
             out.to_str().unwrap(),
-        ]);
-        assert!(!o.status.success(), "{name}");
-        let e = String::from_utf8_lossy(&o.stderr);
+        ]));
         assert!(e.contains(name) && e.contains(expect), "{name}: {e}");
     }
-    let o = eval(&[
+    let e = failed(eval(&[
         "--graph",
         "nowhere.toml",
         "--dataset",
         data.to_str().unwrap(),
-    ]);
-    let e = String::from_utf8_lossy(&o.stderr);
+    ]));
     assert!(
-        !o.status.success() && e.contains("nowhere.toml") && e.contains("no such graph file"),
+        e.contains("nowhere.toml") && e.contains("no such graph file"),
         "{e}"
     );
     // A scene whose scene.json is broken: the run fails and the oracle's error names the file.
-    let o = eval(&[
-        "--graph",
-        "graph/graphs/oracle.toml",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(!o.status.success());
-    let e = String::from_utf8_lossy(&o.stderr);
+    let e = failed(eval_oracle(&data, &out, &[]));
     assert!(e.contains("scene.json"), "{e}");
     // Usage errors.
     let o = eval(&["--dataset", data.to_str().unwrap()]);
@@ -376,51 +344,18 @@ fn perturb_prints_a_row_per_level_and_export() {
     // refine stage, too slow for the dev profile): `refined` is the oracle's output again.
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
-    std::fs::create_dir_all(&data).unwrap();
-    let g = Generator::load(
-        &root().join("models/body/anny_notoes.safetensors"),
-        &root().join("assets/makehuman"),
-    )
-    .unwrap();
-    let s = g
-        .generate(
-            Category::Close,
-            21,
-            0,
-            &SynthOptions {
-                width: 128,
-                height: 128,
-            },
-        )
-        .unwrap();
-    write_scene(&g, &s, &data.join("close_00000"), 21, 0).unwrap();
+    dataset_of(&data, &[Category::Close], 1, 128);
     let graph = tmp.path().join("p.toml");
-    std::fs::write(
-        &graph,
-        r#"name = "p"
-[[stage]]
-id = "source"
-exec = "troupe-source"
-config = { paths = [], intrinsics_file = "scene.json" }
-[[stage]]
-id = "oracle"
-exec = "troupe-oracle"
-inputs.frames = "source.frames"
-[[stage]]
-id = "initial"
-exec = "troupe-export"
-inputs.frames = "source.frames"
-inputs.people = "oracle.people"
-inputs.meshes = "oracle.meshes"
-[[stage]]
-id = "refined"
-exec = "troupe-export"
-inputs.frames = "source.frames"
-inputs.people = "oracle.people"
-inputs.meshes = "oracle.meshes"
-"#,
-    )
-    .unwrap();
+    let graph_text = pipeline(
+        "p",
+        r#"paths = [], intrinsics_file = "scene.json""#,
+        &[
+            stage("oracle"),
+            stage("initial").exec("troupe-export"),
+            stage("refined").exec("troupe-export"),
+        ],
+    );
+    std::fs::write(&graph, graph_text).unwrap();
     let out = tmp.path().join("out");
     let o = Command::new(binary("troupe-perturb"))
         .args([
