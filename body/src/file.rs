@@ -7,6 +7,14 @@ use safetensors::{Dtype, SafeTensors};
 
 use crate::error::LoadError;
 
+/// The bytes of the file at `path`, or an error naming it.
+pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, LoadError> {
+    std::fs::read(path).map_err(|source| LoadError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 pub(crate) struct Reader<'a> {
     pub path: PathBuf,
     pub tensors: SafeTensors<'a>,

@@ -248,10 +248,7 @@ impl SmplModel {
     /// Loads an SMPL `.npz` the user owns.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, LoadError> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = crate::file::read_file(path)?;
         let members = zip_members(path, &bytes)?;
         let get = |key: &str| -> Result<NpyArray, LoadError> {
             let member = format!("{key}.npy");

@@ -37,7 +37,10 @@ impl Dataset {
                 "cannot read the data set folder: {e} (make one with `troupe synth --category all --count 10 --seed 1 --out DIR`)"
             ))
         })?;
-        let mut paths: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+        // absolute, as the launcher makes the source's paths: the exported frames name their
+        // source image, and the items are found again by that name
+        let cwd = std::env::current_dir().unwrap_or_default();
+        let mut paths: Vec<PathBuf> = entries.flatten().map(|e| cwd.join(e.path())).collect();
         paths.sort();
         let scenes: Vec<Item> = paths
             .iter()

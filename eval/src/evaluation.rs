@@ -27,6 +27,24 @@ pub struct Evaluation {
     pub model: PathBuf,
 }
 
+impl Evaluation {
+    /// `graph` over `dataset` into `out`, with the default options: every core, no recording, the
+    /// 12k body model of the Troupe home (`troupe_schemas::home`, so that it is found from any
+    /// folder).
+    pub fn new(graph: PathBuf, dataset: PathBuf, out: PathBuf) -> Self {
+        Self {
+            graph,
+            dataset,
+            out,
+            options: EvalOptions::default(),
+            workers: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            rerun: "off".into(),
+            sets: Vec::new(),
+            model: troupe_schemas::home::resolve("models/body/anny_notoes.safetensors"),
+        }
+    }
+}
+
 /// Runs the graph over the data set, scores every export stage and writes `eval.json` and
 /// `eval.csv`; returns the report and the seconds spent running and scoring.
 pub fn evaluate(e: &Evaluation, model: &BodyModel) -> Result<(Report, f64, f64), EvalError> {
@@ -83,7 +101,7 @@ pub fn load_model(path: &Path) -> Result<BodyModel, EvalError> {
     BodyModel::load(path).map_err(|x| EvalError::File {
         path: path.to_path_buf(),
         why: format!(
-            "cannot load the body model: {x} (run from the repository root or pass --model)"
+            "cannot load the body model: {x} (set TROUPE_HOME to the folder holding models/, or pass --model)"
         ),
     })
 }

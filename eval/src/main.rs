@@ -3,9 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use troupe_eval::{
-    evaluate, exit_code, load_model, say, tables, EvalError, EvalOptions, Evaluation,
-};
+use troupe_eval::{evaluate, exit_code, load_model, say, tables, EvalError, Evaluation};
 
 const USAGE: &str = "usage: troupe eval --graph FILE --dataset DIR [--out DIR (out/eval)] [--samples N (10000)]
        [--seed S (0)] [--workers N (all cores)] [--rerun off|save (off)] [--set stage.key=value ...]
@@ -13,21 +11,13 @@ const USAGE: &str = "usage: troupe eval --graph FILE --dataset DIR [--out DIR (o
 Runs the graph once over every scene of DIR (`troupe synth` folders; or plain images: then only people
 found and penetration are reported), scores every export stage against the ground truth and prints
 one table per export stage with a row per category; writes eval.json and eval.csv into --out
-(docs/eval.md). Run it from the repository root.";
+(docs/eval.md). Paths are relative to the current folder; the model and the graph file's own
+paths resolve as for `troupe run` (docs/architecture.md, \"Files and paths\").";
 
 fn parse() -> Result<Option<Evaluation>, EvalError> {
     let mut it = std::env::args().skip(1);
     let (mut graph, mut dataset) = (None, None);
-    let mut e = Evaluation {
-        graph: PathBuf::new(),
-        dataset: PathBuf::new(),
-        out: PathBuf::from("out/eval"),
-        options: EvalOptions::default(),
-        workers: std::thread::available_parallelism().map_or(1, |n| n.get()),
-        rerun: "off".into(),
-        sets: Vec::new(),
-        model: PathBuf::from("models/body/anny_notoes.safetensors"),
-    };
+    let mut e = Evaluation::new(PathBuf::new(), PathBuf::new(), PathBuf::from("out/eval"));
     let usage = |m: String| EvalError::Usage(format!("{m}\n{USAGE}"));
     while let Some(arg) = it.next() {
         let mut value = || {

@@ -6,9 +6,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use troupe_eval::{
-    evaluate, exit_code, load_model, say, EvalError, EvalOptions, Evaluation, Summary,
-};
+use troupe_eval::{evaluate, exit_code, load_model, say, EvalError, Evaluation, Summary};
 
 const USAGE: &str =
     "usage: troupe perturb --dataset DIR [--levels 0.05,0.1,0.2] [--out DIR (out/perturb)]
@@ -18,7 +16,8 @@ For each level (radians: standard deviation of the noise on every axis-angle com
 global rotation and the body pose) runs the graph over the `troupe synth` scenes of DIR and prints
 one table: level x {before, after with the truth's contacts, after with the contact stage's}: CD,
 P2S, penetration (all scenes together). Writes perturb.json and perturb.csv into --out, and each
-level's eval.json under --out/level_<L>/. Run it from the repository root.";
+level's eval.json under --out/level_<L>/. Paths are relative to the current folder; the default graph
+and the model are the Troupe home's.";
 
 /// The graph's export stages and how the table names them.
 const VARIANTS: [(&str, &str); 3] = [
@@ -43,16 +42,8 @@ fn parse() -> Result<Option<Parsed>, EvalError> {
     let mut dataset = None;
     let mut levels = vec![0.05, 0.1, 0.2];
     let (mut seed, mut translation) = (1u64, 0.0f64);
-    let mut e = Evaluation {
-        graph: PathBuf::from("graph/graphs/perturb.toml"),
-        dataset: PathBuf::new(),
-        out: PathBuf::from("out/perturb"),
-        options: EvalOptions::default(),
-        workers: std::thread::available_parallelism().map_or(1, |n| n.get()),
-        rerun: "off".into(),
-        sets: Vec::new(),
-        model: PathBuf::from("models/body/anny_notoes.safetensors"),
-    };
+    let graph = troupe_schemas::home::resolve("graph/graphs/perturb.toml");
+    let mut e = Evaluation::new(graph, PathBuf::new(), PathBuf::from("out/perturb"));
     let usage = |m: String| EvalError::Usage(format!("{m}\n{USAGE}"));
     while let Some(arg) = it.next() {
         let mut value = || {

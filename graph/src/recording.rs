@@ -156,6 +156,28 @@ pub fn segmentation_image(ids: Vec<u8>, size: [u32; 2]) -> rerun::SegmentationIm
     .with_opacity(0.5)
 }
 
+/// Everyone's frame-sized masks (0 or 255) and part masks (region + 1) as two label images for
+/// [`segmentation_image`]: person `i`'s pixels labelled `i + 1`, and each pixel's region + 1 (a
+/// later person's over an earlier one's).
+pub fn person_label_images<'a>(
+    pixels: usize,
+    persons: impl IntoIterator<Item = (&'a [u8], &'a [u8])>,
+) -> (Vec<u8>, Vec<u8>) {
+    let mut mask_ids = vec![0u8; pixels];
+    let mut part_ids = vec![0u8; pixels];
+    for (i, (mask, parts)) in persons.into_iter().enumerate() {
+        for (j, (&m, &part)) in mask.iter().zip(parts).enumerate().take(pixels) {
+            if m > 0 {
+                mask_ids[j] = (i + 1) as u8;
+            }
+            if part > 0 {
+                part_ids[j] = part;
+            }
+        }
+    }
+    (mask_ids, part_ids)
+}
+
 /// One person as a detector saw them, for [`log_person_2d`].
 pub struct Person2d<'a> {
     /// Pixels: x0, y0, x1, y1.

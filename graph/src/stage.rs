@@ -16,8 +16,11 @@
 //!     paths: &[],
 //! };
 //!
+//! #[derive(Default, serde::Serialize, serde::Deserialize)]
+//! struct Config {}
+//!
 //! fn main() -> std::process::ExitCode {
-//!     stage::main(&SPEC, serde_json::json!({}), |stage| {
+//!     stage::main(&SPEC, |stage, _config: Config| {
 //!         let mut n = 0;
 //!         stage.for_each_frame(|_ctx, joined| {
 //!             let frame: Frame = joined.get(FRAMES)?;
@@ -254,15 +257,21 @@ fn shortest_f32_decimals(value: serde_json::Value) -> serde_json::Value {
     }
 }
 
-/// Runs a stage: answers `--describe`, or reads its [`Launch`], opens its ports and recording, and
-/// calls `body`. Errors are printed once, with their causes; the exit code is 1 on error, 0 when
-/// the stage ended or was asked to stop.
-pub fn main(
-    spec: &StageSpec,
-    config_defaults: serde_json::Value,
-    body: impl FnOnce(&mut Stage) -> anyhow::Result<()>,
-) -> ExitCode {
-    let config_defaults = shortest_f32_decimals(config_defaults);
+/// Runs a stage: answers `--describe` (with `C::default()` as the config's defaults), or reads its
+/// [`Launch`], opens its ports and recording, and calls `body` with the stage and its config (the
+/// defaults, the graph file's table and `--set`, merged deeply). Errors are printed once, with their
+/// causes; the exit code is 1 on error, 0 when the stage ended or was asked to stop.
+pub fn main<C>(spec: &StageSpec, body: impl FnOnce(&mut Stage, C) -> anyhow::Result<()>) -> ExitCode
+where
+    C: Default + serde::Serialize + serde::de::DeserializeOwned,
+{
+    let config_defaults = match serde_json::to_value(C::default()) {
+        Ok(v) => shortest_f32_decimals(v),
+        Err(e) => {
+            eprintln!("error: the stage's config defaults are not JSON: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.iter().any(|a| a == "--describe") {
         let d = spec.describe(&config_defaults);
@@ -284,7 +293,10 @@ pub fn main(
     }
     install_signal_handlers();
     let result = Stage::open(spec, config_defaults).and_then(|mut stage| {
-        let r = body(&mut stage);
+        let r = stage
+            .ctx
+            .config::<C>()
+            .and_then(|config| body(&mut stage, config));
         let finished = stage.finish(r.is_ok());
         r.and(finished)
     });

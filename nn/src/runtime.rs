@@ -326,29 +326,20 @@ impl OnnxModel {
         for input in inputs {
             let count: usize = input.shape.iter().product();
             let shape = input.shape.to_vec();
+            let len = match input.data {
+                TensorData::F32(data) => data.len(),
+                TensorData::U8(data) => data.len(),
+            };
+            if len != count {
+                return Err(
+                    self.input_error(format!("shape {shape:?} needs {count} values, got {len}"))
+                );
+            }
             let value = match input.data {
-                TensorData::F32(data) => {
-                    if data.len() != count {
-                        return Err(self.input_error(format!(
-                            "shape {:?} needs {count} values, got {}",
-                            shape,
-                            data.len()
-                        )));
-                    }
-                    ort::value::TensorRef::from_array_view((shape, data))
-                        .map(ort::session::SessionInputValue::from)
-                }
-                TensorData::U8(data) => {
-                    if data.len() != count {
-                        return Err(self.input_error(format!(
-                            "shape {:?} needs {count} values, got {}",
-                            shape,
-                            data.len()
-                        )));
-                    }
-                    ort::value::TensorRef::from_array_view((shape, data))
-                        .map(ort::session::SessionInputValue::from)
-                }
+                TensorData::F32(data) => ort::value::TensorRef::from_array_view((shape, data))
+                    .map(ort::session::SessionInputValue::from),
+                TensorData::U8(data) => ort::value::TensorRef::from_array_view((shape, data))
+                    .map(ort::session::SessionInputValue::from),
             };
             values.push(value.map_err(|e| self.input_error(e.to_string()))?);
         }

@@ -20,10 +20,7 @@ impl BodyModel {
     /// `models/body/anny_notoes_collapse10pc.safetensors`).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, LoadError> {
         let path = path.as_ref();
-        let buffer = std::fs::read(path).map_err(|source| LoadError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let buffer = crate::file::read_file(path)?;
         let r = Reader::new(path, &buffer)?;
         check_format(&r, path)?;
         let names = Names::read(&r)?;

@@ -38,9 +38,7 @@ fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::
 }
 
 fn main() -> ExitCode {
-    let defaults = serde_json::to_value(ContactConfig::default()).unwrap_or_default();
-    stage::main(&SPEC, defaults, |stage| {
-        let config: ContactConfig = stage.ctx.config()?;
+    stage::main(&SPEC, |stage, config: ContactConfig| {
         let estimator = ContactEstimator::new(config.clone())?;
         let json_dir = stage.ctx.out_dir.join("contacts");
         stage.for_each_frame(|ctx, joined| {

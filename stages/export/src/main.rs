@@ -33,9 +33,7 @@ const SPEC: StageSpec = StageSpec {
 };
 
 fn main() -> ExitCode {
-    let defaults = serde_json::to_value(ExportConfig::default()).unwrap_or_default();
-    stage::main(&SPEC, defaults, |stage| {
-        let config: ExportConfig = stage.ctx.config()?;
+    stage::main(&SPEC, |stage, config: ExportConfig| {
         let root = stage.ctx.out_dir.join(&config.dir);
         // Loaded once, before the first frame (the keypoints of every person in scene.json).
         let body_model = stage::files_root().join(&config.body_model);

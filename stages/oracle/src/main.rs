@@ -4,7 +4,9 @@
 
 use std::process::ExitCode;
 
-use troupe_graph::recording::{log_person_2d, rerun, segmentation_image, Person2d};
+use troupe_graph::recording::{
+    log_person_2d, person_label_images, rerun, segmentation_image, Person2d,
+};
 use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_nn::perception::COCO_SKELETON;
 use troupe_oracle::{Oracle, OracleConfig, OracleFrame};
@@ -26,9 +28,7 @@ const SPEC: StageSpec = StageSpec {
 };
 
 fn main() -> ExitCode {
-    let defaults = serde_json::to_value(OracleConfig::default()).unwrap_or_default();
-    stage::main(&SPEC, defaults, |stage| {
-        let config: OracleConfig = stage.ctx.config()?;
+    stage::main(&SPEC, |stage, config: OracleConfig| {
         let root = stage::files_root();
         let oracle = Oracle::load(config, &root)?;
         stage.for_each_frame(|ctx, joined| {
@@ -83,17 +83,11 @@ struct Logged {
 
 impl Logged {
     fn new(r: &OracleFrame) -> Self {
-        let n = r.width * r.height;
-        let mut mask_ids = vec![0u8; n];
-        let mut part_ids = vec![0u8; n];
-        for (i, p) in r.persons.iter().enumerate() {
-            for (j, (&m, &part)) in p.mask.iter().zip(&p.part_mask).enumerate() {
-                if m > 0 {
-                    mask_ids[j] = (i + 1) as u8;
-                    part_ids[j] = part;
-                }
-            }
-        }
+        // a person's part mask is non-zero only inside their mask
+        let (mask_ids, part_ids) = person_label_images(
+            r.width * r.height,
+            r.persons.iter().map(|p| (&p.mask[..], &p.part_mask[..])),
+        );
         let names = &r.truth.region_names;
         let name = |x: u16| names.get(x as usize).cloned().unwrap_or(x.to_string());
         let mut text = format!(

@@ -2,7 +2,9 @@
 //! person, masks and part masks as segmentation images, keypoint heatmaps, BlazePose's 3D landmarks,
 //! and the posed bodies in `world/` (the camera frame, seen through the source's `world/camera`).
 
-use troupe_graph::recording::{log_person_2d, rerun, segmentation_image, Person2d};
+use troupe_graph::recording::{
+    log_person_2d, person_label_images, rerun, segmentation_image, Person2d,
+};
 use troupe_nn::perception::COCO_SKELETON;
 use troupe_schemas::MeshesBuf;
 
@@ -56,19 +58,13 @@ pub struct Logged {
 
 impl Logged {
     pub fn new(result: &FrameResult, _pixels: &[u8], meshes: &MeshesBuf) -> Self {
-        let n = result.width * result.height;
-        let mut mask_ids = vec![0u8; n];
-        let mut part_ids = vec![0u8; n];
-        for (i, p) in result.persons.iter().enumerate() {
-            for (j, (&m, &part)) in p.mask.iter().zip(&p.part_mask).enumerate() {
-                if m > 0 {
-                    mask_ids[j] = (i + 1) as u8;
-                }
-                if part > 0 {
-                    part_ids[j] = part;
-                }
-            }
-        }
+        let (mask_ids, part_ids) = person_label_images(
+            result.width * result.height,
+            result
+                .persons
+                .iter()
+                .map(|p| (&p.mask[..], &p.part_mask[..])),
+        );
         let hs = result.heatmap_size;
         let persons = result
             .persons

@@ -20,9 +20,7 @@ const SPEC: StageSpec = StageSpec {
 };
 
 fn main() -> ExitCode {
-    let defaults = serde_json::to_value(PreprocessConfig::default()).unwrap_or_default();
-    stage::main(&SPEC, defaults, |stage| {
-        let config: PreprocessConfig = stage.ctx.config()?;
+    stage::main(&SPEC, |stage, config: PreprocessConfig| {
         let root = stage::files_root();
         let mut pre = Preprocessor::load(config, &root)?;
         let bone_count = pre.fit_body.body_bones().len();

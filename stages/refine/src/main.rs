@@ -22,9 +22,7 @@ const SPEC: StageSpec = StageSpec {
 };
 
 fn main() -> ExitCode {
-    let defaults = serde_json::to_value(RefineConfig::default()).unwrap_or_default();
-    stage::main(&SPEC, defaults, |stage| {
-        let config: RefineConfig = stage.ctx.config()?;
+    stage::main(&SPEC, |stage, config: RefineConfig| {
         let root = stage::files_root();
         let mut notes = Vec::new();
         let refiner = Refiner::load(config, &root, &mut notes)?;

@@ -20,10 +20,8 @@ const SPEC: StageSpec = StageSpec {
 };
 
 fn main() -> ExitCode {
-    let defaults = serde_json::to_value(SourceConfig::default()).unwrap_or_default();
-    stage::main(&SPEC, defaults, |stage| {
+    stage::main(&SPEC, |stage, config: SourceConfig| {
         let ctx = &mut stage.ctx;
-        let config: SourceConfig = ctx.config()?;
         config.check()?;
         let mut frame_index = 0u64;
         let mut skipped = 0usize;

@@ -26,11 +26,13 @@ const SPEC: StageSpec = StageSpec {
     paths: &[],
 };
 
+#[derive(Default, serde::Serialize, serde::Deserialize)]
+struct Config {
+    delay_ms: u64,
+}
+
 fn main() -> ExitCode {
-    stage::main(&SPEC, serde_json::json!({ "delay_ms": 0 }), |stage| {
-        let delay_ms = stage.ctx.config::<serde_json::Value>()?["delay_ms"]
-            .as_u64()
-            .unwrap_or(0);
+    stage::main(&SPEC, |stage, Config { delay_ms }| {
         write_pid(&stage.ctx.out_dir, &stage.ctx.stage_id)?;
         let mut report = CheckReport::default();
         stage.for_each_frame(|_ctx, joined| {

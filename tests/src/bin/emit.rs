@@ -29,7 +29,7 @@ const SPEC: StageSpec = StageSpec {
     paths: &[],
 };
 
-#[derive(serde::Deserialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
 struct Config {
     count: u64,
     delay_ms: u64,
@@ -37,12 +37,20 @@ struct Config {
     height: u32,
 }
 
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            count: 20,
+            delay_ms: 0,
+            width: FRAME_W,
+            height: FRAME_H,
+        }
+    }
+}
+
 fn main() -> ExitCode {
-    let defaults =
-        serde_json::json!({ "count": 20, "delay_ms": 0, "width": FRAME_W, "height": FRAME_H });
-    stage::main(&SPEC, defaults, |stage| {
+    stage::main(&SPEC, |stage, c: Config| {
         let ctx = &mut stage.ctx;
-        let c: Config = ctx.config()?;
         write_pid(&ctx.out_dir, &ctx.stage_id)?;
         for i in 0..c.count {
             if ctx.stopping() {

@@ -19,31 +19,35 @@ const SPEC: StageSpec = StageSpec {
     paths: &[],
 };
 
-#[derive(serde::Deserialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
 struct Config {
     delay_ms: u64,
     /// Exit with an error at this frame index (-1: never).
     fail_at: i64,
 }
 
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            delay_ms: 0,
+            fail_at: -1,
+        }
+    }
+}
+
 fn main() -> ExitCode {
-    stage::main(
-        &SPEC,
-        serde_json::json!({ "delay_ms": 0, "fail_at": -1 }),
-        |stage| {
-            let c: Config = stage.ctx.config()?;
-            write_pid(&stage.ctx.out_dir, &stage.ctx.stage_id)?;
-            stage.for_each_frame(|ctx, joined| {
-                let frame: Frame = joined.get(FRAMES_IN)?;
-                if joined.key.frame_index as i64 == c.fail_at {
-                    eprintln!("relay: about to fail on purpose");
-                    bail!("failing on purpose at frame {}", c.fail_at);
-                }
-                if c.delay_ms > 0 {
-                    std::thread::sleep(Duration::from_millis(c.delay_ms));
-                }
-                ctx.send(FRAMES_OUT, joined.key, joined.timestamp_ns(), &frame)
-            })
-        },
-    )
+    stage::main(&SPEC, |stage, c: Config| {
+        write_pid(&stage.ctx.out_dir, &stage.ctx.stage_id)?;
+        stage.for_each_frame(|ctx, joined| {
+            let frame: Frame = joined.get(FRAMES_IN)?;
+            if joined.key.frame_index as i64 == c.fail_at {
+                eprintln!("relay: about to fail on purpose");
+                bail!("failing on purpose at frame {}", c.fail_at);
+            }
+            if c.delay_ms > 0 {
+                std::thread::sleep(Duration::from_millis(c.delay_ms));
+            }
+            ctx.send(FRAMES_OUT, joined.key, joined.timestamp_ns(), &frame)
+        })
+    })
 }

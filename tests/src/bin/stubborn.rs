@@ -20,17 +20,26 @@ const SPEC: StageSpec = StageSpec {
     paths: &[],
 };
 
-#[derive(serde::Deserialize)]
+#[derive(Default, serde::Serialize, serde::Deserialize)]
 struct Config {
     ignore: Ignore,
 }
 
 /// A nested table, so that a graph setting only `ignore.for_s` also shows that the stage's other
 /// nested default (`ignore.sigterm`) survives the merge.
-#[derive(serde::Deserialize)]
+#[derive(serde::Serialize, serde::Deserialize)]
 struct Ignore {
     sigterm: bool,
     for_s: u64,
+}
+
+impl Default for Ignore {
+    fn default() -> Self {
+        Self {
+            sigterm: true,
+            for_s: 60,
+        }
+    }
 }
 
 static GOT_SIGTERM: AtomicBool = AtomicBool::new(false);
@@ -40,9 +49,7 @@ extern "C" fn on_sigterm(_: libc::c_int) {
 }
 
 fn main() -> ExitCode {
-    let defaults = serde_json::json!({ "ignore": { "sigterm": true, "for_s": 60 } });
-    stage::main(&SPEC, defaults, |stage| {
-        let c: Config = stage.ctx.config()?;
+    stage::main(&SPEC, |stage, c: Config| {
         if c.ignore.sigterm {
             // replaces the runtime's handler, which would ask the stage to stop
             // SAFETY: the handler only stores to an atomic.
