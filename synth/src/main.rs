@@ -15,8 +15,9 @@ Writes DIR/<category>_<index>/ per scene (layout: docs/synth.md) and prints scen
 fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
     let (mut cat, mut count, mut seed, mut out, mut size) = (None, 10u64, 0u64, None, 512u32);
-    let mut model = PathBuf::from("models/body/anny_notoes.safetensors");
-    let mut assets = PathBuf::from("assets/makehuman");
+    // the installation's files by default (troupe_schemas::home), the user's relative to here
+    let mut model = troupe_schemas::home::resolve("models/body/anny_notoes.safetensors");
+    let mut assets = troupe_schemas::home::resolve("assets/makehuman");
     let mut threads: Option<usize> = None;
     while let Some(a) = args.next() {
         let mut val = || {
