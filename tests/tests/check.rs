@@ -23,11 +23,24 @@ fn check_fails(graph: &str, extra: &[&str]) -> (String, String) {
     (r.stderr, path.display().to_string())
 }
 
+/// Asserts that checking `graph` fails with `message` on line `line` of its file; returns the whole
+/// error output.
+fn refused_on(graph: &str, line: u32, message: &str) -> String {
+    let (err, file) = check_fails(graph, &[]);
+    assert!(err.contains(&format!("{file}:{line}: {message}")), "{err}");
+    err
+}
+
 const SOURCE: &str = r#"
 [[stage]]
 id = "emit"
 exec = "troupe-test-emit"
 "#;
+
+/// [`SOURCE`] and a stage `check` (`troupe-test-check`, lines 6 to 8) with `lines` after it.
+fn with_check(lines: &str) -> String {
+    format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\n{lines}")
+}
 
 #[test]
 fn a_good_graph_passes() {
@@ -35,7 +48,7 @@ fn a_good_graph_passes() {
     let path = write_graph(
         dir.path(),
         "good.toml",
-        &format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.frames\"\n"),
+        &with_check("inputs.frames = \"emit.frames\"\n"),
     );
     let r = run_troupe(&["check", path.to_str().unwrap()]);
     assert!(r.status.success(), "{}", r.stderr);
@@ -69,57 +82,57 @@ fn the_shipped_graphs_pass() {
 
 #[test]
 fn unknown_executable() {
-    let (err, file) = check_fails("[[stage]]\nid = \"a\"\nexec = \"no-such-stage\"\n", &[]);
-    assert!(
-        err.contains(&format!(
-            "{file}:3: stage `a`: executable `no-such-stage` not found"
-        )),
-        "{err}"
+    let err = refused_on(
+        "[[stage]]\nid = \"a\"\nexec = \"no-such-stage\"\n",
+        3,
+        "stage `a`: executable `no-such-stage` not found",
     );
     assert!(err.contains("write the name of a stage binary"), "{err}");
 }
 
 #[test]
 fn unknown_stage_in_an_input() {
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"nobody.frames\"\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(
-        err.contains(&format!(
-            "{file}:9: stage `check`, input `frames`: no stage `nobody`; stages are: check, emit"
-        )),
-        "{err}"
+    refused_on(
+        &with_check("inputs.frames = \"nobody.frames\"\n"),
+        9,
+        "stage `check`, input `frames`: no stage `nobody`; stages are: check, emit",
     );
 }
 
 #[test]
 fn unknown_output() {
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.images\"\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(err.contains(&format!("{file}:9: stage `check`, input `frames`: stage `emit` has no output `images`; its outputs are: frames (Frame)")), "{err}");
+    refused_on(
+        &with_check("inputs.frames = \"emit.images\"\n"),
+        9,
+        "stage `check`, input `frames`: stage `emit` has no output `images`; its outputs are: frames (Frame)",
+    );
 }
 
 #[test]
 fn unknown_input() {
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.frames\"\ninputs.pictures = \"emit.frames\"\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(err.contains(&format!("{file}:10: stage `check` (troupe-test-check) has no input `pictures`; its inputs are: frames (Frame)")), "{err}");
+    refused_on(
+        &with_check("inputs.frames = \"emit.frames\"\ninputs.pictures = \"emit.frames\"\n"),
+        10,
+        "stage `check` (troupe-test-check) has no input `pictures`; its inputs are: frames (Frame)",
+    );
 }
 
 #[test]
 fn type_mismatch_between_output_and_input() {
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.meshes\"\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(
-        err.contains(&format!("{file}:9: stage `check`, input `frames` takes Frame messages but `emit.meshes` sends Meshes; connect an output of type Frame such as `emit.frames`")),
-        "{err}"
+    refused_on(
+        &with_check("inputs.frames = \"emit.meshes\"\n"),
+        9,
+        "stage `check`, input `frames` takes Frame messages but `emit.meshes` sends Meshes; connect an output of type Frame such as `emit.frames`",
     );
 }
 
 #[test]
 fn missing_required_input() {
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(err.contains(&format!("{file}:7: stage `check` needs input `frames` (Frame); add `inputs.frames = \"<stage>.<output>\"`")), "{err}");
+    refused_on(
+        &with_check(""),
+        7,
+        "stage `check` needs input `frames` (Frame); add `inputs.frames = \"<stage>.<output>\"`",
+    );
 }
 
 #[test]
@@ -139,37 +152,40 @@ id = "b"
 exec = "troupe-test-relay"
 inputs.frames = "a.frames"
 "#;
-    let (err, file) = check_fails(g, &[]);
-    assert!(
-        err.contains(&format!("{file}:7: the stages form a cycle: a -> b -> a")),
-        "{err}"
-    );
+    let err = refused_on(g, 7, "the stages form a cycle: a -> b -> a");
     assert!(err.contains("remove one of these inputs"), "{err}");
 }
 
 #[test]
 fn duplicate_id() {
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(err.contains(&format!("{file}:7: duplicate stage id `emit` (first used on line 3); give every stage its own id")), "{err}");
+    refused_on(
+        &format!("{SOURCE}\n[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\n"),
+        7,
+        "duplicate stage id `emit` (first used on line 3); give every stage its own id",
+    );
 }
 
 #[test]
 fn bad_queue_policy_and_depth() {
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = {{ from = \"emit.frames\", policy = \"newest\" }}\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(err.contains(&format!("{file}:9: stage `check`, input `frames`: unknown queue policy `newest`; write `policy = \"all\"`")), "{err}");
-
-    let g = format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = {{ from = \"emit.frames\", depth = 0 }}\n");
-    let (err, file) = check_fails(&g, &[]);
-    assert!(err.contains(&format!("{file}:9: stage `check`, input `frames`: queue depth 0 is out of range; write a depth from 1 to 64")), "{err}");
+    refused_on(
+        &with_check("inputs.frames = { from = \"emit.frames\", policy = \"newest\" }\n"),
+        9,
+        "stage `check`, input `frames`: unknown queue policy `newest`; write `policy = \"all\"`",
+    );
+    refused_on(
+        &with_check("inputs.frames = { from = \"emit.frames\", depth = 0 }\n"),
+        9,
+        "stage `check`, input `frames`: queue depth 0 is out of range; write a depth from 1 to 64",
+    );
 }
 
 #[test]
 fn unknown_config_key_from_the_file_and_from_set() {
-    let g = "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = { cuont = 3 }\n";
-    let (err, file) = check_fails(g, &[]);
-    assert!(err.contains(&format!("{file}:4: stage `emit` has no config key `cuont`; its keys are: count, delay_ms, height, width")), "{err}");
+    refused_on(
+        "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = { cuont = 3 }\n",
+        4,
+        "stage `emit` has no config key `cuont`; its keys are: count, delay_ms, height, width",
+    );
 
     let (err, _) = check_fails(SOURCE, &["--set", "emit.speed=3"]);
     assert!(
@@ -214,12 +230,10 @@ fn a_misspelt_nested_config_key_is_refused_on_its_line() {
     let g = format!(
         "{SOURCE}\n[[stage]]\nid = \"stubborn\"\nexec = \"troupe-test-stubborn\"\ninputs.frames = \"emit.frames\"\n\n[stage.config.ignore]\nfor_s = 1\nsigtrem = false\n"
     );
-    let (err, file) = check_fails(&g, &[]);
-    assert!(
-        err.contains(&format!(
-            "{file}:13: stage `stubborn` has no config key `ignore.sigtrem`; the keys of `ignore` are: for_s, sigterm"
-        )),
-        "{err}"
+    refused_on(
+        &g,
+        13,
+        "stage `stubborn` has no config key `ignore.sigtrem`; the keys of `ignore` are: for_s, sigterm",
     );
     let (err, _) = check_fails(
         &format!("{SOURCE}\n[[stage]]\nid = \"stubborn\"\nexec = \"troupe-test-stubborn\"\ninputs.frames = \"emit.frames\"\nconfig = {{ ignore = 3 }}\n"),
@@ -233,25 +247,11 @@ fn a_misspelt_nested_config_key_is_refused_on_its_line() {
 
 #[test]
 fn set_overrides_a_config_value() {
-    let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
+    let run = run_graph_ok(
         &format!("{SOURCE}config = {{ count = 50 }}\n\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.frames\"\n"),
+        &["--set", "emit.count=7"],
     );
-    let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-        "--set",
-        "emit.count=7",
-    ]);
-    assert!(r.status.success(), "{}", r.stderr);
-    assert_eq!(read_report(&out, "check").frames.len(), 7);
+    assert_eq!(read_report(&run.out, "check").frames.len(), 7);
 }
 
 #[test]

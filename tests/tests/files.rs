@@ -13,17 +13,12 @@ use common::*;
 #[test]
 fn export_writes_meshes_that_gltf_and_ply_readers_load_back() {
     let run = run_graph_ok(
-        r#"
-[[stage]]
-id = "emit"
-exec = "troupe-test-emit"
-config = { count = 2 }
-
-[[stage]]
-id = "export"
-exec = "troupe-export"
-inputs = { frames = "emit.frames", meshes = "emit.meshes", people = "emit.people" }
-"#,
+        &emit_and(
+            "count = 2",
+            "export",
+            "troupe-export",
+            r#"inputs = { frames = "emit.frames", meshes = "emit.meshes", people = "emit.people" }"#,
+        ),
         &[],
     );
     let out = &run.out;
@@ -141,25 +136,14 @@ fn source_reads_folders_of_8_and_16_bit_grey_and_colour_images_and_skips_broken_
 
     let graph = source_graph(dir.path(), &[images.clone(), missing.clone()], "skip");
     let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
+    let r = run_graph_file(&graph, &out, &[]);
     assert!(r.status.success(), "{}", r.stderr);
-    assert!(
-        r.stderr
-            .contains("e_corrupt.png: not a readable PNG or JPEG image"),
-        "{}",
-        r.stderr
-    );
-    assert!(
-        r.stderr.contains("missing.png: no such file or folder"),
-        "{}",
-        r.stderr
+    assert_logged(
+        &r,
+        &[
+            "e_corrupt.png: not a readable PNG or JPEG image",
+            "missing.png: no such file or folder",
+        ],
     );
     let sizes: Vec<(u64, u64)> = (0..4)
         .map(|i| {
@@ -182,22 +166,14 @@ fn source_reads_folders_of_8_and_16_bit_grey_and_colour_images_and_skips_broken_
 
     // with `fail`, the broken file stops the run and is named
     let graph = source_graph(dir.path(), &[images.join("e_corrupt.png")], "fail");
-    let out = dir.path().join("out2");
-    let r = run_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
+    let r = run_graph_file(&graph, &dir.path().join("out2"), &[]);
     assert_eq!(r.status.code(), Some(1));
-    assert!(r.stderr.contains("stage `source` failed"), "{}", r.stderr);
-    assert!(
-        r.stderr
-            .contains("e_corrupt.png: not a readable PNG or JPEG image"),
-        "{}",
-        r.stderr
+    assert_logged(
+        &r,
+        &[
+            "stage `source` failed",
+            "e_corrupt.png: not a readable PNG or JPEG image",
+        ],
     );
 }
 
@@ -224,12 +200,8 @@ fn rerun_cmd(xdg: &Path) -> Command {
 fn the_recording_verifies_and_holds_every_stage_under_one_recording_id() {
     let dir = temp();
     let out = dir.path().join("out");
-    let r = run_troupe(&[
-        "run",
-        "graph/graphs/image.toml",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    // the recording as `troupe run` makes it by default
+    let r = troupe_tests::process::run_graph(Path::new("graph/graphs/image.toml"), &out, &[]);
     assert!(r.status.success(), "{}", r.stderr);
     let rrds: Vec<PathBuf> = std::fs::read_dir(out.join("rerun"))
         .unwrap()

@@ -3,6 +3,8 @@
 
 mod common;
 
+use std::path::{Path, PathBuf};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -29,6 +31,29 @@ inputs.frames = "relay.frames"
     )
 }
 
+/// Runs `emit` (configured with `emit_config`) into `check` (inputs and config in `check_lines`),
+/// asserting that the run succeeds; returns what `check` received.
+fn checked(emit_config: &str, check_lines: &str) -> troupe_tests::CheckReport {
+    let run = run_graph_ok(
+        &emit_and(emit_config, "check", "troupe-test-check", check_lines),
+        &[],
+    );
+    read_report(&run.out, "check")
+}
+
+/// Starts the three-stage graph with a source that does not end, in `dir`; returns the launcher and
+/// the run's output folder once relay and check run.
+fn start_endless_run(dir: &Path) -> (Child, PathBuf) {
+    let graph = write_graph(dir, "g.toml", &three_stage_graph(100_000, 2, ""));
+    let out = dir.join("out");
+    let child = spawn_graph_file(&graph, &out, &[]);
+    for stage in ["relay", "check"] {
+        wait_for_pid(&out, stage, Duration::from_secs(30));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    (child, out)
+}
+
 #[test]
 fn three_stage_graph_ends_by_itself_with_every_frame() {
     let run = run_graph_ok(&three_stage_graph(20, 0, ""), &[]);
@@ -37,39 +62,17 @@ fn three_stage_graph_ends_by_itself_with_every_frame() {
     assert_eq!(report.frames, (0..20).collect::<Vec<u64>>());
     assert_eq!(report.intact.get("FRAM"), Some(&20));
     assert!(report.errors.is_empty(), "{:?}", report.errors);
-    assert!(
-        r.stderr.contains("check 20"),
-        "progress should count 20 frames:\n{}",
-        r.stderr
-    );
-    assert!(
-        leftovers(&r.run_id()).is_empty(),
-        "left behind: {:?}",
-        leftovers(&r.run_id())
-    );
-    for pid in all_pids(out) {
-        assert!(!alive(pid), "process {pid} of the run is still alive");
-    }
+    // progress counts 20 frames
+    assert_logged(r, &["check 20"]);
+    assert_cleaned_up(r, out);
 }
 
 #[test]
 fn every_schema_round_trips_between_processes() {
-    let run = run_graph_ok(
-        r#"
-[[stage]]
-id = "emit"
-exec = "troupe-test-emit"
-config = { count = 20 }
-
-[[stage]]
-id = "check"
-exec = "troupe-test-check"
-inputs = { frames = "emit.frames", people = "emit.people", meshes = "emit.meshes", contacts = "emit.contacts", scene = "emit.scene" }
-"#,
-        &[],
+    let report = checked(
+        "count = 20",
+        r#"inputs = { frames = "emit.frames", people = "emit.people", meshes = "emit.meshes", contacts = "emit.contacts", scene = "emit.scene" }"#,
     );
-    let out = &run.out;
-    let report = read_report(out, "check");
     assert!(report.errors.is_empty(), "{:?}", report.errors);
     for schema in ["FRAM", "PEOP", "MESH", "CONT", "SCEN"] {
         assert_eq!(
@@ -84,44 +87,20 @@ inputs = { frames = "emit.frames", people = "emit.people", meshes = "emit.meshes
 #[test]
 fn large_frames_grow_the_shared_memory() {
     // 2048 x 2048 RGB = 12 MiB per message, far above the initial 64 KiB payload
-    let run = run_graph_ok(
-        r#"
-[[stage]]
-id = "emit"
-exec = "troupe-test-emit"
-config = { count = 3, width = 2048, height = 2048 }
-
-[[stage]]
-id = "check"
-exec = "troupe-test-check"
-inputs.frames = "emit.frames"
-"#,
-        &[],
+    let report = checked(
+        "count = 3, width = 2048, height = 2048",
+        r#"inputs.frames = "emit.frames""#,
     );
-    let out = &run.out;
-    let report = read_report(out, "check");
     assert_eq!(report.intact.get("FRAM"), Some(&3), "{:?}", report);
 }
 
 #[test]
 fn latest_policy_keeps_up_with_a_fast_producer_and_still_ends() {
-    let run = run_graph_ok(
-        r#"
-[[stage]]
-id = "emit"
-exec = "troupe-test-emit"
-config = { count = 200 }
-
-[[stage]]
-id = "check"
-exec = "troupe-test-check"
-config = { delay_ms = 20 }
-inputs.frames = { from = "emit.frames", policy = "latest", depth = 1 }
-"#,
-        &[],
+    let report = checked(
+        "count = 200",
+        r#"config = { delay_ms = 20 }
+inputs.frames = { from = "emit.frames", policy = "latest", depth = 1 }"#,
     );
-    let out = &run.out;
-    let report = read_report(out, "check");
     assert!(report.errors.is_empty(), "{:?}", report.errors);
     let n = report.frames.len();
     assert!(
@@ -140,29 +119,15 @@ fn a_failing_stage_names_itself_its_status_and_its_last_lines() {
     let run = run_graph(&three_stage_graph(50, 0, "config = { fail_at = 3 }"), &[]);
     let (r, out) = (&run.result, &run.out);
     assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
-    assert!(
-        r.stderr.contains("stage `relay` failed: exit status 1"),
-        "{}",
-        r.stderr
+    assert_logged(
+        r,
+        &[
+            "stage `relay` failed: exit status 1",
+            "about to fail on purpose",
+            "failing on purpose at frame 3",
+        ],
     );
-    assert!(
-        r.stderr.contains("about to fail on purpose"),
-        "{}",
-        r.stderr
-    );
-    assert!(
-        r.stderr.contains("failing on purpose at frame 3"),
-        "{}",
-        r.stderr
-    );
-    assert!(
-        leftovers(&r.run_id()).is_empty(),
-        "{:?}",
-        leftovers(&r.run_id())
-    );
-    for pid in all_pids(out) {
-        assert!(!alive(pid), "process {pid} of the run is still alive");
-    }
+    assert_cleaned_up(r, out);
 }
 
 #[test]
@@ -193,22 +158,14 @@ config = { ignore = { for_s = 120 } }
     let took = started.elapsed();
     let (r, out) = (&run.result, &run.out);
     assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
-    assert!(
-        r.stderr.contains("stage `relay` failed: exit status 1"),
-        "{}",
-        r.stderr
-    );
-    assert!(
-        r.stderr
-            .contains("[stubborn] stubborn: got SIGTERM; ignoring it"),
-        "the stage never saw SIGTERM:\n{}",
-        r.stderr
-    );
-    assert!(
-        r.stderr
-            .contains("troupe: stage `stubborn` did not stop within 3s; killing it"),
-        "{}",
-        r.stderr
+    // the stage saw SIGTERM, ignored it, and was killed
+    assert_logged(
+        r,
+        &[
+            "stage `relay` failed: exit status 1",
+            "[stubborn] stubborn: got SIGTERM; ignoring it",
+            "troupe: stage `stubborn` did not stop within 3s; killing it",
+        ],
     );
     assert!(
         took >= Duration::from_secs(3),
@@ -223,29 +180,14 @@ config = { ignore = { for_s = 120 } }
         !alive(stubborn),
         "the stubborn stage ({stubborn}) is still alive"
     );
-    for pid in all_pids(out) {
-        assert!(!alive(pid), "process {pid} of the run is still alive");
-    }
-    let left = leftovers(&r.run_id());
-    assert!(left.is_empty(), "files of the run remain: {left:?}");
+    assert_cleaned_up(r, out);
 }
 
 #[test]
 fn sigkill_of_a_middle_stage_takes_the_run_down_cleanly() {
     let dir = temp();
-    let graph = write_graph(dir.path(), "g.toml", &three_stage_graph(100_000, 2, ""));
-    let out = dir.path().join("out");
-    let child = spawn_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
-    let relay = wait_for_pid(&out, "relay", Duration::from_secs(30));
-    wait_for_pid(&out, "check", Duration::from_secs(30));
-    std::thread::sleep(Duration::from_millis(300));
+    let (child, out) = start_endless_run(dir.path());
+    let relay = wait_for_pid(&out, "relay", Duration::from_secs(1));
     let killed_at = Instant::now();
     // SAFETY: kill(2) on a pid our run started.
     unsafe {
@@ -254,52 +196,27 @@ fn sigkill_of_a_middle_stage_takes_the_run_down_cleanly() {
     let r = wait_with_watchdog(child, Duration::from_secs(60));
     let took = killed_at.elapsed();
     assert!(!r.status.success());
-    assert!(
-        r.stderr
-            .contains("stage `relay` failed: killed by signal 9 (SIGKILL)"),
-        "{}",
-        r.stderr
-    );
+    assert_logged(&r, &["stage `relay` failed: killed by signal 9 (SIGKILL)"]);
     assert!(
         took < Duration::from_secs(5),
         "the launcher took {took:?} to notice"
     );
-    for pid in all_pids(&out) {
-        assert!(!alive(pid), "process {pid} of the run is still alive");
-    }
-    let left = leftovers(&r.run_id());
-    assert!(left.is_empty(), "files of the run remain: {left:?}");
+    assert_cleaned_up(&r, &out);
 }
 
 #[test]
 fn sigint_to_the_launcher_stops_everything_and_cleans_up() {
     let dir = temp();
-    let graph = write_graph(dir.path(), "g.toml", &three_stage_graph(100_000, 2, ""));
-    let out = dir.path().join("out");
-    let child = spawn_troupe(&[
-        "run",
-        graph.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--rerun",
-        "off",
-    ]);
+    let (child, out) = start_endless_run(dir.path());
     let launcher = child.id() as i32;
-    wait_for_pid(&out, "check", Duration::from_secs(30));
-    wait_for_pid(&out, "relay", Duration::from_secs(30));
-    std::thread::sleep(Duration::from_millis(300));
     // SAFETY: kill(2) on the launcher we started.
     unsafe {
         libc::kill(launcher, libc::SIGINT);
     }
     let r = wait_with_watchdog(child, Duration::from_secs(60));
     assert_eq!(r.status.code(), Some(130), "{}", r.stderr);
-    assert!(r.stderr.contains("interrupted"), "{}", r.stderr);
-    for pid in all_pids(&out) {
-        assert!(!alive(pid), "process {pid} of the run is still alive");
-    }
-    let left = leftovers(&r.run_id());
-    assert!(left.is_empty(), "files of the run remain: {left:?}");
+    assert_logged(&r, &["interrupted"]);
+    assert_cleaned_up(&r, &out);
 }
 
 #[test]
@@ -309,16 +226,7 @@ fn two_runs_at_once_do_not_interfere() {
     let outs = [dir.path().join("a"), dir.path().join("b")];
     let children: Vec<_> = outs
         .iter()
-        .map(|o| {
-            spawn_troupe(&[
-                "run",
-                graph.to_str().unwrap(),
-                "--out",
-                o.to_str().unwrap(),
-                "--rerun",
-                "off",
-            ])
-        })
+        .map(|o| spawn_graph_file(&graph, o, &[]))
         .collect();
     let results: Vec<_> = children
         .into_iter()

@@ -5,9 +5,19 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
 pub use troupe_tests::process::*;
+
+/// A graph of two stages: `emit` (`troupe-test-emit`, `config = { emit_config }`) and `id`, run by
+/// `exec`, whose further lines (inputs, config) are `lines`.
+pub fn emit_and(emit_config: &str, id: &str, exec: &str, lines: &str) -> String {
+    format!(
+        "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = {{ {emit_config} }}\n\n\
+         [[stage]]\nid = {id:?}\nexec = {exec:?}\n{lines}\n"
+    )
+}
 
 pub fn write_graph(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
@@ -97,14 +107,12 @@ pub struct GraphRun {
     pub result: Finished,
 }
 
-/// Writes `graph` to a temporary folder and runs it there (`--rerun off` unless `extra` says more).
-pub fn run_graph(graph: &str, extra: &[&str]) -> GraphRun {
-    let dir = temp();
-    let path = write_graph(dir.path(), "g.toml", graph);
-    let out = dir.path().join("out");
+/// Starts `troupe run GRAPH --out OUT` with `extra` arguments, and `--rerun off` unless `extra`
+/// names a `--rerun` of its own.
+pub fn spawn_graph_file(graph: &Path, out: &Path, extra: &[&str]) -> Child {
     let mut args = vec![
         "run",
-        path.to_str().unwrap(),
+        graph.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
     ];
@@ -112,7 +120,20 @@ pub fn run_graph(graph: &str, extra: &[&str]) -> GraphRun {
         args.extend(["--rerun", "off"]);
     }
     args.extend_from_slice(extra);
-    let result = run_troupe(&args);
+    spawn_troupe(&args)
+}
+
+/// Like [`spawn_graph_file`], waited for under [`WATCHDOG`].
+pub fn run_graph_file(graph: &Path, out: &Path, extra: &[&str]) -> Finished {
+    wait_with_watchdog(spawn_graph_file(graph, out, extra), WATCHDOG)
+}
+
+/// Writes `graph` to a temporary folder and runs it there (`--rerun off` unless `extra` says more).
+pub fn run_graph(graph: &str, extra: &[&str]) -> GraphRun {
+    let dir = temp();
+    let path = write_graph(dir.path(), "g.toml", graph);
+    let out = dir.path().join("out");
+    let result = run_graph_file(&path, &out, extra);
     GraphRun { dir, out, result }
 }
 
@@ -125,4 +146,21 @@ pub fn run_graph_ok(graph: &str, extra: &[&str]) -> GraphRun {
         run.result.stderr
     );
     run
+}
+
+/// Asserts that the log of `r` holds each of `texts`.
+pub fn assert_logged(r: &Finished, texts: &[&str]) {
+    for text in texts {
+        assert!(r.stderr.contains(text), "no {text:?} in:\n{}", r.stderr);
+    }
+}
+
+/// Asserts that run `r` (which wrote into `out`) left nothing behind: no process of it alive, no
+/// file of it in shared memory.
+pub fn assert_cleaned_up(r: &Finished, out: &Path) {
+    for pid in all_pids(out) {
+        assert!(!alive(pid), "process {pid} of the run is still alive");
+    }
+    let left = leftovers(&r.run_id());
+    assert!(left.is_empty(), "files of the run remain: {left:?}");
 }
