@@ -178,6 +178,27 @@ pub fn person_label_images<'a>(
     (mask_ids, part_ids)
 }
 
+/// Logs [`person_label_images`]' two images over the camera image, at
+/// `world/camera/image/masks` and `world/camera/image/part_masks`.
+pub fn log_person_masks(
+    rec: &rerun::RecordingStream,
+    size: [u32; 2],
+    mask_ids: Vec<u8>,
+    part_ids: Vec<u8>,
+) {
+    let image = "world/camera/image";
+    rec.log(
+        format!("{image}/masks"),
+        &segmentation_image(mask_ids, size),
+    )
+    .ok();
+    rec.log(
+        format!("{image}/part_masks"),
+        &segmentation_image(part_ids, size),
+    )
+    .ok();
+}
+
 /// One person as a detector saw them, for [`log_person_2d`].
 pub struct Person2d<'a> {
     /// Pixels: x0, y0, x1, y1.

@@ -4,9 +4,27 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
 
+use std::path::Path;
 use std::process::{Command, Stdio};
 
-use troupe_tests::process::{binary, repo_root, wait_with_watchdog, WATCHDOG};
+use troupe_tests::process::{binary, repo_root, wait_with_watchdog, Finished, WATCHDOG};
+
+/// `troupe ARGS` started in `dir`, with `TROUPE_HOME` set to `home` or unset.
+fn troupe_in(dir: &Path, args: &[&str], home: Option<&Path>) -> Finished {
+    let mut troupe = Command::new(binary("troupe"));
+    troupe.current_dir(dir).args(args);
+    match home {
+        Some(h) => troupe.env("TROUPE_HOME", h),
+        None => troupe.env_remove("TROUPE_HOME"),
+    };
+    let child = troupe
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_with_watchdog(child, WATCHDOG)
+}
 
 #[test]
 fn the_image_graph_runs_from_another_folder_with_a_relative_image_path() {
@@ -17,24 +35,10 @@ fn the_image_graph_runs_from_another_folder_with_a_relative_image_path() {
     )
     .unwrap();
     let graph = repo_root().join("graph/graphs/image.toml");
-    let child = Command::new(binary("troupe"))
-        .current_dir(home.path())
-        .args([
-            "run",
-            graph.to_str().unwrap(),
-            "--out",
-            "out",
-            "--rerun",
-            "off",
-        ])
-        .args(["--set", r#"source.paths=["photo.png"]"#])
-        .env_remove("TROUPE_HOME")
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let run = wait_with_watchdog(child, WATCHDOG);
+    let graph = graph.to_str().unwrap();
+    let set = r#"source.paths=["photo.png"]"#;
+    let args = ["run", graph, "--out", "out", "--rerun", "off", "--set", set];
+    let run = troupe_in(home.path(), &args, None);
     assert!(run.status.success(), "{}", run.stderr);
     let scene = home.path().join("out/scenes/frame_000000/scene.json");
     let scene: serde_json::Value =
@@ -45,16 +49,7 @@ fn the_image_graph_runs_from_another_folder_with_a_relative_image_path() {
     assert!(source.ends_with("photo.png"), "{source}");
 
     // a misspelt home is refused before anything runs, naming the variable and the fix
-    let child = Command::new(binary("troupe"))
-        .current_dir(home.path())
-        .args(["check", graph.to_str().unwrap()])
-        .env("TROUPE_HOME", home.path())
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let check = wait_with_watchdog(child, WATCHDOG);
+    let check = troupe_in(home.path(), &["check", graph], Some(home.path()));
     assert!(!check.status.success(), "{}", check.stderr);
     assert!(
         check.stderr.contains("TROUPE_HOME") && check.stderr.contains("models/"),

@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use troupe_graph::recording::{
-    log_person_2d, person_label_images, rerun, segmentation_image, Person2d,
+    log_person_2d, log_person_masks, person_label_images, rerun, Person2d,
 };
 use troupe_graph::stage::{self, Input, Output, StageSpec};
 use troupe_nn::perception::COCO_SKELETON;
@@ -137,10 +137,7 @@ impl Logged {
         rec.log_static("world", &rerun::ViewCoordinates::RDF()).ok();
         let image = "world/camera/image";
         let size = [self.width, self.height];
-        let seg = |ids: Vec<u8>| segmentation_image(ids, size);
-        rec.log(format!("{image}/masks"), &seg(self.mask_ids)).ok();
-        rec.log(format!("{image}/part_masks"), &seg(self.part_ids))
-            .ok();
+        log_person_masks(rec, size, self.mask_ids, self.part_ids);
         if let Some(depth) = self.depth_mm {
             let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_le_bytes()).collect();
             rec.log(

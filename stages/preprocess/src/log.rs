@@ -3,7 +3,7 @@
 //! and the posed bodies in `world/` (the camera frame, seen through the source's `world/camera`).
 
 use troupe_graph::recording::{
-    log_person_2d, person_label_images, rerun, segmentation_image, Person2d,
+    log_person_2d, log_person_masks, person_label_images, rerun, Person2d,
 };
 use troupe_nn::perception::COCO_SKELETON;
 use troupe_schemas::MeshesBuf;
@@ -138,11 +138,7 @@ impl Logged {
     /// Logs to `rec` (errors of single entries are ignored: logging never stops the stage).
     pub fn log(self, rec: &rerun::RecordingStream) {
         let image = "world/camera/image";
-        let size = [self.width, self.height];
-        let seg = |ids: Vec<u8>| segmentation_image(ids, size);
-        rec.log(format!("{image}/masks"), &seg(self.mask_ids)).ok();
-        rec.log(format!("{image}/part_masks"), &seg(self.part_ids))
-            .ok();
+        log_person_masks(rec, [self.width, self.height], self.mask_ids, self.part_ids);
         for p in self.persons {
             let base = format!("{image}/people/{}", p.id);
             let person = Person2d {
