@@ -9,26 +9,15 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::Instant;
 
 use proptest::collection::vec;
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
 use serde_json::json;
 use troupe_graph::describe::{Describe, PortDescribe};
 use troupe_graph::file::{check_graph_bytes, Override};
 
 /// Inputs per target in the normal test run (CI), unless `TROUPE_FUZZ_CASES` says otherwise.
 const CI_CASES: u32 = 2000;
-/// Inputs per target in the ignored, long run.
-const LONG_CASES: u32 = 1_000_000;
-
-fn cases(default: u32) -> u32 {
-    std::env::var("TROUPE_FUZZ_CASES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(default)
-}
 
 fn port(name: &str, schema: &str, required: bool) -> PortDescribe {
     PortDescribe {
@@ -230,28 +219,7 @@ fn overrides() -> impl Strategy<Value = Vec<Override>> {
     .prop_map(|args| args.iter().filter_map(|a| a.parse().ok()).collect())
 }
 
-fn fuzz<S: Strategy>(name: &str, strategy: S, cases: u32, test: impl Fn(S::Value)) {
-    let ran = AtomicU64::new(0);
-    let start = Instant::now();
-    let mut runner = TestRunner::new(Config {
-        cases,
-        failure_persistence: None,
-        ..Config::default()
-    });
-    let result = runner.run(&strategy, |input| {
-        ran.fetch_add(1, Ordering::Relaxed);
-        test(input);
-        Ok(())
-    });
-    eprintln!(
-        "fuzz {name}: {} inputs in {:.1} s",
-        ran.load(Ordering::Relaxed),
-        start.elapsed().as_secs_f64()
-    );
-    if let Err(e) = result {
-        panic!("fuzz {name}: {e}");
-    }
-}
+troupe_tests::fuzz_runner!();
 
 fn fuzz_bytes(cases: u32) {
     fuzz("graph, bytes", vec(any::<u8>(), 0..256), cases, |bytes| {
@@ -293,38 +261,24 @@ fn fuzz_graphs(cases: u32) {
     );
 }
 
-#[test]
-fn checker_survives_arbitrary_bytes() {
-    fuzz_bytes(cases(CI_CASES));
-}
-
-#[test]
-fn checker_survives_arbitrary_text() {
-    fuzz_text(cases(CI_CASES));
-}
-
-#[test]
-fn checker_survives_graph_shaped_text_and_overrides() {
-    fuzz_graphs(cases(CI_CASES));
-}
-
-#[test]
-#[ignore = "long: 1,000,000 inputs; run with --release -- --ignored"]
-fn checker_survives_a_million_arbitrary_byte_strings() {
-    fuzz_bytes(cases(LONG_CASES));
-}
-
-#[test]
-#[ignore = "long: 1,000,000 inputs; run with --release -- --ignored"]
-fn checker_survives_a_million_arbitrary_texts() {
-    fuzz_text(cases(LONG_CASES));
-}
-
-#[test]
-#[ignore = "long: 1,000,000 inputs; run with --release -- --ignored"]
-fn checker_survives_a_million_graph_shaped_texts() {
-    fuzz_graphs(cases(LONG_CASES));
-}
+troupe_tests::fuzz_tests!(
+    fuzz_bytes,
+    CI_CASES,
+    checker_survives_arbitrary_bytes,
+    checker_survives_a_million_arbitrary_byte_strings
+);
+troupe_tests::fuzz_tests!(
+    fuzz_text,
+    CI_CASES,
+    checker_survives_arbitrary_text,
+    checker_survives_a_million_arbitrary_texts
+);
+troupe_tests::fuzz_tests!(
+    fuzz_graphs,
+    CI_CASES,
+    checker_survives_graph_shaped_text_and_overrides,
+    checker_survives_a_million_graph_shaped_texts
+);
 
 #[test]
 fn the_graph_generator_reaches_checked_graphs() {

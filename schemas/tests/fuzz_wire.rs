@@ -6,25 +6,12 @@
 //! `TROUPE_FUZZ_CASES` for more); the ignored tests run 1,000,000 per target:
 //! `cargo test --release -p troupe-schemas --test fuzz_wire -- --ignored --nocapture`.
 
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::Instant;
-
 use proptest::collection::vec;
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
 use troupe_schemas::*;
 
 /// Inputs per target in the normal test run (CI), unless `TROUPE_FUZZ_CASES` says otherwise.
 const CI_CASES: u32 = 3000;
-/// Inputs per target in the ignored, long run.
-const LONG_CASES: u32 = 1_000_000;
-
-fn cases(default: u32) -> u32 {
-    std::env::var("TROUPE_FUZZ_CASES")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(default)
-}
 
 /// A sample as it could arrive: any header, any payload, aligned or not.
 #[derive(Debug, Clone)]
@@ -109,6 +96,14 @@ impl Bits {
     }
     fn below(&mut self, n: u64) -> u64 {
         self.next() % n.max(1)
+    }
+    /// `usual` nine times in ten, anything otherwise.
+    fn mostly(&mut self, usual: u32) -> u32 {
+        if self.below(10) == 0 {
+            self.next() as u32
+        } else {
+            usual
+        }
     }
     fn bytes(&mut self, n: usize) -> Vec<u8> {
         (0..n).map(|_| self.next() as u8).collect()
@@ -366,26 +361,10 @@ fn arbitrary_samples() -> impl Strategy<Value = Sample> {
             let (id, count) = schemas[bits.below(5) as usize];
             let len = payload.len() as u64;
             let mut header = MessageHeader {
-                schema_id: if bits.below(10) == 0 {
-                    bits.next() as u32
-                } else {
-                    id
-                },
-                schema_version: if bits.below(10) == 0 {
-                    bits.next() as u32
-                } else {
-                    1
-                },
-                flags: if bits.below(10) == 0 {
-                    bits.next() as u32
-                } else {
-                    0
-                },
-                array_count: if bits.below(10) == 0 {
-                    bits.next() as u32
-                } else {
-                    count as u32
-                },
+                schema_id: bits.mostly(id),
+                schema_version: bits.mostly(1),
+                flags: bits.mostly(0),
+                array_count: bits.mostly(count as u32),
                 payload_len: match bits.below(4) {
                     0 => bits.next(),
                     _ => bits.below(len + 1),
@@ -410,63 +389,24 @@ fn arbitrary_samples() -> impl Strategy<Value = Sample> {
         })
 }
 
-/// Runs `cases` samples of `strategy` through every reader; prints how many ran and how long.
-fn fuzz(name: &str, strategy: impl Strategy<Value = Sample>, cases: u32) {
-    let ran = AtomicU64::new(0);
-    let start = Instant::now();
-    let mut runner = TestRunner::new(Config {
-        cases,
-        failure_persistence: None,
-        ..Config::default()
-    });
-    let result = runner.run(&strategy, |sample| {
-        ran.fetch_add(1, Ordering::Relaxed);
-        read_every_way(&sample);
-        Ok(())
-    });
-    eprintln!(
-        "fuzz {name}: {} inputs in {:.1} s",
-        ran.load(Ordering::Relaxed),
-        start.elapsed().as_secs_f64()
-    );
-    if let Err(e) = result {
-        panic!("fuzz {name}: {e}");
-    }
-}
+troupe_tests::fuzz_runner!();
 
-#[test]
-fn readers_survive_mutated_messages() {
-    fuzz("wire, mutated messages", mutated_samples(), cases(CI_CASES));
-}
-
-#[test]
-fn readers_survive_arbitrary_headers_and_payloads() {
-    fuzz(
-        "wire, arbitrary samples",
-        arbitrary_samples(),
-        cases(CI_CASES),
-    );
-}
-
-#[test]
-#[ignore = "long: 1,000,000 inputs; run with --release -- --ignored"]
-fn readers_survive_a_million_mutated_messages() {
-    fuzz(
-        "wire, mutated messages",
-        mutated_samples(),
-        cases(LONG_CASES),
-    );
-}
-
-#[test]
-#[ignore = "long: 1,000,000 inputs; run with --release -- --ignored"]
-fn readers_survive_a_million_arbitrary_samples() {
-    fuzz(
-        "wire, arbitrary samples",
-        arbitrary_samples(),
-        cases(LONG_CASES),
-    );
-}
+troupe_tests::fuzz_tests!(
+    |cases| fuzz("wire, mutated messages", mutated_samples(), cases, |s| {
+        read_every_way(&s)
+    }),
+    CI_CASES,
+    readers_survive_mutated_messages,
+    readers_survive_a_million_mutated_messages
+);
+troupe_tests::fuzz_tests!(
+    |cases| fuzz("wire, arbitrary samples", arbitrary_samples(), cases, |s| {
+        read_every_way(&s)
+    }),
+    CI_CASES,
+    readers_survive_arbitrary_headers_and_payloads,
+    readers_survive_a_million_arbitrary_samples
+);
 
 #[test]
 fn a_valid_message_of_each_type_decodes() {

@@ -215,3 +215,76 @@ pub fn write_pid(out: &Path, stage: &str) -> anyhow::Result<()> {
     )?;
     Ok(())
 }
+
+/// The budget of the fuzz tests (`graph/tests/fuzz_graph.rs`, `schemas/tests/fuzz_wire.rs`) and the
+/// pair of tests [`fuzz_tests!`] makes of each target.
+pub mod fuzz {
+    /// Inputs per target in the ignored, long run.
+    pub const LONG_CASES: u32 = 1_000_000;
+
+    /// `default` inputs per target, unless `TROUPE_FUZZ_CASES` says otherwise.
+    pub fn cases(default: u32) -> u32 {
+        std::env::var("TROUPE_FUZZ_CASES")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(default)
+    }
+}
+
+/// Two tests of a fuzz target `$run` (called with the number of inputs to try): `$ci`, with
+/// `$ci_cases` inputs, in every test run, and `$long`, ignored, with
+/// [`fuzz::LONG_CASES`](crate::fuzz::LONG_CASES) (`cargo test --release ... -- --ignored`); both
+/// take `TROUPE_FUZZ_CASES` instead where it is set.
+#[macro_export]
+macro_rules! fuzz_tests {
+    ($run:expr, $ci_cases:expr, $ci:ident, $long:ident) => {
+        #[test]
+        fn $ci() {
+            $run($crate::fuzz::cases($ci_cases))
+        }
+
+        #[test]
+        #[ignore = "long: 1,000,000 inputs; run with --release -- --ignored"]
+        fn $long() {
+            $run($crate::fuzz::cases($crate::fuzz::LONG_CASES))
+        }
+    };
+}
+
+/// Defines `fn fuzz(name, strategy, cases, test)` where it is called (a crate that depends on
+/// `proptest`, which this crate does not): runs `cases` inputs of `strategy` through `test`
+/// without keeping failures on disk, prints how many ran and how long, and panics with proptest's
+/// minimal failing input when `test` panics.
+#[macro_export]
+macro_rules! fuzz_runner {
+    () => {
+        fn fuzz<S: proptest::strategy::Strategy>(
+            name: &str,
+            strategy: S,
+            cases: u32,
+            test: impl Fn(S::Value),
+        ) {
+            let ran = std::sync::atomic::AtomicU64::new(0);
+            let start = std::time::Instant::now();
+            let mut runner =
+                proptest::test_runner::TestRunner::new(proptest::test_runner::Config {
+                    cases,
+                    failure_persistence: None,
+                    ..proptest::test_runner::Config::default()
+                });
+            let result = runner.run(&strategy, |input| {
+                ran.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                test(input);
+                Ok(())
+            });
+            eprintln!(
+                "fuzz {name}: {} inputs in {:.1} s",
+                ran.load(std::sync::atomic::Ordering::Relaxed),
+                start.elapsed().as_secs_f64()
+            );
+            if let Err(e) = result {
+                panic!("fuzz {name}: {e}");
+            }
+        }
+    };
+}
