@@ -15,6 +15,7 @@ use troupe_schemas::{
     Contacts, PairRecord, People, PeopleInfo, PersonRecord, PinholeCamera, REGION_COUNT,
 };
 use troupe_synth::scene::Category;
+use troupe_synth::truth::SceneTruth;
 
 /// A quadratic "prior" (0.5 sum c_i x_i^2) to check L_gmm's wiring and gradient.
 struct Quadratic;
@@ -44,15 +45,33 @@ fn weights(contact: f64, penetration: f64, prior: f64, regularisation: f64) -> W
     }
 }
 
+/// The notoes body model and its topology.
+fn notoes() -> (BodyModel, Topology) {
+    let model = BodyModel::load(common::notoes_path()).unwrap();
+    let topology = Topology::new(&model);
+    (model, topology)
+}
+
+/// The truth of close scene `index` of `seed`, generated into a temporary folder that lives as long
+/// as the returned guard.
+fn close_scene(seed: u64, index: u64) -> (SceneTruth, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let truth = common::scene(
+        &common::generator(),
+        Category::Close,
+        seed,
+        index,
+        dir.path(),
+    );
+    (truth, dir)
+}
+
 /// The gradient of every term, each alone, against central differences of the exact terms, for
 /// a sample of columns of both people (global rotation, body bones, shape, translation).
 #[test]
 fn gradients_match_finite_differences() {
-    let model = BodyModel::load(common::notoes_path()).unwrap();
-    let topology = Topology::new(&model);
-    let generator = common::generator();
-    let dir = tempfile::tempdir().unwrap();
-    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let (model, topology) = notoes();
+    let (truth, _dir) = close_scene(7, 3);
     // Disturbed into each other: both contact and penetration terms are active. (Disturbance 4
     // puts a vertex where the other body self-intersects: its inside test flips under a 1e-6 m
     // shift, a jump of L_penet, not a gradient error; README "Not done / limits". With 5 a term
@@ -71,61 +90,26 @@ fn gradients_match_finite_differences() {
     let columns = [0usize, 2, 10, 31, 50, 70, 72, 73, 75, 78, 79, 80];
     let mut mean_sig = sig.clone();
     troupe_refine::normalise_by_faces(&model, &mut mean_sig.entries);
+    // each term alone
+    let contact = weights(1.0, 0.0, 0.0, 0.0);
+    let penet = weights(0.0, 1.0, 0.0, 0.0);
+    let gmm = weights(0.0, 0.0, 1.0, 0.0);
+    let reg = weights(0.0, 0.0, 0.0, 1.0);
     // (name, weights, hinge tolerance, share of face centres, closest weight, signature); the
     // penetration direction below
-    for (name, w, tolerance, share, closest, signature) in [
-        (
-            "L_contact (paper: no hinge)",
-            weights(1.0, 0.0, 0.0, 0.0),
-            0.0,
-            1.0,
-            0.0,
-            &sig,
-        ),
-        (
-            "L_contact (1 cm hinge)",
-            weights(1.0, 0.0, 0.0, 0.0),
-            0.01,
-            1.0,
-            0.0,
-            &sig,
-        ),
-        (
-            "L_contact (mean, 1 cm hinge)",
-            weights(1.0, 0.0, 0.0, 0.0),
-            0.01,
-            1.0,
-            0.0,
-            &mean_sig,
-        ),
-        (
-            "L_contact (mean, 2 cm hinge, closest 30 %)",
-            weights(1.0, 0.0, 0.0, 0.0),
-            0.02,
-            0.3,
-            0.0,
-            &mean_sig,
-        ),
-        (
-            "L_contact (mean, 1 cm hinge, closest distance x3)",
-            weights(1.0, 0.0, 0.0, 0.0),
-            0.01,
-            1.0,
-            3.0,
-            &mean_sig,
-        ),
-        ("L_penet", weights(0.0, 1.0, 0.0, 0.0), 0.01, 1.0, 0.0, &sig),
-        (
-            "L_penet (along normals)",
-            weights(0.0, 1.0, 0.0, 0.0),
-            0.01,
-            1.0,
-            0.0,
-            &sig,
-        ),
-        ("L_gmm", weights(0.0, 0.0, 1.0, 0.0), 0.01, 1.0, 0.0, &sig),
-        ("L_reg", weights(0.0, 0.0, 0.0, 1.0), 0.01, 1.0, 0.0, &sig),
-    ] {
+    #[rustfmt::skip]
+    let cases = [
+        ("L_contact (paper: no hinge)", contact, 0.0, 1.0, 0.0, &sig),
+        ("L_contact (1 cm hinge)", contact, 0.01, 1.0, 0.0, &sig),
+        ("L_contact (mean, 1 cm hinge)", contact, 0.01, 1.0, 0.0, &mean_sig),
+        ("L_contact (mean, 2 cm hinge, closest 30 %)", contact, 0.02, 0.3, 0.0, &mean_sig),
+        ("L_contact (mean, 1 cm hinge, closest distance x3)", contact, 0.01, 1.0, 3.0, &mean_sig),
+        ("L_penet", penet, 0.01, 1.0, 0.0, &sig),
+        ("L_penet (along normals)", penet, 0.01, 1.0, 0.0, &sig),
+        ("L_gmm", gmm, 0.01, 1.0, 0.0, &sig),
+        ("L_reg", reg, 0.01, 1.0, 0.0, &sig),
+    ];
+    for (name, w, tolerance, share, closest, signature) in cases {
         let objective = Objective::new(
             &model,
             &topology,
@@ -168,8 +152,7 @@ fn gradients_match_finite_differences() {
 /// tenth of before, every truth contact region pair within 2 cm after, L_opt never increased
 /// (every accepted step lowers the phase's objective, the final L_opt <= the initial).
 fn must_show(seed: u64, scenes: &[u64]) {
-    let model = BodyModel::load(common::notoes_path()).unwrap();
-    let topology = Topology::new(&model);
+    let (model, topology) = notoes();
     let generator = common::generator();
     let dir = tempfile::tempdir().unwrap();
     let config = common::measured_config();
@@ -178,13 +161,8 @@ fn must_show(seed: u64, scenes: &[u64]) {
         let initial = common::disturbed(&truth, 0.08, 0.05, index + 1);
         let before = common::deep_share(&model, &initial, 0.005);
         // Seed 7 scene 4's disturbance leaves no penetration: there the share must stay 0.
-        let objective = common::objective(
-            &model,
-            &topology,
-            initial.clone(),
-            vec![common::truth_signature(&truth, 0, 1)],
-            &config,
-        );
+        let objective =
+            common::truth_objective(&model, &topology, &truth, initial.clone(), &config);
         let r = refine_group(&objective, &config.solve).unwrap();
         let after = common::deep_share(&model, &r.params, 0.005);
         let gap = common::worst_truth_gap(&model, &truth, &r.params);
@@ -228,22 +206,11 @@ fn must_show(seed: u64, scenes: &[u64]) {
 /// skipping vertices by the distance bound alone under-counted it by 15 % (README).
 #[test]
 fn reported_terms_equal_a_fresh_evaluation() {
-    let model = BodyModel::load(common::notoes_path()).unwrap();
-    let topology = Topology::new(&model);
-    let generator = common::generator();
-    let dir = tempfile::tempdir().unwrap();
+    let (model, topology) = notoes();
     let config = common::measured_config();
-    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let (truth, _dir) = close_scene(7, 3);
     let initial = common::disturbed(&truth, 0.08, 0.05, 4);
-    let make = || {
-        common::objective(
-            &model,
-            &topology,
-            initial.clone(),
-            vec![common::truth_signature(&truth, 0, 1)],
-            &config,
-        )
-    };
+    let make = || common::truth_objective(&model, &topology, &truth, initial.clone(), &config);
     let objective = make();
     let r = refine_group(&objective, &config.solve).unwrap();
     let fresh = make().terms(&r.params).unwrap();
@@ -270,6 +237,29 @@ fn disturbed_close_scenes_are_pulled_apart_into_contact_seed11() {
     must_show(11, &[0, 1, 2, 3, 4, 5]);
 }
 
+/// Persons `a` and `b` predicted to touch with `probability`.
+fn pair(a: u32, b: u32, probability: f32) -> PairRecord {
+    PairRecord {
+        person_a: a,
+        person_b: b,
+        probability,
+        reserved: 0,
+    }
+}
+
+/// The Contacts message of `pairs`, with their `segmentation` and `signature`.
+fn contacts_of<'a>(
+    pairs: &'a [PairRecord],
+    segmentation: &'a [f32],
+    signature: &'a [f32],
+) -> Contacts<'a> {
+    Contacts {
+        pairs,
+        segmentation,
+        signature,
+    }
+}
+
 fn record(id: u32, refiner: &Refiner, p: &BodyParams) -> PersonRecord {
     let mut r = PersonRecord {
         person_id: id,
@@ -291,9 +281,7 @@ fn record(id: u32, refiner: &Refiner, p: &BodyParams) -> PersonRecord {
 /// in; a frame whose only pair is predicted not to touch comes out unchanged entirely.
 #[test]
 fn separated_people_are_untouched() {
-    let generator = common::generator();
-    let dir = tempfile::tempdir().unwrap();
-    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let (truth, _dir) = close_scene(7, 3);
     let mut config = common::measured_config();
     config.solve.joint.iterations = 5;
     config.solve.translation.iterations = 5;
@@ -307,32 +295,9 @@ fn separated_people_are_untouched() {
     let sig = truth.signature(0, 1);
     let mut signature = sig.clone();
     signature.extend(vec![1.0f32; 2 * REGION_COUNT * REGION_COUNT]);
-    let pairs = [
-        PairRecord {
-            person_a: 10,
-            person_b: 11,
-            probability: 0.9,
-            reserved: 0,
-        },
-        PairRecord {
-            person_a: 10,
-            person_b: 12,
-            probability: 0.2,
-            reserved: 0,
-        },
-        PairRecord {
-            person_a: 11,
-            person_b: 12,
-            probability: 0.49,
-            reserved: 0,
-        },
-    ];
+    let pairs = [pair(10, 11, 0.9), pair(10, 12, 0.2), pair(11, 12, 0.49)];
     let segmentation = vec![0.0f32; 3 * 2 * REGION_COUNT];
-    let contacts = Contacts {
-        pairs: &pairs,
-        segmentation: &segmentation,
-        signature: &signature,
-    };
+    let contacts = contacts_of(&pairs, &segmentation, &signature);
     let out = refiner.refine(&people, &contacts).unwrap();
     assert_eq!(out.groups.len(), 1);
     assert_eq!(out.groups[0].group.members, vec![0, 1]);
@@ -354,11 +319,7 @@ fn separated_people_are_untouched() {
         probability: 0.1,
         ..pairs[0]
     }];
-    let contacts = Contacts {
-        pairs: &lone,
-        segmentation: &segmentation[..2 * REGION_COUNT],
-        signature: &sig,
-    };
+    let contacts = contacts_of(&lone, &segmentation[..2 * REGION_COUNT], &sig);
     let out = refiner.refine(&people, &contacts).unwrap();
     assert!(out.groups.is_empty());
     assert_eq!(&out.persons, persons);
@@ -384,19 +345,11 @@ fn groups_join_touching_pairs() {
     signature[5] = 0.8; // pair 0: region 0 of a, region 5 of b
     signature[REGION_COUNT * REGION_COUNT + 7] = 0.3; // pair 1: below the signature threshold
     signature[2 * REGION_COUNT * REGION_COUNT + 1] = 0.9;
-    let pairs = [(0, 1, 0.9), (2, 3, 0.9), (1, 2, 0.7)].map(|(a, b, p)| PairRecord {
-        person_a: a,
-        person_b: b,
-        probability: p,
-        reserved: 0,
-    });
+    let pairs = [pair(0, 1, 0.9), pair(2, 3, 0.9), pair(1, 2, 0.7)];
     let seg = vec![0.0f32; 3 * 2 * REGION_COUNT];
-    let contacts = Contacts {
-        pairs: &pairs,
-        segmentation: &seg,
-        signature: &signature,
-    };
-    let groups = refiner.groups(&persons, &contacts).unwrap();
+    let groups = refiner
+        .groups(&persons, &contacts_of(&pairs, &seg, &signature))
+        .unwrap();
     assert_eq!(groups.len(), 1);
     assert_eq!(groups[0].members, vec![0, 1, 2]);
     assert_eq!(
@@ -426,22 +379,19 @@ fn groups_join_touching_pairs() {
         person_b: 99,
         ..pairs[0]
     }];
-    let contacts = Contacts {
-        pairs: &bad,
-        segmentation: &seg[..2 * REGION_COUNT],
-        signature: &signature[..REGION_COUNT * REGION_COUNT],
-    };
-    let e = refiner.groups(&persons, &contacts).unwrap_err().to_string();
+    let bad = contacts_of(
+        &bad,
+        &seg[..2 * REGION_COUNT],
+        &signature[..REGION_COUNT * REGION_COUNT],
+    );
+    let e = refiner.groups(&persons, &bad).unwrap_err().to_string();
     assert!(e.contains("99"), "{e}");
 
     // The default mean D: C divided by |faces of r1| + |faces of r2|.
     let mean = Refiner::new(RefineConfig::default(), &common::repo_root(), None).unwrap();
-    let contacts = Contacts {
-        pairs: &pairs,
-        segmentation: &seg,
-        signature: &signature,
-    };
-    let groups = mean.groups(&persons, &contacts).unwrap();
+    let groups = mean
+        .groups(&persons, &contacts_of(&pairs, &seg, &signature))
+        .unwrap();
     let regions = mean.model.regions();
     let faces = (regions[0].faces.len() + regions[5].faces.len()) as f64;
     assert_eq!(groups[0].pairs[0].entries[0].weight, 1.0 / faces);
@@ -514,11 +464,8 @@ fn shipped_pose_prior_drives_l_gmm() {
 /// moves, L_opt goes down, and the final L_opt is the exact objective at the result.
 #[test]
 fn three_people_are_optimised_jointly() {
-    let model = BodyModel::load(common::notoes_path()).unwrap();
-    let topology = Topology::new(&model);
-    let generator = common::generator();
-    let dir = tempfile::tempdir().unwrap();
-    let truth = common::scene(&generator, Category::Close, 7, 3, dir.path());
+    let (model, topology) = notoes();
+    let (truth, _dir) = close_scene(7, 3);
     let mut params = common::disturbed(&truth, 0.04, 0.03, 2);
     let mut third = params[0].clone();
     third.translation[0] += 0.4;
@@ -598,19 +545,14 @@ impl Frame {
 /// probability 0.9.
 fn refine_pair(refiner: &Refiner, params: &[BodyParams], signature: Vec<f32>) -> FrameOutput {
     let frame = Frame::new(refiner, params);
-    let pairs = [PairRecord {
-        person_a: 10,
-        person_b: 11,
-        probability: 0.9,
-        reserved: 0,
-    }];
+    let pairs = [pair(10, 11, 0.9)];
     let segmentation = vec![0.0f32; 2 * REGION_COUNT];
-    let contacts = Contacts {
-        pairs: &pairs,
-        segmentation: &segmentation,
-        signature: &signature,
-    };
-    refiner.refine(&frame.people(), &contacts).unwrap()
+    refiner
+        .refine(
+            &frame.people(),
+            &contacts_of(&pairs, &segmentation, &signature),
+        )
+        .unwrap()
 }
 
 /// `translation_body_model`: phase 1 runs on the 1,229-vertex body and phase 2 on the 12k body
@@ -618,9 +560,7 @@ fn refine_pair(refiner: &Refiner, params: &[BodyParams], signature: Vec<f32>) ->
 /// error.
 #[test]
 fn phase_one_on_a_coarser_body() {
-    let generator = common::generator();
-    let dir = tempfile::tempdir().unwrap();
-    let truth = common::scene(&generator, Category::Close, 11, 1, dir.path());
+    let (truth, _dir) = close_scene(11, 1);
     let initial = common::disturbed(&truth, 0.08, 0.05, 2);
     let coarse = "models/body/anny_notoes_collapse10pc.safetensors";
     let config = RefineConfig {

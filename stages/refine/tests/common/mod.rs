@@ -226,6 +226,19 @@ pub fn objective<'a>(
     ))
 }
 
+/// The objective of [`objective`] for people 0 and 1 of `truth` from `initial`, with their truth
+/// signature.
+pub fn truth_objective<'a>(
+    model: &'a BodyModel,
+    topology: &'a troupe_refine::Topology,
+    truth: &SceneTruth,
+    initial: Vec<BodyParams>,
+    config: &troupe_refine::RefineConfig,
+) -> troupe_refine::Objective<'a> {
+    let pairs = vec![truth_signature(truth, 0, 1)];
+    objective(model, topology, initial, pairs, config)
+}
+
 /// Chamfer distance (cm, both bodies together, `troupe_geometry::metrics::chamfer_cm` per person,
 /// averaged) and mean root error (cm) of `params` against the truth of people 0 and 1.
 pub fn truth_errors(model: &BodyModel, truth: &SceneTruth, params: &[BodyParams]) -> (f64, f64) {
