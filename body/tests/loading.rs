@@ -24,6 +24,15 @@ fn patch_header(bytes: &[u8], from: &str, to: &str) -> Vec<u8> {
     out
 }
 
+/// Loads the shipped model with its header's `from` patched to `to`, written as `name` in a
+/// temporary folder; the load must fail.
+fn load_patched(name: &str, from: &str, to: &str) -> LoadError {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join(name);
+    std::fs::write(&path, patch_header(&shipped(), from, to)).expect("write");
+    BodyModel::load(&path).expect_err("a patched model must not load")
+}
+
 #[test]
 fn missing_file_names_the_file() {
     let err = BodyModel::load("models/body/does_not_exist.safetensors").unwrap_err();
@@ -55,18 +64,11 @@ fn truncated_file_is_reported_as_corrupt() {
 
 #[test]
 fn wrong_version_is_reported() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let path = dir.path().join("future.safetensors");
-    std::fs::write(
-        &path,
-        patch_header(
-            &shipped(),
-            "\"format_version\":\"1\"",
-            "\"format_version\":\"7\"",
-        ),
-    )
-    .expect("write");
-    let err = BodyModel::load(&path).unwrap_err();
+    let err = load_patched(
+        "future.safetensors",
+        "\"format_version\":\"1\"",
+        "\"format_version\":\"7\"",
+    );
     let msg = err.to_string();
     assert!(matches!(err, LoadError::WrongVersion { .. }), "{msg}");
     assert!(
@@ -79,14 +81,11 @@ fn wrong_version_is_reported() {
 
 #[test]
 fn foreign_safetensors_is_reported() {
-    let dir = tempfile::tempdir().expect("temp dir");
-    let path = dir.path().join("other.safetensors");
-    std::fs::write(
-        &path,
-        patch_header(&shipped(), "\"troupe-body-model\"", "\"troupe-body-modex\""),
-    )
-    .expect("write");
-    let err = BodyModel::load(&path).unwrap_err();
+    let err = load_patched(
+        "other.safetensors",
+        "\"troupe-body-model\"",
+        "\"troupe-body-modex\"",
+    );
     assert!(matches!(err, LoadError::WrongFormat { .. }), "{err}");
     assert!(err.to_string().contains("other.safetensors"));
 }

@@ -11,6 +11,15 @@ fn movenet() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/perception/movenet_multipose.onnx")
 }
 
+/// Loads MoveNet with the default session options through the real loading path.
+fn load_movenet() -> Result<OnnxModel, LoadError> {
+    OnnxModel::load(
+        movenet(),
+        "python3 tools/convert_models.py",
+        &SessionOptions::default(),
+    )
+}
+
 #[test]
 fn missing_or_broken_runtime_library_gives_the_fix() {
     // no ORT_DYLIB_PATH, no .venv anywhere above an empty folder
@@ -39,12 +48,7 @@ fn missing_or_broken_runtime_library_gives_the_fix() {
     // ORT_DYLIB_PATH naming no file: the error names it, through the real loading path
     let gone = empty.path().join("libonnxruntime.so.404");
     std::env::set_var(DYLIB_ENV, &gone);
-    let err = OnnxModel::load(
-        movenet(),
-        "python3 tools/convert_models.py",
-        &SessionOptions::default(),
-    )
-    .expect_err("no library");
+    let err = load_movenet().expect_err("no library");
     assert!(
         matches!(err, LoadError::RuntimeEnvMissing { .. }),
         "{err:?}"
@@ -59,22 +63,12 @@ fn missing_or_broken_runtime_library_gives_the_fix() {
     let junk = empty.path().join("libonnxruntime.so.junk");
     std::fs::write(&junk, b"not a shared library").expect("write");
     std::env::set_var(DYLIB_ENV, &junk);
-    let err = OnnxModel::load(
-        movenet(),
-        "python3 tools/convert_models.py",
-        &SessionOptions::default(),
-    )
-    .expect_err("bad library");
+    let err = load_movenet().expect_err("bad library");
     assert!(matches!(err, LoadError::RuntimeLoad { .. }), "{err:?}");
     assert!(err.to_string().contains("libonnxruntime.so.junk"), "{err}");
 
     // failures are not remembered: without the variable the project's .venv is found and the model loads
     std::env::remove_var(DYLIB_ENV);
-    let model = OnnxModel::load(
-        movenet(),
-        "python3 tools/convert_models.py",
-        &SessionOptions::default(),
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let model = load_movenet().unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(model.output_names().len(), 1);
 }

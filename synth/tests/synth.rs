@@ -22,6 +22,14 @@ fn generator() -> Generator {
     .expect("load")
 }
 
+/// Images of `size` x `size` pixels.
+fn square(size: u32) -> SynthOptions {
+    SynthOptions {
+        width: size,
+        height: size,
+    }
+}
+
 fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
         .unwrap()
@@ -40,10 +48,7 @@ fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
 #[test]
 fn ten_scenes_of_every_category() {
     let g = generator();
-    let options = SynthOptions {
-        width: 256,
-        height: 256,
-    };
+    let options = square(256);
     let tmp = tempfile::tempdir().unwrap();
     for c in Category::ALL {
         let people = match c {
@@ -164,10 +169,7 @@ fn ten_scenes_of_every_category() {
 #[test]
 fn same_seed_gives_identical_scenes() {
     let g = generator();
-    let options = SynthOptions {
-        width: 128,
-        height: 128,
-    };
+    let options = square(128);
     let tmp = tempfile::tempdir().unwrap();
     for c in [Category::Close, Category::Occluded] {
         let a = tmp.path().join("a");

@@ -133,41 +133,44 @@ fn a_person_under_the_height_limit_is_skipped_with_a_reason() {
     );
 }
 
+/// The error of loading a preprocessor with `config`, which must fail.
+fn load_error(config: PreprocessConfig) -> String {
+    Preprocessor::load(config, &repo())
+        .err()
+        .expect("must fail")
+        .to_string()
+}
+
 #[test]
 fn a_missing_model_file_names_the_file_and_the_command() {
-    let config = PreprocessConfig {
-        blazepose: "models/perception/no_such_blazepose.onnx".into(),
-        ..PreprocessConfig::default()
-    };
-    let e = Preprocessor::load(config, &repo())
-        .err()
-        .expect("must fail")
-        .to_string();
-    assert!(
-        e.contains("no_such_blazepose.onnx") && e.contains("python3 tools/convert_models.py"),
-        "{e}"
-    );
-    let config = PreprocessConfig {
-        mesh_body: "models/body/missing.safetensors".into(),
-        ..PreprocessConfig::default()
-    };
-    let e = Preprocessor::load(config, &repo())
-        .err()
-        .expect("must fail")
-        .to_string();
-    assert!(
-        e.contains("missing.safetensors") && e.contains("python3 tools/export_body_model.py"),
-        "{e}"
-    );
-    let config = PreprocessConfig {
-        movenet_size: 300,
-        ..PreprocessConfig::default()
-    };
-    let e = Preprocessor::load(config, &repo())
-        .err()
-        .expect("must fail")
-        .to_string();
-    assert!(e.contains("256 or 512"), "{e}");
+    // each config, and what its error must say
+    let cases: [(PreprocessConfig, &[&str]); 3] = [
+        (
+            PreprocessConfig {
+                blazepose: "models/perception/no_such_blazepose.onnx".into(),
+                ..PreprocessConfig::default()
+            },
+            &["no_such_blazepose.onnx", "python3 tools/convert_models.py"],
+        ),
+        (
+            PreprocessConfig {
+                mesh_body: "models/body/missing.safetensors".into(),
+                ..PreprocessConfig::default()
+            },
+            &["missing.safetensors", "python3 tools/export_body_model.py"],
+        ),
+        (
+            PreprocessConfig {
+                movenet_size: 300,
+                ..PreprocessConfig::default()
+            },
+            &["256 or 512"],
+        ),
+    ];
+    for (config, says) in cases {
+        let e = load_error(config);
+        assert!(says.iter().all(|s| e.contains(s)), "{e}");
+    }
 }
 
 #[test]
