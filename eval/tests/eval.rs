@@ -93,6 +93,14 @@ fn all_summary(report: &serde_json::Value) -> &serde_json::Value {
         .unwrap_or_else(|| panic!("no summaries in {report}"))
 }
 
+/// A temporary folder holding `data/`: `count` scenes of every category at 128 pixels.
+fn temp_dataset(count: u64) -> (tempfile::TempDir, std::path::PathBuf) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let data = tmp.path().join("data");
+    dataset(&data, count, 128);
+    (tmp, data)
+}
+
 fn report(out: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(out.join("eval.json")).expect("eval.json");
     serde_json::from_str(&text).expect("eval.json is JSON")
@@ -106,9 +114,7 @@ fn f(v: &serde_json::Value, key: &str) -> f64 {
 
 #[test]
 fn ground_truth_fed_back_scores_perfectly() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    dataset(&data, 10, 128);
+    let (tmp, data) = temp_dataset(10);
     let out = tmp.path().join("eval");
     let o = eval_oracle(&data, &out, &[]);
     assert!(o.status.success(), "{}", text(&o));
@@ -216,9 +222,7 @@ fn ground_truth_fed_back_scores_perfectly() {
 
 #[test]
 fn clothed_meshes_and_pose_noise() {
-    let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    dataset(&data, 1, 128);
+    let (tmp, data) = temp_dataset(1);
     // Clothed ground truth fed back is compared with the clothed truth.
     let out = tmp.path().join("clothed");
     let r = eval_oracle_ok(

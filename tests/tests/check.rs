@@ -42,16 +42,18 @@ fn with_check(lines: &str) -> String {
     format!("{SOURCE}\n[[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\n{lines}")
 }
 
+/// Checks `graph` and asserts that it passes; returns the finished check.
+fn check_passes(graph: &str) -> Finished {
+    let dir = temp();
+    let path = write_graph(dir.path(), "good.toml", graph);
+    let r = run_troupe(&["check", path.to_str().unwrap()]);
+    assert!(r.status.success(), "{}\n{graph}", r.stderr);
+    r
+}
+
 #[test]
 fn a_good_graph_passes() {
-    let dir = temp();
-    let path = write_graph(
-        dir.path(),
-        "good.toml",
-        &with_check("inputs.frames = \"emit.frames\"\n"),
-    );
-    let r = run_troupe(&["check", path.to_str().unwrap()]);
-    assert!(r.status.success(), "{}", r.stderr);
+    let r = check_passes(&with_check("inputs.frames = \"emit.frames\"\n"));
     assert!(
         r.stdout.contains("ok, 2 stages: emit -> check"),
         "{}",
@@ -218,11 +220,7 @@ fn set_reaches_nested_config_keys_of_the_shipped_graph() {
         "refine.weights.contcat=800",
     ]);
     assert_eq!(r.status.code(), Some(2), "{}{}", r.stdout, r.stderr);
-    assert!(
-        r.stderr.contains("`--set refine.weights.contcat`: stage `refine` has no config key `weights.contcat`; the keys of `weights` are: contact,"),
-        "{}",
-        r.stderr
-    );
+    assert_logged(&r, &["`--set refine.weights.contcat`: stage `refine` has no config key `weights.contcat`; the keys of `weights` are: contact,"]);
 }
 
 #[test]
@@ -292,11 +290,7 @@ fn troupe_runs_extension_commands_such_as_synth() {
     assert!(out.join("single_00000/scene.json").exists());
     let r = run_troupe(&["no-such-command"]);
     assert_eq!(r.status.code(), Some(2));
-    assert!(
-        r.stderr.contains("unknown command `no-such-command`"),
-        "{}",
-        r.stderr
-    );
+    assert_logged(&r, &["unknown command `no-such-command`"]);
 }
 
 #[test]
@@ -305,18 +299,13 @@ fn the_pipelines_the_stage_tests_build_check_and_are_wired_by_what_each_stage_ma
     let measured = pipeline(
         "measured",
         source,
-        &[
-            stage("preprocess"),
-            stage("contact"),
-            stage("refine").config("joint = { iterations = 10 }"),
-            stage("export"),
-        ],
+        &["preprocess", "contact", "refine", "export"].map(stage),
     );
     let truth = pipeline(
         "truth",
         source,
         &[
-            stage("oracle"),
+            stage("oracle").config("seed = 5"),
             stage("refine"),
             stage("initial").exec("troupe-export"),
         ],
@@ -326,14 +315,14 @@ fn the_pipelines_the_stage_tests_build_check_and_are_wired_by_what_each_stage_ma
             &measured,
             [
                 "id = \"contact\"\nexec = \"troupe-contact\"\ninputs.frames = \"source.frames\"\ninputs.people = \"preprocess.people\"\ninputs.meshes = \"preprocess.meshes\"\n",
-                "inputs.people = \"preprocess.people\"\ninputs.contacts = \"contact.contacts\"\nconfig = { joint = { iterations = 10 } }\n",
+                "id = \"refine\"\nexec = \"troupe-refine\"\ninputs.people = \"preprocess.people\"\ninputs.contacts = \"contact.contacts\"\n",
                 "id = \"export\"\nexec = \"troupe-export\"\ninputs.frames = \"source.frames\"\ninputs.people = \"refine.people\"\ninputs.meshes = \"refine.meshes\"\n",
             ],
         ),
         (
             &truth,
             [
-                "id = \"oracle\"\nexec = \"troupe-oracle\"\ninputs.frames = \"source.frames\"\n",
+                "id = \"oracle\"\nexec = \"troupe-oracle\"\ninputs.frames = \"source.frames\"\nconfig = { seed = 5 }\n",
                 "inputs.people = \"oracle.people\"\ninputs.contacts = \"oracle.contacts\"\n",
                 "id = \"initial\"\nexec = \"troupe-export\"\ninputs.frames = \"source.frames\"\ninputs.people = \"refine.people\"\n",
             ],
@@ -342,10 +331,7 @@ fn the_pipelines_the_stage_tests_build_check_and_are_wired_by_what_each_stage_ma
         for wire in wires {
             assert!(text.contains(wire), "{wire}\nnot in\n{text}");
         }
-        let dir = temp();
-        let path = write_graph(dir.path(), "g.toml", text);
-        let r = run_troupe(&["check", path.to_str().unwrap()]);
-        assert!(r.status.success(), "{}\n{text}", r.stderr);
+        check_passes(text);
     }
 }
 

@@ -167,8 +167,7 @@ fn source_reads_folders_of_8_and_16_bit_grey_and_colour_images_and_skips_broken_
     // with `fail`, the broken file stops the run and is named
     let graph = source_graph(dir.path(), &[images.join("e_corrupt.png")], "fail");
     let r = run_graph_file(&graph, &dir.path().join("out2"), &[]);
-    assert_eq!(r.status.code(), Some(1));
-    assert_logged(
+    assert_failed(
         &r,
         &[
             "stage `source` failed",

@@ -118,8 +118,7 @@ inputs.frames = { from = "emit.frames", policy = "latest", depth = 1 }"#,
 fn a_failing_stage_names_itself_its_status_and_its_last_lines() {
     let run = run_graph(&three_stage_graph(50, 0, "config = { fail_at = 3 }"), &[]);
     let (r, out) = (&run.result, &run.out);
-    assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
-    assert_logged(
+    assert_failed(
         r,
         &[
             "stage `relay` failed: exit status 1",
@@ -157,9 +156,8 @@ config = { ignore = { for_s = 120 } }
     let run = run_graph(graph, &[]);
     let took = started.elapsed();
     let (r, out) = (&run.result, &run.out);
-    assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
     // the stage saw SIGTERM, ignored it, and was killed
-    assert_logged(
+    assert_failed(
         r,
         &[
             "stage `relay` failed: exit status 1",

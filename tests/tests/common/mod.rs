@@ -155,6 +155,12 @@ pub fn assert_logged(r: &Finished, texts: &[&str]) {
     }
 }
 
+/// Asserts that run `r` failed with exit status 1 and that its log holds each of `texts`.
+pub fn assert_failed(r: &Finished, texts: &[&str]) {
+    assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
+    assert_logged(r, texts);
+}
+
 /// Asserts that run `r` (which wrote into `out`) left nothing behind: no process of it alive, no
 /// file of it in shared memory.
 pub fn assert_cleaned_up(r: &Finished, out: &Path) {
