@@ -31,6 +31,13 @@ fn refused_on(graph: &str, line: u32, message: &str) -> String {
     err
 }
 
+/// Asserts that checking `graph` with `extra` arguments fails saying `message` (on no particular
+/// line).
+fn refused_with(graph: &str, extra: &[&str], message: &str) {
+    let (err, _) = check_fails(graph, extra);
+    assert!(err.contains(message), "{err}");
+}
+
 const SOURCE: &str = r#"
 [[stage]]
 id = "emit"
@@ -189,15 +196,15 @@ fn unknown_config_key_from_the_file_and_from_set() {
         "stage `emit` has no config key `cuont`; its keys are: count, delay_ms, height, width",
     );
 
-    let (err, _) = check_fails(SOURCE, &["--set", "emit.speed=3"]);
-    assert!(
-        err.contains("stage `emit` has no config key `speed`"),
-        "{err}"
+    refused_with(
+        SOURCE,
+        &["--set", "emit.speed=3"],
+        "stage `emit` has no config key `speed`",
     );
-    let (err, _) = check_fails(SOURCE, &["--set", "nobody.count=3"]);
-    assert!(
-        err.contains("`--set nobody.count`: no stage `nobody`; stages are: emit"),
-        "{err}"
+    refused_with(
+        SOURCE,
+        &["--set", "nobody.count=3"],
+        "`--set nobody.count`: no stage `nobody`; stages are: emit",
     );
 }
 
@@ -233,13 +240,10 @@ fn a_misspelt_nested_config_key_is_refused_on_its_line() {
         13,
         "stage `stubborn` has no config key `ignore.sigtrem`; the keys of `ignore` are: for_s, sigterm",
     );
-    let (err, _) = check_fails(
+    refused_with(
         &format!("{SOURCE}\n[[stage]]\nid = \"stubborn\"\nexec = \"troupe-test-stubborn\"\ninputs.frames = \"emit.frames\"\nconfig = {{ ignore = 3 }}\n"),
         &[],
-    );
-    assert!(
-        err.contains("stage `stubborn`: config key `ignore` is a table; write `ignore = { key = value }` with keys from: for_s, sigterm"),
-        "{err}"
+        "stage `stubborn`: config key `ignore` is a table; write `ignore = { key = value }` with keys from: for_s, sigterm",
     );
 }
 
