@@ -336,6 +336,14 @@ impl BodyModel {
         &self.source
     }
 
+    /// The root joint (bone 0's head) moves with the translation parameter `t` as `M t`, whatever
+    /// the pose and shape; this is `M`, the root bone's reference orientation turned back (a
+    /// rotation: its inverse is its transpose). `PersonRecord::translation` of the People message
+    /// carries the root joint, so every stage turns it into the parameter and back through `M`.
+    pub fn root_from_translation(&self) -> Matrix3<f64> {
+        self.reference[0].transpose()
+    }
+
     /// Default parameters: phenotypes 0.5, every bone at its reference orientation, root joint at
     /// the origin.
     pub fn neutral_params(&self) -> BodyParams {

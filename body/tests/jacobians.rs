@@ -177,3 +177,25 @@ fn full_vertex_jacobian_matches_finite_differences_and_subsets() {
     }
     assert!(model.vertex_jacobian(&params, Some(&[1229])).is_err());
 }
+
+#[test]
+fn the_root_joint_moves_with_the_translation_through_root_from_translation() {
+    for topology in TOPOLOGIES {
+        let model = model(topology);
+        let m = model.root_from_translation();
+        // a rotation: People records carry the root joint and stages invert m by its transpose
+        assert!((m.transpose() * m - nalgebra::Matrix3::identity()).norm() < 1e-12);
+        for seed in 0..3 {
+            let mut p = random_params(&model, seed);
+            p.translation = [0.3 * seed as f64 - 0.2, -0.4, 2.0 + seed as f64];
+            let root = model.pose(&p).unwrap().joints[0];
+            let want = m * nalgebra::Vector3::from(p.translation);
+            for k in 0..3 {
+                assert!(
+                    (root[k] - want[k]).abs() < 1e-9,
+                    "{topology}: {root:?} vs {want:?}"
+                );
+            }
+        }
+    }
+}

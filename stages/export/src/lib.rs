@@ -123,8 +123,7 @@ pub struct Keypointer {
 }
 
 impl Keypointer {
-    /// Loads `path` and checks that its translation parameter is its root joint, which is what a
-    /// People record's `translation` holds.
+    /// Loads `path` and checks that it has the COCO-17 keypoints.
     pub fn load(path: &Path) -> Result<Self, String> {
         let model = BodyModel::load(path).map_err(|e| {
             format!("export.body_model: {e}; set it to a file of models/body/ (the default is models/body/anny_notoes.safetensors)")
@@ -139,28 +138,20 @@ impl Keypointer {
                 model.keypoint_names().len()
             ));
         }
-        let mut p = model.neutral_params();
-        p.translation = [0.3, -0.2, 2.5];
-        let root = model
-            .pose(&p)
-            .map_err(|e| format!("body model {}: {e}", path.display()))?
-            .joints[0];
-        if (0..3).any(|k| (root[k] - p.translation[k]).abs() > 1e-6) {
-            return Err(format!(
-                "body model {}: its root joint is not its translation parameter, so People records (whose translation is the root joint) cannot be posed with it; use a model of models/body/",
-                path.display()
-            ));
-        }
         Ok(Self { model })
     }
 
-    /// The body parameters of a People record and its bone rotations.
-    pub fn params(record: &PersonRecord, bones: &[[f32; 3]]) -> BodyParams {
+    /// The body parameters of a People record (whose translation is the root joint) and its bone
+    /// rotations.
+    pub fn params(&self, record: &PersonRecord, bones: &[[f32; 3]]) -> BodyParams {
+        let root = nalgebra::Vector3::from(record.translation.map(f64::from));
+        // a rotation: its inverse is its transpose
+        let t = self.model.root_from_translation().transpose() * root;
         BodyParams {
             shape: record.shape.iter().map(|&s| s as f64).collect(),
             global_rotation: record.global_rotation.map(f64::from),
             body_pose: bones.iter().map(|r| r.map(f64::from)).collect(),
-            translation: record.translation.map(f64::from),
+            translation: t.into(),
         }
     }
 
@@ -186,7 +177,7 @@ impl Keypointer {
         record: &PersonRecord,
         bones: &[[f32; 3]],
     ) -> Result<Vec<[f32; 3]>, String> {
-        self.keypoints(&Self::params(record, bones)).map_err(|e| {
+        self.keypoints(&self.params(record, bones)).map_err(|e| {
             format!(
                 "person {}: the body model cannot pose the People message's parameters ({e}; it has {} fitted bones, the message {}), so scene.json gives no keypoints for them; set export.body_model to the model the people were fitted with",
                 record.person_id,
@@ -315,7 +306,7 @@ mod tests {
         };
         let r = record([0.2, -0.1, 3.0]);
         let e = entry(&r);
-        let expected = k.keypoints(&Keypointer::params(&r, &bones)).unwrap();
+        let expected = k.keypoints(&k.params(&r, &bones)).unwrap();
         assert_eq!(e.keypoints_3d_opencv_m, expected);
         assert_eq!(e.keypoints_3d_opencv_m.len(), 17);
         assert_eq!(k.keypoint_names()[11], "left_hip");

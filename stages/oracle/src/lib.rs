@@ -193,6 +193,8 @@ pub struct OracleFrame {
     pub crop_size: usize,
     /// Camera-space depth, millimetres (`depth.png`), when present.
     pub depth_mm: Option<Vec<u16>>,
+    /// The body model's root joint from its translation parameter (what People records carry).
+    pub root_from_translation: nalgebra::Matrix3<f64>,
 }
 
 /// The loaded body model and config.
@@ -474,6 +476,7 @@ impl Oracle {
             heatmap_size: hs,
             crop_size: cs,
             depth_mm,
+            root_from_translation: self.model.root_from_translation(),
         })
     }
 }
@@ -495,7 +498,9 @@ impl OracleFrame {
         };
         let mut b = PeopleBuf::new(info);
         for (i, p) in self.persons.iter().enumerate() {
-            let t = p.params.translation;
+            // the record carries the root joint
+            let t = nalgebra::Vector3::from(p.params.translation);
+            let t: [f64; 3] = (self.root_from_translation * t).into();
             let root = self.camera.project(t.map(|x| x as f32));
             b.persons.push(PersonRecord {
                 person_id: i as u32,

@@ -111,9 +111,8 @@ pub struct BodyFit {
 pub struct Fitter {
     /// Rotation taking the neutral body's frame (left, back, up) to the model's world axes.
     neutral_frame: Matrix3<f64>,
-    /// d root joint / d translation.
+    /// The root joint from the translation parameter ([`BodyModel::root_from_translation`]).
     root_from_translation: Matrix3<f64>,
-    root_bone: usize,
 }
 
 fn v3(p: [f64; 3]) -> Vector3<f64> {
@@ -237,33 +236,23 @@ impl Fitter {
         let kp = model.keypoints(&neutral)?;
         let neutral_frame = body_frame(v3(kp[11]), v3(kp[12]), v3(kp[5]), v3(kp[6]))
             .unwrap_or_else(Matrix3::identity);
-        let jac = model.keypoint_jacobian(&neutral)?;
-        // every keypoint moves with the translation as the root joint does (weights sum to 1)
-        let tc = model.translation_column();
-        let cols = jac.jacobian.cols;
-        let block = jac.jacobian.point(0);
-        let root_from_translation = Matrix3::from_fn(|r, c| block[r * cols + tc + c]);
+        let root_from_translation = model.root_from_translation();
         Ok(Self {
             neutral_frame,
             root_from_translation,
-            root_bone: 0,
         })
     }
 
     /// Root joint of `params` (bone 0's head) in the frame the parameters live in.
     pub fn root(&self, params: &BodyParams) -> [f64; 3] {
         let t = self.root_from_translation * v3(params.translation);
-        let _ = self.root_bone;
         [t.x, t.y, t.z]
     }
 
     /// Moves the body rigidly by `delta` (changes only the translation).
     fn shift(&self, params: &mut BodyParams, delta: Vector3<f64>) {
-        let dt = self
-            .root_from_translation
-            .try_inverse()
-            .unwrap_or_else(Matrix3::identity)
-            * delta;
+        // a rotation: its inverse is its transpose
+        let dt = self.root_from_translation.transpose() * delta;
         for d in 0..3 {
             params.translation[d] += dt[d];
         }

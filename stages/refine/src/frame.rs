@@ -149,14 +149,7 @@ impl Refiner {
                 vertices: model.vertex_count(),
             });
         }
-        let neutral = model.neutral_params();
-        let jac = model
-            .vertex_jacobian(&neutral, Some(&[0]))
-            .map_err(|source| RefineError::Pose { person: 0, source })?;
-        let tc = model.translation_column();
-        let cols = jac.jacobian.cols;
-        let block = jac.jacobian.point(0);
-        let root_from_translation = Matrix3::from_fn(|r, c| block[r * cols + tc + c]);
+        let root_from_translation = model.root_from_translation();
         let topology = Topology::new(&model);
         let translation_body = match &config.translation_body_model {
             None => None,
@@ -207,11 +200,8 @@ impl Refiner {
     /// Body parameters of a People record (the record's translation is the root joint).
     pub fn params_of(&self, record: &PersonRecord, bones: &[[f32; 3]]) -> BodyParams {
         let root = Vector3::from(record.translation.map(f64::from));
-        let t = self
-            .root_from_translation
-            .try_inverse()
-            .unwrap_or_else(Matrix3::identity)
-            * root;
+        // a rotation: its inverse is its transpose
+        let t = self.root_from_translation.transpose() * root;
         BodyParams {
             shape: record.shape.iter().map(|&s| s as f64).collect(),
             global_rotation: record.global_rotation.map(f64::from),
