@@ -307,7 +307,7 @@ impl Checker<'_> {
                     troupe_schemas::schema_title(&inp.schema),
                     troupe_schemas::schema_title(&out.schema),
                     troupe_schemas::schema_title(&inp.schema),
-                    suggest_outputs(&known.described, &inp.schema),
+                    suggest_outputs(&known.described, &inp.schema, id),
                 ));
                 return None;
             }
@@ -370,7 +370,7 @@ impl Checker<'_> {
                     p.name,
                     troupe_schemas::schema_title(&p.schema),
                     p.name,
-                    suggest_outputs(&known.described, &p.schema),
+                    suggest_outputs(&known.described, &p.schema, id),
                 ),
                 );
             }
@@ -639,9 +639,15 @@ fn port_list(ports: &[crate::describe::PortDescribe]) -> String {
         .join(", ")
 }
 
-fn suggest_outputs(described: &HashMap<String, (PathBuf, Describe)>, schema: &str) -> String {
+/// The outputs of other stages than `stage` that send `schema` (its own would make a cycle).
+fn suggest_outputs(
+    described: &HashMap<String, (PathBuf, Describe)>,
+    schema: &str,
+    stage: &str,
+) -> String {
     let mut fits: Vec<String> = described
         .iter()
+        .filter(|(id, _)| id.as_str() != stage)
         .flat_map(|(id, (_, d))| {
             d.outputs
                 .iter()
