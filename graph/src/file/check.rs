@@ -408,8 +408,9 @@ impl Checker<'_> {
         }
         // relative file paths: the graph file's against its folder, `--set` ones against the
         // current folder, the stage's defaults against the Troupe home
-        let mut defaults = known.describe(id).map(|d| d.config.clone());
-        if let Some(d) = known.describe(id) {
+        let desc = known.describe(id);
+        let mut defaults = desc.map(|d| d.config.clone());
+        if let Some(d) = desc {
             let cwd = std::env::current_dir().unwrap_or_default();
             let graph_dir = cwd.join(self.path.parent().unwrap_or(Path::new("")));
             config::resolve_paths(&mut given, &d.paths, &graph_dir);
@@ -431,9 +432,10 @@ impl Checker<'_> {
             config::set(&mut given, std::slice::from_ref(&key), value);
         }
         let mut config = serde_json::Value::Object(given.clone());
-        if let (Some(d), Some(defaults)) = (known.describe(id), defaults) {
-            if let Some(defaults) = d.config.as_object() {
-                for problem in config::key_problems(&given, defaults) {
+        if let (Some(d), Some(defaults)) = (desc, defaults) {
+            // keys are checked against the stage's own defaults (paths as it describes them)
+            if let Some(known_keys) = d.config.as_object() {
+                for problem in config::key_problems(&given, known_keys) {
                     let path = problem.path();
                     let from_set = stage_overrides
                         .iter()
