@@ -7,10 +7,12 @@ use anyhow::{bail, Context, Result};
 use troupe_synth::output::write_scene;
 use troupe_synth::scene::{Category, Generator, SynthOptions};
 
-const USAGE: &str = "usage: troupe-synth --category single|occluded|interacting|close|three|all --count N --seed S --out DIR
+const USAGE: &str = "usage: troupe-synth --category single|occluded|interacting|close|three|all|contact --count N --seed S --out DIR
        [--size PIXELS (512)] [--model models/body/anny_notoes.safetensors] [--assets assets/makehuman]
+       [--prior models/prior/pose_gmm.safetensors (the poses of the contact category)]
        [--threads N (all cores): scenes generated at once; the output does not depend on it]
-Writes DIR/<category>_<index>/ per scene (layout: docs/synth.md) and prints scenes per second.";
+Writes DIR/<category>_<index>/ per scene (layout: docs/synth.md) and prints scenes per second.
+`all` is the paper's five categories; `contact` (procedural contacts and hard negatives) is asked for by name.";
 
 fn main() -> Result<()> {
     let mut args = std::env::args().skip(1);
@@ -18,6 +20,7 @@ fn main() -> Result<()> {
     // the installation's files by default (troupe_schemas::home), the user's relative to here
     let mut model = troupe_schemas::home::resolve("models/body/anny_notoes.safetensors");
     let mut assets = troupe_schemas::home::resolve("assets/makehuman");
+    let mut prior = troupe_schemas::home::resolve("models/prior/pose_gmm.safetensors");
     let mut threads: Option<usize> = None;
     while let Some(a) = args.next() {
         let mut val = || {
@@ -32,6 +35,7 @@ fn main() -> Result<()> {
             "--size" => size = val()?.parse().context("--size: not a number")?,
             "--model" => model = PathBuf::from(val()?),
             "--assets" => assets = PathBuf::from(val()?),
+            "--prior" => prior = PathBuf::from(val()?),
             "--threads" => threads = Some(val()?.parse().context("--threads: not a number")?),
             "-h" | "--help" => {
                 println!("{USAGE}");
@@ -51,7 +55,10 @@ fn main() -> Result<()> {
         bail!("--size must be at least 16");
     }
     let t0 = Instant::now();
-    let generator = Generator::load(&model, &assets)?;
+    let mut generator = Generator::load(&model, &assets)?;
+    if cats.contains(&Category::Contact) {
+        generator.load_pose_prior(&prior)?;
+    }
     let load = t0.elapsed().as_secs_f64();
     let options = SynthOptions {
         width: size,

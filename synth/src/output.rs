@@ -141,6 +141,11 @@ pub fn write_scene(
         "contact_vertices": scene.contact_vertices,
         "max_penetration_m": scene.max_penetration,
     });
+    let mut json = json;
+    if let Some(i) = &scene.interaction {
+        // contact scenes only: how the interaction was composed
+        json["interaction"] = serde_json::to_value(i).map_err(|e| io(dir)(e.to_string()))?;
+    }
     let text = serde_json::to_string_pretty(&json).map_err(|e| io(dir)(e.to_string()))? + "\n";
     let f = dir.join("scene.json");
     write_bytes(&f, text.as_bytes())

@@ -19,7 +19,11 @@ pub const CONTACT_DISTANCE: f32 = 0.013;
 /// Largest interpenetration depth accepted after pushing people apart (metres).
 pub const MAX_PENETRATION: f32 = 0.003;
 
-/// The five scene categories.
+mod procedural;
+
+pub use procedural::{ContactKind, Interaction, InteractionPair, PoseSampler};
+
+/// The scene categories: the paper's five ([`Category::ALL`]) and the procedural contact set.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Category {
@@ -33,10 +37,15 @@ pub enum Category {
     Close,
     /// Three people.
     Three,
+    /// Two (sometimes three) people with poses drawn from the pose prior, brought into contact
+    /// procedurally (hand on shoulder, back, waist or arm, hand in hand, pushing, back to back,
+    /// side by side, ...), or, in about 28 % of scenes, close but not touching (hard negatives).
+    /// Not one of the paper's five: not in [`Category::ALL`] (`--category all`).
+    Contact,
 }
 
 impl Category {
-    /// All categories, in order.
+    /// The paper's five categories, in order (`--category all`).
     pub const ALL: [Category; 5] = [
         Category::Single,
         Category::Occluded,
@@ -52,16 +61,20 @@ impl Category {
             Category::Interacting => "interacting",
             Category::Close => "close",
             Category::Three => "three",
+            Category::Contact => "contact",
         }
     }
-    /// Parses a name.
+    /// Parses a name (the five of [`Category::ALL`] and `contact`).
     pub fn parse(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|c| c.name() == s)
+        Self::ALL
+            .into_iter()
+            .chain([Category::Contact])
+            .find(|c| c.name() == s)
     }
     fn people(self) -> usize {
         match self {
             Category::Single | Category::Occluded => 1,
-            Category::Interacting | Category::Close => 2,
+            Category::Interacting | Category::Close | Category::Contact => 2,
             Category::Three => 3,
         }
     }
@@ -93,6 +106,8 @@ pub struct Generator {
     pub wardrobe: Wardrobe,
     faces: Vec<[u32; 3]>,
     bone_index: std::collections::HashMap<String, usize>,
+    /// Poses of the `contact` category ([`Generator::load_pose_prior`]).
+    sampler: Option<PoseSampler>,
 }
 
 /// One generated person.
@@ -175,6 +190,8 @@ pub struct Scene {
     pub normal: Vec<[f32; 3]>,
     /// Region + 1 of the visible person surface (0 elsewhere).
     pub parts: Vec<u8>,
+    /// How a `contact` scene was composed (None for the other categories).
+    pub interaction: Option<Interaction>,
 }
 
 /// A pose: rotations of named bones (axis-angle, world-aligned at the reference pose).
@@ -557,24 +574,20 @@ impl Generator {
             wardrobe,
             faces,
             bone_index,
+            sampler: None,
         })
+    }
+
+    /// Loads the pose prior (`models/prior/pose_gmm.safetensors`) that the `contact` category
+    /// draws its poses from. The other categories do not need it.
+    pub fn load_pose_prior(&mut self, path: &Path) -> Result<(), SynthError> {
+        self.sampler = Some(PoseSampler::load(path, &self.model)?);
+        Ok(())
     }
 
     fn params(&self, rng: &mut Rng, pose: &PoseSpec, yaw: f64) -> Result<BodyParams, SynthError> {
         let mut p = self.model.neutral_params();
-        // Adult phenotypes: gender (Anny: 0 male, 1 female), age (Anny anchors: 1/3 child, 2/3
-        // young adult, 1 old), muscle, weight, height, proportions. The height phenotype is then
-        // set so that the standing body has a stature drawn from adult statures.
-        p.shape = vec![
-            rng.unit(),
-            rng.range(0.67, 0.95),
-            rng.range(0.2, 0.8),
-            rng.range(0.2, 0.8),
-            0.5,
-            rng.range(0.3, 0.7),
-        ];
-        let target = adult_stature_m(p.shape[0], rng);
-        p.shape[4] = self.height_phenotype_for(&p.shape, target)?;
+        p.shape = self.random_shape(rng)?;
         for (bone, r) in pose {
             if let Some(&i) = self.bone_index.get(*bone) {
                 p.body_pose[i] = [
@@ -586,6 +599,25 @@ impl Generator {
         }
         p.global_rotation = [0.0, 0.0, yaw];
         Ok(p)
+    }
+
+    /// A random adult shape (the 6 phenotypes), its height phenotype solved for a drawn stature.
+    fn random_shape(&self, rng: &mut Rng) -> Result<Vec<f64>, SynthError> {
+        let mut shape;
+        // Adult phenotypes: gender (Anny: 0 male, 1 female), age (Anny anchors: 1/3 child, 2/3
+        // young adult, 1 old), muscle, weight, height, proportions. The height phenotype is then
+        // set so that the standing body has a stature drawn from adult statures.
+        shape = vec![
+            rng.unit(),
+            rng.range(0.67, 0.95),
+            rng.range(0.2, 0.8),
+            rng.range(0.2, 0.8),
+            0.5,
+            rng.range(0.3, 0.7),
+        ];
+        let target = adult_stature_m(shape[0], rng);
+        shape[4] = self.height_phenotype_for(&shape, target)?;
+        Ok(shape)
     }
 
     /// Standing height (rest pose, top of the head to the soles) of a shape.
@@ -614,11 +646,16 @@ impl Generator {
         Ok(h1)
     }
 
-    fn pose(&self, mut params: BodyParams) -> Result<Placed, SynthError> {
+    fn pose(&self, params: BodyParams) -> Result<Placed, SynthError> {
         let rest = self
             .model
             .rest(&params.shape)
             .map_err(|e| SynthError::Body(e.to_string()))?;
+        self.pose_with_rest(rest, params)
+    }
+
+    /// Poses `params` on `rest` (made for `params.shape`), feet on the floor, at the origin.
+    fn pose_with_rest(&self, rest: RestBody, mut params: BodyParams) -> Result<Placed, SynthError> {
         params.translation = [0.0; 3];
         let posed = self
             .model
@@ -822,8 +859,9 @@ impl Generator {
     ) -> Result<Scene, SynthError> {
         // Attempt 0 keeps the stream scenes always had; later attempts take streams no category uses.
         let mut rng = Rng::derive(seed, category as u64 + 1 + 64 * attempt, index);
-        let n = category.people();
+        let mut n = category.people();
         let mut template_name = "";
+        let mut composed = None;
         let mut placed = Vec::with_capacity(n);
         let mut dirs = vec![[0f32; 2]; n];
         match category {
@@ -901,6 +939,11 @@ impl Generator {
                 dirs[1] = [d[0] as f32, d[1] as f32];
                 placed.push(pb);
             }
+            Category::Contact => {
+                let c = self.compose_contact(&mut rng)?;
+                n = c.placed.len();
+                composed = Some(c);
+            }
         }
         let prof = std::env::var_os("TROUPE_SYNTH_PROFILE").is_some();
         let mut clock = std::time::Instant::now();
@@ -911,22 +954,29 @@ impl Generator {
             }
         };
         lap("pose");
-        // Signed distances of each body at its local position (people are only translated).
-        let sdfs: Vec<Solid> = if n > 1 {
-            placed
-                .iter()
-                .map(|p| {
-                    Ok::<_, SynthError>(Solid::new(TriMesh::new(
-                        p.local.clone(),
-                        self.faces.clone(),
-                    )))
-                })
-                .collect::<Result<_, _>>()?
+        let (sdfs, max_penetration, interaction) = if let Some(c) = composed {
+            // Posed and placed already (procedural contact).
+            placed = c.placed;
+            (c.sdfs, c.max_penetration, Some(c.interaction))
         } else {
-            Vec::new()
+            // Signed distances of each body at its local position (people are only translated).
+            let sdfs: Vec<Solid> = if n > 1 {
+                placed
+                    .iter()
+                    .map(|p| {
+                        Ok::<_, SynthError>(Solid::new(TriMesh::new(
+                            p.local.clone(),
+                            self.faces.clone(),
+                        )))
+                    })
+                    .collect::<Result<_, _>>()?
+            } else {
+                Vec::new()
+            };
+            let max_penetration =
+                self.place_people(&mut placed, &sdfs, &dirs, category == Category::Close);
+            (sdfs, max_penetration, None)
         };
-        let max_penetration =
-            self.place_people(&mut placed, &sdfs, &dirs, category == Category::Close);
         // Centre the group at the origin (horizontally).
         let all: Vec<[f32; 3]> = placed.iter().flat_map(|p| p.vertices()).collect();
         let (lo, hi) = bounds(&all);
@@ -1007,6 +1057,7 @@ impl Generator {
             depth: r.depth,
             normal: r.normal,
             parts,
+            interaction,
         })
     }
 

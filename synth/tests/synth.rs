@@ -53,7 +53,7 @@ fn ten_scenes_of_every_category() {
     for c in Category::ALL {
         let people = match c {
             Category::Single | Category::Occluded => 1,
-            Category::Interacting | Category::Close => 2,
+            Category::Interacting | Category::Close | Category::Contact => 2,
             Category::Three => 3,
         };
         for i in 0..10 {
