@@ -1,6 +1,6 @@
 //! Per-part timing of the preprocess stage on `examples/basketball1.png`.
 //! Run (release, from the repository root): `taskset -c 0,1 cargo run --release -p troupe-preprocess
-//! --example bench_preprocess [-- RUNS [THREADS [second_pass|- [WIDTHxHEIGHT]]]]`; WIDTHxHEIGHT scales the
+//! --example bench_preprocess [-- RUNS [THREADS [second_pass|no_pose_prior|- [WIDTHxHEIGHT]]]]`; WIDTHxHEIGHT scales the
 //! image to that size first (e.g. `1920x1088`, the full-HD frame), stretching it. Prints the median over the runs (after one warm-up) of every
 //! part and of the total, in milliseconds.
 
@@ -33,15 +33,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .nth(2)
         .and_then(|a| a.parse().ok())
         .unwrap_or(PreprocessConfig::default().threads);
-    // a third argument `second_pass` turns MoveNet's second pass (at 512) on
-    let second_pass = std::env::args().nth(3).is_some_and(|a| a == "second_pass");
+    // a third argument `second_pass` turns MoveNet's second pass (at 512) on, `no_pose_prior`
+    // leaves the fits' pose prior out (the baseline of that term)
+    let third = std::env::args().nth(3).unwrap_or_default();
+    let second_pass = third == "second_pass";
+    let defaults = PreprocessConfig::default();
+    let (ik_pose_prior_weight, fit_pose_prior_weight) = if third == "no_pose_prior" {
+        (0.0, 0.0)
+    } else {
+        (
+            defaults.ik_pose_prior_weight,
+            defaults.fit_pose_prior_weight,
+        )
+    };
     let config = PreprocessConfig {
         threads,
         second_pass,
-        ..PreprocessConfig::default()
+        ik_pose_prior_weight,
+        fit_pose_prior_weight,
+        ..defaults
     };
     let mut pre = Preprocessor::load(config, &root)?;
-    println!("ONNX Runtime threads per session: {threads}; MoveNet second pass: {second_pass}");
+    println!(
+        "ONNX Runtime threads per session: {threads}; MoveNet second pass: {second_pass}; pose prior weights (inverse kinematics, 2D fit): {ik_pose_prior_weight}, {fit_pose_prior_weight}"
+    );
     let warm = pre.process(img.as_raw(), w, h, camera)?;
     println!(
         "basketball1.png {w}x{h}: {} people, {} runs after one warm-up",

@@ -52,6 +52,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = BodyModel::load(root.join("models/body/anny_notoes.safetensors"))?;
     let fit_model = BodyModel::load(root.join(&config.fit_body))?;
     let mut pre = Preprocessor::load(config, root)?;
+    let fitter = troupe_preprocess::fit::Fitter::new(&fit_model)?;
     let mut rest_ratio = Vec::new();
     let mut ik_ratio = Vec::new();
     let mut root_err = Vec::new();
@@ -61,6 +62,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut along = vec![Vec::new(); 17];
     let (mut torso_ratio, mut leg_ratio) = (Vec::new(), Vec::new());
     let (mut span3d_ratio, mut tilt_deg, mut model_kp_ratio) = (Vec::new(), Vec::new(), Vec::new());
+    // root-relative COCO joint errors of the final fit and of the inverse kinematics, per axis of
+    // the camera (x, y in the image plane, z depth), cm, each scaled to the true stature
+    let (mut joint_fit, mut joint_ik) = (vec![Vec::new(); 3], vec![Vec::new(); 3]);
+    let mut joint_rot = vec![Vec::new(); 3];
+    let mut joint_z = vec![Vec::new(); 17];
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(&dataset)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.join("scene.json").is_file())
@@ -176,6 +182,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 torso_fit.push(fit_up.angle(&true_up).to_degrees());
             }
             let ik_kp = fit_model.keypoints(&p.fit.ik_params)?;
+            {
+                let t_root = nalgebra::Vector3::from(tp.translation);
+                let f_root = nalgebra::Vector3::from(p.fit.root);
+                let ik_root = nalgebra::Vector3::from(fitter.root(&p.fit.ik_params));
+                let k = true_h / p.fit.height_m;
+                let mut turned = p.fit.params.clone();
+                turned.global_rotation = tp.global_rotation;
+                let turned_kp = fit_model.keypoints(&turned)?;
+                let turned_root = nalgebra::Vector3::from(fitter.root(&turned));
+                for j in 0..17 {
+                    let t = nalgebra::Vector3::from(kp[j]) - t_root;
+                    let f = (nalgebra::Vector3::from(fit_kp[j]) - f_root) * k;
+                    let i = (nalgebra::Vector3::from(ik_kp[j]) - ik_root) * k;
+                    let r = (nalgebra::Vector3::from(turned_kp[j]) - turned_root) * k;
+                    for d in 0..3 {
+                        joint_rot[d].push((r[d] - t[d]).abs() * 100.0);
+                        if d == 2 {
+                            joint_z[j].push((f[d] - t[d]) * 100.0);
+                        }
+                        joint_fit[d].push((f[d] - t[d]).abs() * 100.0);
+                        joint_ik[d].push((i[d] - t[d]).abs() * 100.0);
+                    }
+                }
+            }
             ik_ratio.push((len(&ik_kp) / p.fit.height_m) / (len(kp) / true_h));
             span3d_ratio.push((len(&fit_kp) / p.fit.height_m) / (len(kp) / true_h));
             // the same true body through the fitting model: its keypoints' length against the mesh model's
@@ -305,6 +335,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!("scene up error mean {:.1} deg median {:.1}; median keypoint reprojection, % of the box height: mean {:.2}", mean(&up_err), median(up_err.clone()), mean(&reproj));
     println!(
+        "root-relative joint error at the true stature, mean |x|, |y|, |z| cm: fit {:.1} {:.1} {:.1}; inverse kinematics {:.1} {:.1} {:.1}; fit with the true global rotation {:.1} {:.1} {:.1}",
+        mean(&joint_fit[0]), mean(&joint_fit[1]), mean(&joint_fit[2]),
+        mean(&joint_ik[0]), mean(&joint_ik[1]), mean(&joint_ik[2]),
+        mean(&joint_rot[0]), mean(&joint_rot[1]), mean(&joint_rot[2])
+    );
+    println!(
         "inverse kinematics alone, fit / truth: {:.3}",
         mean(&ik_ratio)
     );
@@ -331,6 +367,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "l_ankle",
         "r_ankle",
     ];
+    println!("fit - truth root-relative depth per keypoint, cm (mean, mean |.|):");
+    for k in 0..17 {
+        let a: Vec<f64> = joint_z[k].iter().map(|v| v.abs()).collect();
+        println!(
+            "  {:11} {:+.1} {:.1}",
+            NAMES[k],
+            mean(&joint_z[k]),
+            mean(&a)
+        );
+    }
     println!("MoveNet - truth keypoint, mean offset in box heights (x, y), along the torso axis in torso lengths (mean, median), n:");
     for k in 0..17 {
         println!(

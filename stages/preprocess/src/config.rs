@@ -57,6 +57,11 @@ pub struct PreprocessConfig {
     pub prior_height: f64,
     /// Target of the age prior of the inverse kinematics: Anny's `age` phenotype (2/3 = young adult).
     pub prior_age: f64,
+    /// The pose prior (a Gaussian mixture over body poses fitted on CMU motion capture,
+    /// `docs/prior.md`) and its weights in the inverse kinematics and the 2D fit (0: not used).
+    pub pose_prior: PathBuf,
+    pub ik_pose_prior_weight: f64,
+    pub fit_pose_prior_weight: f64,
     /// A mask pixel belongs to a person when BlazePose's probability is above this.
     pub mask_threshold: f32,
     /// ... and the selfie segmentation's probability is above this.
@@ -118,6 +123,9 @@ impl Default for PreprocessConfig {
             fit_prior_weight: 5.0,
             prior_height: 0.5,
             prior_age: 0.65,
+            pose_prior: "models/prior/pose_gmm.safetensors".into(),
+            ik_pose_prior_weight: 0.03,
+            fit_pose_prior_weight: 1.0,
             mask_threshold: 0.5,
             selfie_threshold: 0.3,
             heatmap_size: 64,
@@ -194,6 +202,17 @@ impl PreprocessConfig {
                 self.stature_m, self.stature_sd, self.fit_scale_sd, self.relative_scale_sd
             ));
         }
+        for (name, v) in [
+            ("ik_pose_prior_weight", self.ik_pose_prior_weight),
+            ("fit_pose_prior_weight", self.fit_pose_prior_weight),
+        ] {
+            // NaN is refused too
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(format!(
+                    "{name} = {v} must be 0 (no pose prior) or a positive weight"
+                ));
+            }
+        }
         if self.heatmap_sigma.is_nan() || self.heatmap_sigma <= 0.0 {
             return bad(format!(
                 "heatmap_sigma = {} must be positive",
@@ -225,6 +244,13 @@ mod tests {
                     ..PreprocessConfig::default()
                 },
                 "prior_age",
+            ),
+            (
+                PreprocessConfig {
+                    fit_pose_prior_weight: -1.0,
+                    ..PreprocessConfig::default()
+                },
+                "fit_pose_prior_weight",
             ),
             (
                 PreprocessConfig {

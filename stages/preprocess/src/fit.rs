@@ -7,6 +7,7 @@
 //! rotation carries the rotation from the body's axes (Z up, -Y front) to the camera's.
 
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
+use troupe_body::prior::PosePrior;
 use troupe_body::{BodyModel, BodyParams, ParamsError, BLAZEPOSE_FROM_ANNY, SHAPE_COUNT};
 use troupe_schemas::PinholeCamera;
 
@@ -54,6 +55,10 @@ pub struct FitOptions {
     pub prior_height: f64,
     /// Target of the inverse kinematics' age prior (Anny's `age` phenotype; 2/3 is a young adult).
     pub prior_age: f64,
+    /// Weights of the pose prior (the Gaussian mixture of [`Fitter::with_pose_prior`]) in the
+    /// inverse kinematics and in the 2D fit; 0 leaves it out.
+    pub ik_pose_prior_weight: f64,
+    pub fit_pose_prior_weight: f64,
 }
 
 impl Default for FitOptions {
@@ -66,6 +71,8 @@ impl Default for FitOptions {
             prior_weight: 1.0,
             prior_height: 0.5,
             prior_age: ADULT_AGE,
+            ik_pose_prior_weight: 0.0,
+            fit_pose_prior_weight: 0.0,
         }
     }
 }
@@ -113,6 +120,8 @@ pub struct Fitter {
     neutral_frame: Matrix3<f64>,
     /// The root joint from the translation parameter ([`BodyModel::root_from_translation`]).
     root_from_translation: Matrix3<f64>,
+    /// The pose prior over the body pose, when the fits use one.
+    pose_prior: Option<PosePrior>,
 }
 
 fn v3(p: [f64; 3]) -> Vector3<f64> {
@@ -240,7 +249,39 @@ impl Fitter {
         Ok(Self {
             neutral_frame,
             root_from_translation,
+            pose_prior: None,
         })
+    }
+
+    /// The fits with a pose prior (checked against the model's bones).
+    pub fn with_pose_prior(mut self, prior: PosePrior) -> Self {
+        self.pose_prior = Some(prior);
+        self
+    }
+
+    /// Rows `w r` of the pose prior's residuals at the body pose `x[3..shape_column]`.
+    fn push_pose_prior(
+        &self,
+        r: &mut Vec<f64>,
+        j: &mut Vec<f64>,
+        x: &[f64],
+        cols: usize,
+        sc: usize,
+        w: f64,
+    ) {
+        let Some(prior) = self.pose_prior.as_ref().filter(|_| w > 0.0) else {
+            return;
+        };
+        let (pr, pj) = prior.residuals(&x[3..sc]);
+        let d = pr.len();
+        for (i, v) in pr.iter().enumerate() {
+            r.push(w * v);
+            let start = j.len();
+            j.resize(start + cols, 0.0);
+            for c in 0..d {
+                j[start + 3 + c] = w * pj[i * d + c];
+            }
+        }
     }
 
     /// Root joint of `params` (bone 0's head) in the frame the parameters live in.
@@ -309,6 +350,7 @@ impl Fitter {
                 }
             }
             push_upright(&mut r, &mut j, x, cols, IK_UPRIGHT_PRIOR, &CAMERA_UP);
+            self.push_pose_prior(&mut r, &mut j, x, cols, sc, options.ik_pose_prior_weight);
             Ok((r, j))
         };
         let prior = diagonal_prior(cols, sc, None, options);
@@ -466,6 +508,7 @@ impl Fitter {
             }
             // leaning towards or away from the camera barely shows in 2D: the upright prior decides
             push_upright(&mut r, &mut j, x, cols, FIT_UPRIGHT_PRIOR, &up);
+            self.push_pose_prior(&mut r, &mut j, x, cols, sc, options.fit_pose_prior_weight);
             Ok((r, j))
         };
         let x = if targets.is_empty() {

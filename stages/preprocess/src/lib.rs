@@ -24,6 +24,7 @@ pub mod scene;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use troupe_body::prior::PosePrior;
 use troupe_body::BodyModel;
 use troupe_nn::perception::{
     keypoint_heatmaps, rgb_crop, BlazePose, BoundingBox, Landmark, MoveNet, MoveNetOptions,
@@ -297,7 +298,15 @@ impl Preprocessor {
         } else {
             load_body(&root.join(&config.mesh_body))?
         };
-        let fitter = Fitter::new(&fit_body)?;
+        let mut fitter = Fitter::new(&fit_body)?;
+        if config.ik_pose_prior_weight > 0.0 || config.fit_pose_prior_weight > 0.0 {
+            let prior = PosePrior::load(root.join(&config.pose_prior))
+                .map_err(|e| PreprocessError::Config(format!("pose_prior: {e}")))?;
+            prior
+                .check_bones(&fit_body)
+                .map_err(|e| PreprocessError::Config(format!("pose_prior: {e}")))?;
+            fitter = fitter.with_pose_prior(prior);
+        }
         Ok(Self {
             config,
             movenet,
@@ -319,6 +328,8 @@ impl Preprocessor {
             prior_weight: self.config.fit_prior_weight,
             prior_height: self.config.prior_height,
             prior_age: self.config.prior_age,
+            ik_pose_prior_weight: self.config.ik_pose_prior_weight,
+            fit_pose_prior_weight: self.config.fit_pose_prior_weight,
         }
     }
 

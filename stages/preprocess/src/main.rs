@@ -16,7 +16,7 @@ const SPEC: StageSpec = StageSpec {
     about: "people, 2D/3D keypoints, masks, part masks, heatmaps, crops and initial bodies (IK + 2D fit) per frame",
     inputs: &[FRAMES.port()],
     outputs: &[PEOPLE.port(), MESHES.port()],
-    paths: &["movenet", "blazepose", "selfie", "fit_body", "mesh_body"],
+    paths: &["movenet", "blazepose", "selfie", "fit_body", "mesh_body", "pose_prior"],
 };
 
 fn main() -> ExitCode {

@@ -47,8 +47,12 @@ fn sports2d_frames_have_the_right_number_of_people() {
         let img = open(&repo().join("nn/tests/fixtures").join(file));
         let r = process(&img, 512);
         eprintln!(
-            "{file}: {} people, warnings {:?}",
+            "{file}: {} people, median keypoint reprojection {:?} px, warnings {:?}",
             r.persons.len(),
+            r.persons
+                .iter()
+                .map(|p| format!("{:.2}", p.fit.median_error_px))
+                .collect::<Vec<_>>(),
             r.warnings
         );
         assert_eq!(r.persons.len(), expected, "{file}: {:?}", r.warnings);
