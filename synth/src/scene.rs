@@ -21,7 +21,10 @@ pub const MAX_PENETRATION: f32 = 0.003;
 
 mod procedural;
 
-pub use procedural::{ContactKind, Interaction, InteractionPair, PoseSampler};
+pub use procedural::{
+    ContactKind, Interaction, InteractionPair, PoseSampler, COMPOSE_TRIES, MAX_ENERGY,
+    MAX_HYPEREXTENSION, NEGATIVE_GAP_M, NEGATIVE_SHARE, TEMPERATURE, THREE_SHARE,
+};
 
 /// The scene categories: the paper's five ([`Category::ALL`]) and the procedural contact set.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]

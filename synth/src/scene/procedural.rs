@@ -322,8 +322,9 @@ pub struct InteractionPair {
     /// Whether the truth has the intended contact: the actor's hand (any region for body kinds)
     /// on a region of the kind's target. False in negatives.
     pub intended: bool,
-    /// Closest distance between the two bodies (metres; 0 when they touch or interpenetrate).
-    pub gap_m: f32,
+    /// Closest distance from the actor's body to anyone placed before it (metres; 0 when the
+    /// pair touches; None when over 25 cm).
+    pub gap_m: Option<f32>,
 }
 
 /// A placed group, ready to dress.
@@ -880,11 +881,13 @@ impl Generator {
             if pts.is_empty() {
                 continue;
             }
+            // The distance only: the sign of far points is not reliable (overlaps are found by
+            // the contact and penetration checks).
             for c in sx.sdf().closest_points(&pts) {
-                best = best.min(c.signed_distance);
+                best = best.min(c.signed_distance.abs());
             }
         }
-        (best <= NEAR).then_some(best.max(0.0))
+        (best <= NEAR).then_some(best)
     }
 
     /// Composes a `contact` scene: people, poses and placement (see the module documentation).
@@ -996,7 +999,6 @@ impl Generator {
             dirs[k + 1] = [p.2[0] as f32, p.2[1] as f32];
         }
         self.place_people(&mut placed, &sdfs, &dirs, true);
-        let mut gaps = vec![0f32; n];
         if negative {
             // Move each actor out along its approach (and with its receiver's move), to a
             // drawn gap from everyone placed before it.
@@ -1035,18 +1037,23 @@ impl Generator {
             }
         }
         // Deepest interpenetration and the contacts as the truth will find them.
+        // Every vertex is tested without the outside-cell cache of the search: with a body
+        // whose own parts cross (an arm through its chest), the sign at a cached cell centre
+        // can be wrong, and the evaluation's penetration measure tests every vertex.
         let mut worst = 0f32;
         for a in 0..n {
-            for b in a + 1..n {
-                let shift = [0, 1, 2].map(|k| placed[b].offset[k] - placed[a].offset[k]);
-                worst = worst.max(self.penetration(
-                    &placed[a].local,
-                    &sdfs[a],
-                    &placed[b].local,
-                    &sdfs[b],
-                    shift,
-                    1,
-                ));
+            for b in 0..n {
+                if a != b {
+                    let shift = [0, 1, 2].map(|k| placed[b].offset[k] - placed[a].offset[k]);
+                    let pts: Vec<[f32; 3]> = placed[b]
+                        .local
+                        .iter()
+                        .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
+                        .collect();
+                    for (_, depth) in sdfs[a].sdf().points_inside(&pts) {
+                        worst = worst.max(depth);
+                    }
+                }
             }
         }
         let verts: Vec<Vec<[f32; 3]>> = placed.iter().map(|p| p.vertices()).collect();
@@ -1081,12 +1088,14 @@ impl Generator {
                 })
             });
             let gap = if found.is_some() {
-                0.0
+                Some(0.0)
             } else {
-                self.closest_distance(&placed[*r], &sdfs[*r], &placed[actor], &sdfs[actor])
-                    .unwrap_or(f32::INFINITY)
+                (0..actor)
+                    .filter_map(|j| {
+                        self.closest_distance(&placed[j], &sdfs[j], &placed[actor], &sdfs[actor])
+                    })
+                    .reduce(f32::min)
             };
-            gaps[actor] = gap;
             if negative {
                 ok &= contacts.is_empty();
             } else {
