@@ -517,6 +517,7 @@ fn hair_colour(rng: &mut Rng) -> [u8; 3] {
 }
 
 /// A body being placed: rest state, pose and its posed vertices at the origin.
+#[derive(Clone)]
 struct Placed {
     params: BodyParams,
     rest: RestBody,
@@ -730,6 +731,10 @@ impl Generator {
         let mut worst = 0f32;
         for k in 1..placed.len() {
             let d = dirs[k];
+            if d == [0.0, 0.0] {
+                // Placed already (a procedural hug): stays where it is.
+                continue;
+            }
             let new_offset = {
                 let others = &placed[..k];
                 let me = &placed[k];

@@ -29,7 +29,7 @@ use safetensors::SafeTensors;
 use troupe_body::prior::{Hinge, PosePrior};
 use troupe_body::BodyModel;
 
-use super::{rot_z, Generator, Placed, Side, Solid, MAX_PENETRATION};
+use super::{rot_z, Generator, Placed, PoseSpec, Side, Solid, MAX_PENETRATION};
 use crate::rng::Rng;
 use crate::SynthError;
 
@@ -48,6 +48,8 @@ pub const NEGATIVE_SHARE: f64 = 0.28;
 pub const THREE_SHARE: f64 = 0.2;
 /// Compositions tried per scene before the last one is kept.
 pub const COMPOSE_TRIES: u32 = 12;
+/// Adjustments tried to free a hug from interpenetration.
+const HUG_STEPS: usize = 4;
 /// Gaps of the hard negatives (closest distance between the bodies, metres).
 pub const NEGATIVE_GAP_M: (f64, f64) = (0.02, 0.20);
 
@@ -210,10 +212,13 @@ pub enum ContactKind {
     SideBySide,
     /// One behind the other, front against back.
     FrontToBack,
+    /// A hug: face to face, both wrap their arms around the other (one pair of arms higher,
+    /// at the shoulder blades, the other around the waist). Not among the negatives.
+    Hug,
 }
 
 impl ContactKind {
-    const ALL: [ContactKind; 11] = [
+    const ALL: [ContactKind; 12] = [
         ContactKind::HandOnShoulder,
         ContactKind::HandOnBack,
         ContactKind::HandOnWaist,
@@ -225,11 +230,12 @@ impl ContactKind {
         ContactKind::BackToBack,
         ContactKind::SideBySide,
         ContactKind::FrontToBack,
+        ContactKind::Hug,
     ];
     /// Relative frequency of each kind.
     fn weight(self) -> f64 {
         match self {
-            ContactKind::HandOnShoulder | ContactKind::HandInHand => 3.0,
+            ContactKind::HandOnShoulder | ContactKind::HandInHand | ContactKind::Hug => 3.0,
             ContactKind::HandOnBack
             | ContactKind::HandOnWaist
             | ContactKind::HandOnArm
@@ -255,13 +261,19 @@ impl ContactKind {
             ContactKind::BackToBack => "back_to_back",
             ContactKind::SideBySide => "side_by_side",
             ContactKind::FrontToBack => "front_to_back",
+            ContactKind::Hug => "hug",
         }
     }
-    fn draw(rng: &mut Rng, third: bool) -> Self {
-        // A third person does not re-pose an already placed receiver (no hand in hand).
+    fn draw(rng: &mut Rng, third: bool, negative: bool) -> Self {
+        // A third person does not re-pose an already composed receiver (no hand in hand, no
+        // hug); a hug cannot be pulled apart into a negative.
         let kinds: Vec<ContactKind> = Self::ALL
             .into_iter()
-            .filter(|k| !(third && *k == ContactKind::HandInHand))
+            .filter(|k| {
+                let reposes_receiver = matches!(k, ContactKind::HandInHand | ContactKind::Hug);
+                let cannot_part = *k == ContactKind::Hug;
+                !((third && reposes_receiver) || (negative && cannot_part))
+            })
             .collect();
         let total: f64 = kinds.iter().map(|k| k.weight()).sum();
         let mut u = rng.unit() * total;
@@ -292,10 +304,24 @@ impl ContactKind {
                 &["chest.", "abdomen.", "neck.", "upperarm."]
             }
             ContactKind::HandInHand => &["hand.", "forearm."],
-            ContactKind::BackToBack | ContactKind::SideBySide | ContactKind::FrontToBack => &[""],
+            ContactKind::Hug => &["chest.", "abdomen.", "pelvis.", "upperarm."],
+            ContactKind::BackToBack | ContactKind::SideBySide | ContactKind::FrontToBack => UPPER,
         }
     }
 }
+
+/// Region name prefixes of the upper body: the body kinds must touch there (not only with
+/// the feet).
+const UPPER: &[&str] = &[
+    "head.",
+    "neck.",
+    "chest.",
+    "abdomen.",
+    "pelvis.",
+    "upperarm.",
+    "forearm.",
+    "hand.",
+];
 
 /// How a `contact` scene was composed (`scene.json` `interaction`).
 #[derive(Debug, Clone, serde::Serialize)]
@@ -337,10 +363,32 @@ pub(super) struct Composed {
 
 /// A point of a body's surface and its outward normal (world).
 type Target = (Vector3<f64>, Vector3<f64>);
-/// An actor's approach direction (horizontal, away from its receiver) and the hands it uses.
-type Approach = ([f64; 2], Vec<Side>);
-/// Per actor: its receiver, the contact kind, the approach direction and the hands.
-type Plan = (usize, ContactKind, [f64; 2], Vec<Side>);
+/// How an actor was composed against its receiver.
+struct Approach {
+    /// Horizontal direction away from the receiver, along which the actor is moved to touch.
+    dir: [f64; 2],
+    /// The actor's hands used.
+    hands: Vec<Side>,
+    /// Placed already (a hug): not moved by the search.
+    fixed: bool,
+}
+
+impl Approach {
+    fn moving(dir: [f64; 2], hands: Vec<Side>) -> Self {
+        Self {
+            dir,
+            hands,
+            fixed: false,
+        }
+    }
+}
+
+/// One actor of a composition.
+struct Plan {
+    receiver: usize,
+    kind: ContactKind,
+    approach: Approach,
+}
 
 /// A person being composed: placement plus the root-relative joints of its zero pose.
 struct Body {
@@ -523,6 +571,18 @@ impl Generator {
         target: Vector3<f64>,
         rng: &mut Rng,
     ) -> Result<f64, SynthError> {
+        self.reach_with(b, side, target, false, rng)
+    }
+
+    /// [`Generator::reach`]; `wide`: the elbow as far out as it goes (around someone), not low.
+    fn reach_with(
+        &self,
+        b: &mut Body,
+        side: Side,
+        target: Vector3<f64>,
+        wide: bool,
+        rng: &mut Rng,
+    ) -> Result<f64, SynthError> {
         let arm = self.arm_bones(side)?;
         let parents = self.model.parents();
         let (om, w) = self.kinematics(b);
@@ -558,13 +618,17 @@ impl Generator {
             for i in 0..24 {
                 let phi = i as f64 * std::f64::consts::TAU / 24.0;
                 let el = Rotation3::from_axis_angle(&axis, phi) * turn * (w[arm.lower] - s);
-                let score = el.z - 0.6 * el.dot(&out);
+                let score = if wide {
+                    0.3 * el.z - el.dot(&out)
+                } else {
+                    el.z - 0.6 * el.dot(&out)
+                };
                 if score < lowest {
                     lowest = score;
                     spin = phi;
                 }
             }
-            spin += rng.normal(0.25);
+            spin += rng.normal(if wide { 0.1 } else { 0.25 });
         }
         let r = match Unit::try_new(t, 1e-9) {
             Some(axis) => Rotation3::from_axis_angle(&axis, spin) * turn,
@@ -720,6 +784,7 @@ impl Generator {
         receiver: &mut Body,
         actor: &mut Body,
         kind: ContactKind,
+        receiver_free: bool,
         rng: &mut Rng,
     ) -> Result<Option<Approach>, SynthError> {
         let ryaw = receiver.p.params.global_rotation[2];
@@ -751,7 +816,7 @@ impl Generator {
                 let side = pick_side(rng);
                 Ok(self
                     .place_reacher(actor, side, t, n, outward, rng)?
-                    .map(|d| (d, vec![side])))
+                    .map(|d| Approach::moving(d, vec![side])))
             }
             ContactKind::HandInHand => {
                 // The receiver reaches out first; the actor's hand meets it.
@@ -777,7 +842,7 @@ impl Generator {
                 let side = pick_side(rng);
                 Ok(self
                     .place_reacher(actor, side, meet + 0.02 * normal, normal, dir, rng)?
-                    .map(|d| (d, vec![side])))
+                    .map(|d| Approach::moving(d, vec![side])))
             }
             ContactKind::TwoHandsFront | ContactKind::TwoHandsBack => {
                 let tl = self.targets(receiver, kind, Side::Left)?;
@@ -835,7 +900,10 @@ impl Generator {
                 ];
                 self.reach(actor, Side::Left, left_t.0 + 0.012 * left_t.1, rng)?;
                 self.reach(actor, Side::Right, right_t.0 + 0.012 * right_t.1, rng)?;
-                Ok(Some(([-u[0], -u[1]], vec![Side::Left, Side::Right])))
+                Ok(Some(Approach::moving(
+                    [-u[0], -u[1]],
+                    vec![Side::Left, Side::Right],
+                )))
             }
             ContactKind::BackToBack | ContactKind::SideBySide | ContactKind::FrontToBack => {
                 let (yaw, dir) = match kind {
@@ -852,6 +920,13 @@ impl Generator {
                 };
                 let d = rot_z(ryaw + rng.normal(0.2), dir);
                 actor.p.params.global_rotation = [0.0, 0.0, yaw];
+                // Standing closer to upright (half the stride), so that the bodies and not only
+                // the feet meet.
+                self.narrow_stance(actor);
+                if receiver_free {
+                    self.narrow_stance(receiver);
+                    self.repose(receiver)?;
+                }
                 self.repose(actor)?;
                 // Start overlapping the receiver (a lateral jitter only), then move out along d.
                 let lateral = rng.normal(0.05);
@@ -861,9 +936,267 @@ impl Generator {
                     o[1] + (d[0] * lateral) as f32,
                     0.0,
                 ];
-                Ok(Some((d, Vec::new())))
+                Ok(Some(Approach::moving(d, Vec::new())))
+            }
+            ContactKind::Hug => self.compose_hug(receiver, actor, rng),
+        }
+    }
+
+    /// Halves the rotations of the legs (hips, knees, feet).
+    fn narrow_stance(&self, b: &mut Body) {
+        for bone in [
+            "upperleg01.L",
+            "upperleg01.R",
+            "lowerleg01.L",
+            "lowerleg01.R",
+            "foot.L",
+            "foot.R",
+        ] {
+            if let Some(&i) = self.bone_index.get(bone) {
+                b.p.params.body_pose[i] = b.p.params.body_pose[i].map(|x| 0.5 * x);
             }
         }
+    }
+
+    /// Points of `r`'s back for a hand of a hug: on `side` of the spine, between `z0` and `z1`
+    /// metres above the hips.
+    fn back_targets(
+        &self,
+        r: &Body,
+        side: Side,
+        z0: f64,
+        z1: f64,
+    ) -> Result<Vec<Target>, SynthError> {
+        let verts = r.p.vertices();
+        let normals = self.normals(&verts);
+        let (_, w) = self.kinematics(r);
+        let yaw = r.p.params.global_rotation[2];
+        let f = rot_z(yaw, [0.0, -1.0]);
+        let back = Vector3::new(-f[0], -f[1], 0.0);
+        let l = rot_z(yaw, [1.0, 0.0]);
+        let left = Vector3::new(l[0], l[1], 0.0);
+        let sign = if side == Side::Left { 1.0 } else { -1.0 };
+        let hip_z = 0.5 * (w[self.bone("upperleg01.L")?].z + w[self.bone("upperleg01.R")?].z);
+        let root = w[0];
+        let regions = self.model.regions();
+        let vreg = self.model.vertex_regions();
+        Ok(verts
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| {
+                let p = Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64);
+                let n = normals[i];
+                let name = regions[vreg[i] as usize].name.as_str();
+                let lateral = (p - root).dot(&left) * sign;
+                let ok = ["chest.", "abdomen.", "pelvis."]
+                    .iter()
+                    .any(|x| name.starts_with(x))
+                    && n.dot(&back) > 0.4
+                    && lateral > 0.04
+                    && lateral < 0.14
+                    && p.z > hip_z + z0
+                    && p.z < hip_z + z1;
+                ok.then_some((p, n))
+            })
+            .collect())
+    }
+
+    /// A hug: face to face, arms opened, the actor moved in until the torsos touch; then both
+    /// wrap their arms around the other (the higher pair at the shoulder blades, the lower at
+    /// the waist), stepping back by up to 5 cm until nothing interpenetrates by more than
+    /// [`MAX_PENETRATION`]. None when no step works.
+    fn compose_hug(
+        &self,
+        receiver: &mut Body,
+        actor: &mut Body,
+        rng: &mut Rng,
+    ) -> Result<Option<Approach>, SynthError> {
+        let ryaw = receiver.p.params.global_rotation[2];
+        let d = rot_z(ryaw + rng.normal(0.1), [0.0, -1.0]);
+        actor.p.params.global_rotation = [0.0, 0.0, ryaw + PI + rng.normal(0.15)];
+        // Arms open, out of the way of the torsos.
+        for b in [&mut *receiver, &mut *actor] {
+            let mut spec = PoseSpec::new();
+            for side in [Side::Left, Side::Right] {
+                super::arm(&mut spec, side, 0.8, -0.2, 0.2);
+            }
+            for (bone, r) in spec {
+                if let Some(&i) = self.bone_index.get(bone) {
+                    b.p.params.body_pose[i] = r;
+                }
+            }
+            self.narrow_stance(b);
+            self.repose(b)?;
+        }
+        actor.p.offset = receiver.p.offset;
+        let mut pair = vec![receiver.p.clone(), actor.p.clone()];
+        let solids: Vec<Solid> = pair
+            .iter()
+            .map(|p| Solid::new(super::TriMesh::new(p.local.clone(), self.faces.clone())))
+            .collect();
+        self.place_people(
+            &mut pair,
+            &solids,
+            &[[0.0; 2], [d[0] as f32, d[1] as f32]],
+            true,
+        );
+        let touch = pair[1].offset;
+        actor.p.offset = touch;
+        // The actor's arms high or low; each hand goes to the other's back on the hand's own
+        // side (face to face, one's left is the other's right).
+        let actor_high = rng.chance(0.5);
+        let (high, low) = ((0.22, 0.42), (0.0, 0.2));
+        let (za, zr) = if actor_high { (high, low) } else { (low, high) };
+        let mut picks = Vec::new();
+        for (on_receiver, z) in [(true, za), (false, zr)] {
+            for side in [Side::Left, Side::Right] {
+                let other_side = if side == Side::Left {
+                    Side::Right
+                } else {
+                    Side::Left
+                };
+                let on = if on_receiver { &*receiver } else { &*actor };
+                let t = self.back_targets(on, other_side, z.0, z.1)?;
+                if t.is_empty() {
+                    return Ok(None);
+                }
+                picks.push((on_receiver, side, t[rng.below(t.len())]));
+            }
+        }
+        // Hands to the other's back; an arm that then cuts into the other is opened (turned
+        // outwards about the vertical through its shoulder) to the smallest angle at which it
+        // does not (bisection), the actor's arms first, then the receiver's around the actor as
+        // it is then; torsos that still overlap step apart by a centimetre and all is redone.
+        let mut clearance = 0.0;
+        for _ in 0..HUG_STEPS {
+            actor.p.offset = [
+                touch[0] + (d[0] * clearance) as f32,
+                touch[1] + (d[1] * clearance) as f32,
+                0.0,
+            ];
+            // Targets on the actor's back move with its step back (taken at `touch`).
+            let shift = Vector3::new(d[0] * clearance, d[1] * clearance, 0.0);
+            for &(on_receiver, side, (t, n)) in &picks {
+                if on_receiver {
+                    self.reach_with(actor, side, t + 0.015 * n, true, rng)?;
+                } else {
+                    self.reach_with(receiver, side, t + shift + 0.015 * n, true, rng)?;
+                }
+            }
+            let solid_r = Solid::new(super::TriMesh::new(
+                receiver.p.local.clone(),
+                self.faces.clone(),
+            ));
+            for side in [Side::Left, Side::Right] {
+                self.open_arm(actor, side, &receiver.p, &solid_r)?;
+            }
+            let solid_a = Solid::new(super::TriMesh::new(
+                actor.p.local.clone(),
+                self.faces.clone(),
+            ));
+            for side in [Side::Left, Side::Right] {
+                self.open_arm(receiver, side, &actor.p, &solid_a)?;
+            }
+            let solid_r = Solid::new(super::TriMesh::new(
+                receiver.p.local.clone(),
+                self.faces.clone(),
+            ));
+            if self.exact_penetration(&receiver.p, &solid_r, &actor.p, &solid_a) <= MAX_PENETRATION
+            {
+                return Ok(Some(Approach {
+                    dir: d,
+                    hands: vec![Side::Left, Side::Right],
+                    fixed: true,
+                }));
+            }
+            clearance += 0.01;
+        }
+        Ok(None)
+    }
+
+    /// Deepest point of `b`'s `side` arm (upper arm, forearm, hand) inside `other` (metres).
+    fn arm_depth(&self, b: &Body, side: Side, other: &Placed, solid: &Solid) -> f32 {
+        let regions = self.model.regions();
+        let s = match side {
+            Side::Left => ".L.",
+            Side::Right => ".R.",
+        };
+        let shift = [0, 1, 2].map(|k| b.p.offset[k] - other.offset[k]);
+        let pts: Vec<[f32; 3]> = self
+            .model
+            .vertex_regions()
+            .iter()
+            .zip(&b.p.local)
+            .filter(|(r, _)| {
+                let n = regions[**r as usize].name.as_str();
+                n.contains(s)
+                    && (n.starts_with("upperarm.")
+                        || n.starts_with("forearm.")
+                        || n.starts_with("hand."))
+            })
+            .map(|(_, v)| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
+            .collect();
+        solid
+            .sdf()
+            .points_inside(&pts)
+            .into_iter()
+            .map(|x| x.1)
+            .fold(0.0, f32::max)
+    }
+
+    /// Turns `b`'s `side` upper arm outwards about the vertical through its shoulder, by the
+    /// smallest angle (bisection, up to 1.5 rad) at which the arm is at most
+    /// [`MAX_PENETRATION`] inside `other`. Re-poses `b`.
+    fn open_arm(
+        &self,
+        b: &mut Body,
+        side: Side,
+        other: &Placed,
+        solid: &Solid,
+    ) -> Result<(), SynthError> {
+        if self.arm_depth(b, side, other, solid) <= MAX_PENETRATION {
+            return Ok(());
+        }
+        let arm = self.arm_bones(side)?;
+        let parent = self.model.parents()[arm.upper].unwrap_or(0);
+        let original = b.p.params.body_pose[arm.upper_pose];
+        let (om, _) = self.kinematics(b);
+        let sign = if side == Side::Left { 1.0 } else { -1.0 };
+        let set = |b: &mut Body, angle: f64| -> Result<(), SynthError> {
+            let turn = Rotation3::from_axis_angle(&Vector3::z_axis(), sign * angle);
+            let current = Rotation3::from_scaled_axis(Vector3::from(original));
+            let upper = (om[parent].inverse() * turn * om[parent] * current).scaled_axis();
+            b.p.params.body_pose[arm.upper_pose] = [upper.x, upper.y, upper.z];
+            self.repose(b)
+        };
+        let (mut lo, mut hi) = (0.0, 1.5);
+        for _ in 0..8 {
+            let mid = 0.5 * (lo + hi);
+            set(b, mid)?;
+            if self.arm_depth(b, side, other, solid) > MAX_PENETRATION {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        set(b, hi)
+    }
+
+    /// Deepest point of either body inside the other, every vertex tested (metres).
+    fn exact_penetration(&self, a: &Placed, sa: &Solid, b: &Placed, sb: &Solid) -> f32 {
+        let mut worst = 0f32;
+        for (x, sx, y) in [(a, sa, b), (b, sb, a)] {
+            let shift = [0, 1, 2].map(|k| y.offset[k] - x.offset[k]);
+            let pts: Vec<[f32; 3]> = y
+                .local
+                .iter()
+                .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
+                .collect();
+            for (_, depth) in sx.sdf().points_inside(&pts) {
+                worst = worst.max(depth);
+            }
+        }
+        worst
     }
 
     /// Closest distance between two placed bodies (metres), `None` when over 25 cm.
@@ -922,7 +1255,7 @@ impl Generator {
         let mut plan: Vec<Plan> = Vec::new();
         for k in 1..n {
             let receiver = if k == 1 { 0 } else { rng.below(k) };
-            let mut kind = ContactKind::draw(rng, k > 1);
+            let mut kind = ContactKind::draw(rng, k > 1, negative);
             if late {
                 kind = [
                     ContactKind::BackToBack,
@@ -931,15 +1264,19 @@ impl Generator {
                 ][rng.below(3)];
             }
             let mut actor = self.prior_person(rng, 0.0)?;
-            let Some((dir, hands)) =
-                self.compose_pair(&mut bodies[receiver], &mut actor, kind, rng)?
+            let Some(approach) =
+                self.compose_pair(&mut bodies[receiver], &mut actor, kind, k == 1, rng)?
             else {
                 // Out of reach: this try fails as a whole.
                 bodies.push(actor);
                 return self.finish(bodies, plan, negative, attempt, false, rng);
             };
             bodies.push(actor);
-            plan.push((receiver, kind, dir, hands));
+            plan.push(Plan {
+                receiver,
+                kind,
+                approach,
+            });
         }
         self.finish(bodies, plan, negative, attempt, true, rng)
     }
@@ -960,7 +1297,7 @@ impl Generator {
             // Turn the whole group about the vertical so that the first pair is seen from the
             // side, more or less (the camera looks along +Y, within +-60 degrees): an actor
             // behind its receiver would otherwise be hidden.
-            let d = plan[0].2;
+            let d = plan[0].approach.dir;
             let want = if rng.chance(0.5) { 0.0 } else { PI } + rng.range(-0.5, 0.5);
             let turn = want - angle(d);
             for b in bodies.iter_mut() {
@@ -970,7 +1307,7 @@ impl Generator {
                 self.repose(b)?;
             }
             for p in plan.iter_mut() {
-                p.2 = rot_z(turn, p.2);
+                p.approach.dir = rot_z(turn, p.approach.dir);
             }
         }
         let mut placed: Vec<Placed> = bodies.into_iter().map(|b| b.p).collect();
@@ -996,7 +1333,9 @@ impl Generator {
         }
         let mut dirs = vec![[0f32; 2]; n];
         for (k, p) in plan.iter().enumerate() {
-            dirs[k + 1] = [p.2[0] as f32, p.2[1] as f32];
+            if !p.approach.fixed {
+                dirs[k + 1] = [p.approach.dir[0] as f32, p.approach.dir[1] as f32];
+            }
         }
         self.place_people(&mut placed, &sdfs, &dirs, true);
         if negative {
@@ -1004,7 +1343,7 @@ impl Generator {
             // drawn gap from everyone placed before it.
             let mut moved = vec![[0f32; 2]; n];
             for k in 1..n {
-                let r = plan[k - 1].0;
+                let r = plan[k - 1].receiver;
                 let d = dirs[k];
                 let want = rng.range(NEGATIVE_GAP_M.0, NEGATIVE_GAP_M.1) as f32;
                 let mut t = want;
@@ -1042,18 +1381,9 @@ impl Generator {
         // can be wrong, and the evaluation's penetration measure tests every vertex.
         let mut worst = 0f32;
         for a in 0..n {
-            for b in 0..n {
-                if a != b {
-                    let shift = [0, 1, 2].map(|k| placed[b].offset[k] - placed[a].offset[k]);
-                    let pts: Vec<[f32; 3]> = placed[b]
-                        .local
-                        .iter()
-                        .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
-                        .collect();
-                    for (_, depth) in sdfs[a].sdf().points_inside(&pts) {
-                        worst = worst.max(depth);
-                    }
-                }
+            for b in a + 1..n {
+                worst =
+                    worst.max(self.exact_penetration(&placed[a], &sdfs[a], &placed[b], &sdfs[b]));
             }
         }
         let verts: Vec<Vec<[f32; 3]>> = placed.iter().map(|p| p.vertices()).collect();
@@ -1063,7 +1393,8 @@ impl Generator {
         let regions = self.model.regions();
         let mut pairs = Vec::new();
         let mut ok = worst <= MAX_PENETRATION;
-        for (k, (r, kind, _, hands)) in plan.iter().enumerate() {
+        for (k, plan) in plan.iter().enumerate() {
+            let (r, kind, hands) = (&plan.receiver, &plan.kind, &plan.approach.hands);
             let actor = k + 1;
             let (lo, hi) = ((*r).min(actor), (*r).max(actor));
             let found = contacts.iter().find(|c| c.people == [lo, hi]);
@@ -1083,8 +1414,11 @@ impl Generator {
                     };
                     let an = regions[ra as usize].name.as_str();
                     let rn = regions[rr as usize].name.as_str();
-                    (hand_prefixes.is_empty() || hand_prefixes.iter().any(|h| an.starts_with(h)))
-                        && kind.receiver_regions().iter().any(|p| rn.starts_with(p))
+                    (if hand_prefixes.is_empty() {
+                        UPPER.iter().any(|p| an.starts_with(p))
+                    } else {
+                        hand_prefixes.iter().any(|h| an.starts_with(h))
+                    }) && kind.receiver_regions().iter().any(|p| rn.starts_with(p))
                 })
             });
             let gap = if found.is_some() {
