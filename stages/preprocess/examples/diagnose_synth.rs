@@ -67,6 +67,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mut joint_fit, mut joint_ik) = (vec![Vec::new(); 3], vec![Vec::new(); 3]);
     let mut joint_rot = vec![Vec::new(); 3];
     let mut joint_z = vec![Vec::new(); 17];
+    let mut pair_err = Vec::new();
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(&dataset)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.join("scene.json").is_file())
@@ -102,6 +103,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
         let mut matched_truth = vec![false; truth.people.len()];
+        // (predicted, true) root of every matched person, for the pairwise distances
+        let mut roots: Vec<([f64; 3], [f64; 3])> = Vec::new();
         for p in &result.persons {
             // the truth person whose projected keypoints are nearest to the detected ones
             let mut best = (f64::INFINITY, 0);
@@ -131,6 +134,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 line += &format!(" [p{} duplicates t{}]", p.person_id, best.1);
             }
             matched_truth[best.1] = true;
+            roots.push((p.fit.root, truth.people[best.1].params_camera.translation));
             let (kp, true_h) = &truths[best.1];
             let tp = &truth.people[best.1].params_camera;
             let dr = p.fit.root[2] / tp.translation[2];
@@ -271,6 +275,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 p.person_id, best.1, dr, hr, tp.translation[2], true_h
             );
         }
+        for a in 0..roots.len() {
+            for b in a + 1..roots.len() {
+                let d = |p: [f64; 3], q: [f64; 3]| {
+                    (nalgebra::Vector3::from(p) - nalgebra::Vector3::from(q)).norm()
+                };
+                let (pd, td) = (d(roots[a].0, roots[b].0), d(roots[a].1, roots[b].1));
+                let dz = (roots[a].0[2] - roots[b].0[2], roots[a].1[2] - roots[b].1[2]);
+                line += &format!(
+                    " | pair {a}-{b}: distance {pd:.2} m (true {td:.2}), depth difference {:+.2} m (true {:+.2})",
+                    dz.0, dz.1
+                );
+                pair_err.push((pd - td).abs() / td * 100.0);
+            }
+        }
         for (t, m) in matched_truth.iter().enumerate() {
             if !m {
                 line += &format!(" [MISSED t{t}: {} px visible of {}]", visible[t], w * h);
@@ -301,6 +319,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "found {found} of {total}; root error mean {:.1} cm median {:.1} cm",
         mean(&root_err),
         median(root_err.clone())
+    );
+    println!(
+        "pairwise root distance error: median {:.1} % over {} pairs",
+        median(pair_err.clone()),
+        pair_err.len()
     );
     println!(
         "depth ratio mean {:.3} median {:.3}; height ratio mean {:.3} median {:.3}",
