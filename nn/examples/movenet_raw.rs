@@ -34,7 +34,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 img.width() as usize,
                 img.height() as usize,
             )?)?;
-            for p in people.iter().filter(|p| p.score >= 0.02) {
+            let shown: Vec<_> = people.iter().filter(|p| p.score >= 0.02).collect();
+            for (i, a) in shown.iter().enumerate() {
+                for (j, b) in shown.iter().enumerate().skip(i + 1) {
+                    let mut d: Vec<f32> = a
+                        .keypoints
+                        .iter()
+                        .zip(&b.keypoints)
+                        .filter(|(p, q)| p.score >= 0.3 && q.score >= 0.3)
+                        .map(|(p, q)| (p.x - q.x).hypot(p.y - q.y))
+                        .collect();
+                    d.sort_by(f32::total_cmp);
+                    let h = a.bbox.height().max(b.bbox.height());
+                    println!(
+                        "  {size:?} rows {i} and {j}: box IoU {:.2}, median distance of the {} keypoints confident in both {}",
+                        a.bbox.iou(&b.bbox),
+                        d.len(),
+                        d.get(d.len() / 2)
+                            .map_or("-".to_string(), |m| format!("{:.2} of the taller box", m / h))
+                    );
+                }
+            }
+            for p in shown {
                 let b = &p.bbox;
                 println!(
                     "  {size:?} score {:.3} box ({:.0},{:.0})-({:.0},{:.0}) keypoints > 0.3: {}",
