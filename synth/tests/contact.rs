@@ -91,17 +91,16 @@ fn contact_scenes_touch_where_intended_and_negatives_are_near_without_contact() 
         assert_eq!(truth.people.len(), scene.people.len());
         let json: serde_json::Value =
             serde_json::from_slice(&std::fs::read(dir.join("scene.json")).unwrap()).unwrap();
-        // Not a close template.
+        // Not a close template (some kinds share a template's name, e.g. hug, back_to_back, but
+        // are composed from prior poses).
         assert_eq!(json["template"], "", "{what}");
+        assert!(!TEMPLATES.contains(&scene.template));
         let interaction = scene.interaction.as_ref().unwrap();
         assert_eq!(json["interaction"]["negative"], interaction.negative);
         let n = scene.people.len();
         assert!(n == 2 || n == 3, "{what}");
         three += usize::from(n == 3);
         assert_eq!(interaction.pairs.len(), n - 1, "{what}");
-        for p in &interaction.pairs {
-            assert!(!TEMPLATES.contains(&p.kind.name()) || p.kind.name() == "back_to_back");
-        }
         // Interpenetration: the generator's bound, and an independent measure.
         assert!(
             scene.max_penetration <= MAX_PENETRATION + 1e-6,
@@ -143,10 +142,8 @@ fn contact_scenes_touch_where_intended_and_negatives_are_near_without_contact() 
                     assert!(found.is_some(), "{what}: intended without contact");
                     assert_eq!(p.gap_m, Some(0.0));
                 }
-                if !p.kind.name().starts_with("hand")
-                    && !p.kind.name().starts_with("two_hands")
-                    && found.is_some()
-                {
+                // Body kinds use no hand.
+                if ["back_to_back", "side_by_side", "front_to_back"].contains(&p.kind.name()) {
                     assert!(p.hands.is_empty());
                 }
             }

@@ -48,6 +48,8 @@ pub const NEGATIVE_SHARE: f64 = 0.28;
 pub const THREE_SHARE: f64 = 0.2;
 /// Compositions tried per scene before the last one is kept.
 pub const COMPOSE_TRIES: u32 = 12;
+/// Tries that keep the scene's first drawn kinds.
+pub const KEEP_KIND_TRIES: u32 = 4;
 /// Adjustments tried to free a hug from interpenetration.
 const HUG_STEPS: usize = 4;
 /// Gaps of the hard negatives (closest distance between the bodies, metres).
@@ -304,7 +306,7 @@ impl ContactKind {
                 &["chest.", "abdomen.", "neck.", "upperarm."]
             }
             ContactKind::HandInHand => &["hand.", "forearm."],
-            ContactKind::Hug => &["chest.", "abdomen.", "pelvis.", "upperarm."],
+            ContactKind::Hug => UPPER,
             ContactKind::BackToBack | ContactKind::SideBySide | ContactKind::FrontToBack => UPPER,
         }
     }
@@ -1083,20 +1085,28 @@ impl Generator {
                     self.reach_with(receiver, side, t + shift + 0.015 * n, true, rng)?;
                 }
             }
-            let solid_r = Solid::new(super::TriMesh::new(
-                receiver.p.local.clone(),
-                self.faces.clone(),
-            ));
-            for side in [Side::Left, Side::Right] {
-                self.open_arm(actor, side, &receiver.p, &solid_r)?;
+            // Opening one person's arm can move it into the other's arm: two rounds.
+            let mut solids = None;
+            for _ in 0..2 {
+                let solid_r = Solid::new(super::TriMesh::new(
+                    receiver.p.local.clone(),
+                    self.faces.clone(),
+                ));
+                for side in [Side::Left, Side::Right] {
+                    self.open_arm(actor, side, &receiver.p, &solid_r)?;
+                }
+                let solid_a = Solid::new(super::TriMesh::new(
+                    actor.p.local.clone(),
+                    self.faces.clone(),
+                ));
+                for side in [Side::Left, Side::Right] {
+                    self.open_arm(receiver, side, &actor.p, &solid_a)?;
+                }
+                solids = Some(solid_a);
             }
-            let solid_a = Solid::new(super::TriMesh::new(
-                actor.p.local.clone(),
-                self.faces.clone(),
-            ));
-            for side in [Side::Left, Side::Right] {
-                self.open_arm(receiver, side, &actor.p, &solid_a)?;
-            }
+            let Some(solid_a) = solids else {
+                return Ok(None);
+            };
             let solid_r = Solid::new(super::TriMesh::new(
                 receiver.p.local.clone(),
                 self.faces.clone(),
@@ -1227,9 +1237,25 @@ impl Generator {
     pub(super) fn compose_contact(&self, rng: &mut Rng) -> Result<Composed, SynthError> {
         let negative = rng.chance(NEGATIVE_SHARE);
         let three = rng.chance(THREE_SHARE);
+        // Who meets whom, and how, is drawn once for the first KEEP_KIND_TRIES tries (each try
+        // draws new people, poses and targets), then again for every try, so that kinds that
+        // are harder to compose keep their share.
+        let n = if three { 3 } else { 2 };
+        let draw = |rng: &mut Rng| -> Vec<(usize, ContactKind)> {
+            (1..n)
+                .map(|k| {
+                    let receiver = if k == 1 { 0 } else { rng.below(k) };
+                    (receiver, ContactKind::draw(rng, k > 1, negative))
+                })
+                .collect()
+        };
+        let mut pairs = draw(rng);
         let mut kept = None;
         for attempt in 1..=COMPOSE_TRIES {
-            let (c, ok) = self.compose_once(rng, negative, three, attempt)?;
+            if attempt > KEEP_KIND_TRIES {
+                pairs = draw(rng);
+            }
+            let (c, ok) = self.compose_once(rng, negative, &pairs, attempt)?;
             kept = Some(c);
             if ok {
                 break;
@@ -1244,18 +1270,16 @@ impl Generator {
         &self,
         rng: &mut Rng,
         negative: bool,
-        three: bool,
+        pairs: &[(usize, ContactKind)],
         attempt: u32,
     ) -> Result<(Composed, bool), SynthError> {
-        let n = if three { 3 } else { 2 };
-        // The last two tries use body kinds, which always end touching.
+        // The last two tries use body kinds, which nearly always end touching.
         let late = attempt + 2 > COMPOSE_TRIES;
         let yaw = rng.range(-0.8, 0.8);
         let mut bodies = vec![self.prior_person(rng, yaw)?];
         let mut plan: Vec<Plan> = Vec::new();
-        for k in 1..n {
-            let receiver = if k == 1 { 0 } else { rng.below(k) };
-            let mut kind = ContactKind::draw(rng, k > 1, negative);
+        for (k, &(receiver, kind)) in (1..).zip(pairs) {
+            let mut kind = kind;
             if late {
                 kind = [
                     ContactKind::BackToBack,
@@ -1414,7 +1438,7 @@ impl Generator {
                     };
                     let an = regions[ra as usize].name.as_str();
                     let rn = regions[rr as usize].name.as_str();
-                    (if hand_prefixes.is_empty() {
+                    (if hand_prefixes.is_empty() || *kind == ContactKind::Hug {
                         UPPER.iter().any(|p| an.starts_with(p))
                     } else {
                         hand_prefixes.iter().any(|h| an.starts_with(h))
