@@ -4,8 +4,10 @@
 //! ```text
 //! cargo run --release -p troupe-contact --example evaluate -- DIR... [--bodies truth|preprocess] [--exact]
 //!     [--set key=value]... [--sweep [--sweep-dd LIST] [--sweep-d50 LIST] [--sweep-bonus LIST]
-//!     [--sweep-tol LIST] [--sweep-min-adjacent LIST]]
+//!     [--sweep-tol LIST] [--sweep-min-adjacent LIST]] [--write-pairs OUT]
 //! ```
+//! `--write-pairs OUT` (with `--bodies preprocess`): writes the learned estimator's training pairs
+//! instead of scoring (`PairWriter`; read by `tools/train_contact.py`).
 //! `--bodies truth`: the bodies posed from `scene.json` (camera frame) with the part masks of
 //! `parts.png`/`instance.png` (the upper bound of a geometric estimator); `--bodies preprocess`: the
 //! bodies and part masks of `troupe_preprocess` run on `rgb.png` with the scene's camera, detections
@@ -32,6 +34,9 @@ struct Person {
     id: u32,
     positions: Vec<[f32; 3]>,
     part_mask: Vec<u8>,
+    /// The detection's box and MoveNet keypoints (preprocess bodies only: the learned estimator's
+    /// training pairs).
+    detection: Option<([f32; 4], [[f32; 3]; 17])>,
 }
 
 struct Scene {
@@ -139,6 +144,7 @@ fn truth_people(
             id: k as u32,
             positions,
             part_mask,
+            detection: None,
         });
     }
     Ok(out)
@@ -210,13 +216,148 @@ fn preprocess_people(
         used_d[d] = true;
         used_k[k] = true;
         let p = &result.persons[d];
+        let b = &p.bbox;
         out.push(Person {
             id: k as u32,
             positions: p.mesh_vertices.clone(),
             part_mask: p.part_mask.clone(),
+            detection: Some(([b.x0, b.y0, b.x1, b.y1], p.keypoints_2d)),
         });
     }
     Ok(out)
+}
+
+/// Training pairs of the learned contact estimator, as the stage will build them
+/// ([`troupe_contact::learned::pair_input`]): `pairs.bin` holds fixed-size records (layout in
+/// `layout.json`), `pairs.jsonl` one line per record (scene, category, truth people, contact).
+struct PairWriter {
+    dir: PathBuf,
+    bin: std::io::BufWriter<std::fs::File>,
+    index: std::io::BufWriter<std::fs::File>,
+    count: usize,
+    touching: usize,
+}
+
+impl PairWriter {
+    fn create(dir: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+        let open = |name: &str| -> anyhow::Result<std::io::BufWriter<std::fs::File>> {
+            let path = dir.join(format!("{name}.tmp"));
+            Ok(std::io::BufWriter::new(
+                std::fs::File::create(&path)
+                    .with_context(|| format!("create {}", path.display()))?,
+            ))
+        };
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            bin: open("pairs.bin")?,
+            index: open("pairs.jsonl")?,
+            count: 0,
+            touching: 0,
+        })
+    }
+
+    /// Every pair of detected people matched to two truth people, in both orders' first (a < b).
+    fn write_scene(
+        &mut self,
+        dir: &Path,
+        category: &str,
+        people: &[Person],
+        truth: &TruthPairs,
+    ) -> anyhow::Result<()> {
+        use std::io::Write as _;
+        use troupe_contact::learned::{pair_input, PersonView};
+        let img = image::open(dir.join("rgb.png"))?.to_rgb8();
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let mut sorted: Vec<&Person> = people.iter().collect();
+        sorted.sort_by_key(|p| p.id);
+        for (i, a) in sorted.iter().enumerate() {
+            for b in &sorted[i + 1..] {
+                let (Some((box_a, kp_a)), Some((box_b, kp_b))) = (&a.detection, &b.detection)
+                else {
+                    continue;
+                };
+                let view_a = PersonView {
+                    bbox: *box_a,
+                    part_mask: &a.part_mask,
+                    keypoints: kp_a,
+                };
+                let view_b = PersonView {
+                    bbox: *box_b,
+                    part_mask: &b.part_mask,
+                    keypoints: kp_b,
+                };
+                let input = pair_input(img.as_raw(), w, h, &view_a, &view_b);
+                let regions = truth.get(&(a.id, b.id)).cloned().unwrap_or_default();
+                let mut seg = vec![0u8; 2 * REGION_COUNT];
+                let mut sig = vec![0u8; REGION_COUNT * REGION_COUNT];
+                for [ra, rb] in &regions {
+                    seg[*ra] = 1;
+                    seg[REGION_COUNT + rb] = 1;
+                    sig[ra * REGION_COUNT + rb] = 1;
+                }
+                let touching = !regions.is_empty();
+                self.bin.write_all(&input.rgb)?;
+                self.bin.write_all(&input.parts)?;
+                for v in input.keypoints.iter().flatten().flatten() {
+                    self.bin.write_all(&v.to_le_bytes())?;
+                }
+                self.bin.write_all(&[touching as u8])?;
+                self.bin.write_all(&seg)?;
+                self.bin.write_all(&sig)?;
+                writeln!(
+                    self.index,
+                    "{}",
+                    serde_json::json!({
+                        "scene": dir.file_name().map(|f| f.to_string_lossy().into_owned()),
+                        "category": category,
+                        "people": [a.id, b.id],
+                        "contact": touching,
+                    })
+                )?;
+                self.count += 1;
+                self.touching += touching as usize;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish(mut self, seconds: f64) -> anyhow::Result<()> {
+        use std::io::Write as _;
+        use troupe_contact::learned::INPUT_SIZE;
+        self.bin.flush()?;
+        self.index.flush()?;
+        let s = INPUT_SIZE;
+        let layout = serde_json::json!({
+            "format": "troupe-contact-pairs",
+            "version": 1,
+            "count": self.count,
+            "input_size": s,
+            "regions": REGION_COUNT,
+            "fields": [
+                ["rgb", "u8", [s, s, 3]],
+                ["parts", "u8", [2, s, s]],
+                ["keypoints", "f32", [2, 17, 3]],
+                ["contact", "u8", [1]],
+                ["segmentation", "u8", [2, REGION_COUNT]],
+                ["signature", "u8", [REGION_COUNT, REGION_COUNT]],
+            ],
+        });
+        std::fs::write(
+            self.dir.join("layout.json"),
+            serde_json::to_string_pretty(&layout)?,
+        )?;
+        for name in ["pairs.bin", "pairs.jsonl"] {
+            std::fs::rename(self.dir.join(format!("{name}.tmp")), self.dir.join(name))?;
+        }
+        eprintln!(
+            "wrote {} pairs ({} touching) to {} in {seconds:.1} s",
+            self.count,
+            self.touching,
+            self.dir.display()
+        );
+        Ok(())
+    }
 }
 
 #[derive(Default, Clone, Copy)]
@@ -407,6 +548,7 @@ fn main() -> anyhow::Result<()> {
     let mut grid_bonus = vec![0.0f32, 0.01, 0.04, 0.08, 0.16, 0.3];
     let mut grid_tol = vec![0.0f32];
     let mut grid_adj = vec![0.0f32];
+    let mut write_pairs: Option<PathBuf> = None;
     let list = |s: Option<String>| -> anyhow::Result<Vec<f32>> {
         let s = s.context("a comma-separated list of numbers")?;
         s.split(',')
@@ -433,6 +575,7 @@ fn main() -> anyhow::Result<()> {
             "--sweep-bonus" => grid_bonus = list(args.next())?,
             "--sweep-tol" => grid_tol = list(args.next())?,
             "--sweep-min-adjacent" => grid_adj = list(args.next())?,
+            "--write-pairs" => write_pairs = Some(args.next().context("--write-pairs OUT")?.into()),
             _ => dirs.push(PathBuf::from(a)),
         }
     }
@@ -450,6 +593,10 @@ fn main() -> anyhow::Result<()> {
     let config: ContactConfig = serde_json::from_value(config)?;
     let root = std::env::current_dir()?;
     let model = BodyModel::load(root.join("models/body/anny_notoes.safetensors"))?;
+    if write_pairs.is_some() && bodies != "preprocess" {
+        bail!("--write-pairs writes what the pipeline feeds the learned estimator: use it with --bodies preprocess");
+    }
+    let mut writer = write_pairs.as_deref().map(PairWriter::create).transpose()?;
     let mut pre = if bodies == "preprocess" {
         Some(Preprocessor::load(PreprocessConfig::default(), &root)?)
     } else if bodies == "truth" {
@@ -481,6 +628,12 @@ fn main() -> anyhow::Result<()> {
             None => truth_people(&s, &model, dir, &cam_from_world)?,
             Some(pre) => preprocess_people(pre, dir, camera, n)?,
         };
+        let truth = truth_pairs(&s, n)?;
+        if let Some(w) = writer.as_mut() {
+            let category = s["category"].as_str().unwrap_or("?");
+            w.write_scene(dir, category, &inputs, &truth)?;
+            continue;
+        }
         scenes.push(Scene {
             name: dir
                 .file_name()
@@ -490,9 +643,12 @@ fn main() -> anyhow::Result<()> {
             people: n,
             width: camera.width as usize,
             height: camera.height as usize,
-            truth: truth_pairs(&s, n)?,
+            truth,
             inputs,
         });
+    }
+    if let Some(w) = writer {
+        return w.finish(t.elapsed().as_secs_f64());
     }
     eprintln!(
         "{} scenes with 2+ people loaded ({} bodies) in {:.1} s",

@@ -19,6 +19,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 use troupe_schemas::{ContactsBuf, MeshKind, Meshes, PairRecord, People, REGION_COUNT};
 
+pub mod learned;
 pub mod log;
 
 /// Entries of one signature.

@@ -1,0 +1,170 @@
+//! The input of the learned contact estimator (issue 13; the paper's f_Contact, f_CS and f_sig):
+//! for a pair of people, the image, both people's part masks and both people's keypoints in one
+//! square window around the two. The network renders the keypoint heatmaps itself from the
+//! keypoints, so that the training data (`examples/evaluate.rs --write-pairs`) and this stage feed
+//! it the same thing from one function, [`pair_input`].
+
+/// Side of the window, pixels.
+pub const INPUT_SIZE: usize = 128;
+/// Margin around the union of the two boxes, as a share of its larger side.
+pub const WINDOW_MARGIN: f32 = 0.1;
+
+/// What the window needs of one person, in frame pixels.
+#[derive(Debug, Clone, Copy)]
+pub struct PersonView<'a> {
+    /// x0, y0, x1, y1.
+    pub bbox: [f32; 4],
+    /// Frame-sized part mask: region + 1, 0 where the person is not.
+    pub part_mask: &'a [u8],
+    /// The 17 COCO keypoints: x, y, score.
+    pub keypoints: &'a [[f32; 3]; 17],
+}
+
+/// A square window of the frame: left, top and side, frame pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    pub left: f32,
+    pub top: f32,
+    pub side: f32,
+}
+
+impl Window {
+    /// The square around both boxes, centred on their union, with [`WINDOW_MARGIN`].
+    pub fn around(a: [f32; 4], b: [f32; 4]) -> Self {
+        let (x0, y0) = (a[0].min(b[0]), a[1].min(b[1]));
+        let (x1, y1) = (a[2].max(b[2]), a[3].max(b[3]));
+        let side = ((x1 - x0).max(y1 - y0) * (1.0 + 2.0 * WINDOW_MARGIN)).max(1.0);
+        Self {
+            left: 0.5 * (x0 + x1) - 0.5 * side,
+            top: 0.5 * (y0 + y1) - 0.5 * side,
+            side,
+        }
+    }
+
+    /// Frame pixel (column, row) that window pixel (`i`, `j`) samples, or None outside the frame.
+    fn source(&self, i: usize, j: usize, width: usize, height: usize) -> Option<usize> {
+        let scale = self.side / INPUT_SIZE as f32;
+        let x = (self.left + (i as f32 + 0.5) * scale).floor();
+        let y = (self.top + (j as f32 + 0.5) * scale).floor();
+        (x >= 0.0 && y >= 0.0 && (x as usize) < width && (y as usize) < height)
+            .then(|| y as usize * width + x as usize)
+    }
+
+    /// A frame point in window pixels.
+    pub fn to_window(&self, x: f32, y: f32) -> [f32; 2] {
+        let scale = INPUT_SIZE as f32 / self.side;
+        [(x - self.left) * scale, (y - self.top) * scale]
+    }
+}
+
+/// The network's input for one pair: `rgb` (INPUT_SIZE² x 3, row-major, 0 outside the frame),
+/// `parts` (2 x INPUT_SIZE², region + 1, 0 background), `keypoints` (2 x 17 x (x, y, score),
+/// window pixels).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairInput {
+    pub window: Window,
+    pub rgb: Vec<u8>,
+    pub parts: Vec<u8>,
+    pub keypoints: [[[f32; 3]; 17]; 2],
+}
+
+/// The window around `a` and `b` of the `width` x `height` RGB frame, nearest-pixel sampled.
+pub fn pair_input(
+    frame: &[u8],
+    width: usize,
+    height: usize,
+    a: &PersonView<'_>,
+    b: &PersonView<'_>,
+) -> PairInput {
+    let window = Window::around(a.bbox, b.bbox);
+    let n = INPUT_SIZE * INPUT_SIZE;
+    let mut rgb = vec![0u8; n * 3];
+    let mut parts = vec![0u8; 2 * n];
+    for j in 0..INPUT_SIZE {
+        for i in 0..INPUT_SIZE {
+            let Some(s) = window.source(i, j, width, height) else {
+                continue;
+            };
+            let d = j * INPUT_SIZE + i;
+            if let Some(px) = frame.get(3 * s..3 * s + 3) {
+                rgb[3 * d..3 * d + 3].copy_from_slice(px);
+            }
+            parts[d] = a.part_mask.get(s).copied().unwrap_or(0);
+            parts[n + d] = b.part_mask.get(s).copied().unwrap_or(0);
+        }
+    }
+    let keypoints = [a, b].map(|p| {
+        p.keypoints.map(|[x, y, score]| {
+            let [u, v] = window.to_window(x, y);
+            [u, v, score]
+        })
+    });
+    PairInput {
+        window,
+        rgb,
+        parts,
+        keypoints,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_window_holds_both_people_and_maps_their_pixels_and_keypoints() {
+        let (w, h) = (200usize, 100usize);
+        // frame: red channel = column, green = row
+        let frame: Vec<u8> = (0..w * h)
+            .flat_map(|p| [(p % w) as u8, (p / w) as u8, 7])
+            .collect();
+        let mut mask_a = vec![0u8; w * h];
+        let mut mask_b = vec![0u8; w * h];
+        // 3 x 3 labels around each keypoint: a window pixel (1.125 frame pixels) samples one of them
+        for d in [0, 1, 2] {
+            for e in [0, 1, 2] {
+                mask_a[(49 + d) * w + 29 + e] = 5;
+                mask_b[(59 + d) * w + 119 + e] = 9;
+            }
+        }
+        let kp_a = [[30.0, 50.0, 0.9]; 17];
+        let kp_b = [[120.0, 60.0, 0.8]; 17];
+        let a = PersonView {
+            bbox: [20.0, 20.0, 60.0, 90.0],
+            part_mask: &mask_a,
+            keypoints: &kp_a,
+        };
+        let b = PersonView {
+            bbox: [100.0, 30.0, 140.0, 95.0],
+            part_mask: &mask_b,
+            keypoints: &kp_b,
+        };
+        let input = pair_input(&frame, w, h, &a, &b);
+        // union 20..140 x 20..95: side 120 * 1.2 = 144, centred on (80, 57.5)
+        assert_eq!(
+            input.window,
+            Window {
+                left: 8.0,
+                top: -14.5,
+                side: 144.0
+            }
+        );
+        // each keypoint's window pixel samples the frame within a pixel of it
+        let n = INPUT_SIZE * INPUT_SIZE;
+        for (p, kp) in [(0usize, kp_a[0]), (1, kp_b[0])] {
+            let [u, v, s] = input.keypoints[p][0];
+            assert!((s - kp[2]).abs() < 1e-6);
+            let d = v.floor() as usize * INPUT_SIZE + u.floor() as usize;
+            assert!((input.rgb[3 * d] as f32 - kp[0]).abs() <= 1.0, "person {p}");
+            assert!(
+                (input.rgb[3 * d + 1] as f32 - kp[1]).abs() <= 1.0,
+                "person {p}"
+            );
+            assert_eq!(input.parts[p * n + d], if p == 0 { 5 } else { 9 });
+        }
+        // rows above the frame are black, and each person's labels stay in its own plane
+        assert_eq!(&input.rgb[..3], &[0, 0, 0]);
+        assert!(input.parts[..n].iter().all(|&v| v == 0 || v == 5));
+        assert!(input.parts[n..].iter().all(|&v| v == 0 || v == 9));
+    }
+}
