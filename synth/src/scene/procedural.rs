@@ -4,7 +4,8 @@
 //! (`models/prior/pose_gmm.safetensors`, a Gaussian mixture fitted on CMU motion capture):
 //! a component by weight, then `mu_k + U_k^-T z` with `P_k = U_k U_k^T` and `z` normal, scaled by
 //! [`TEMPERATURE`]; samples with an energy above the training poses' 95th percentile, a knee or
-//! elbow bent backwards, or a sunken pelvis (sitting in the air) are drawn again.
+//! elbow bent backwards, or a sunken pelvis (sitting in the air) are drawn again. The raw mocap
+//! is not needed.
 //!
 //! Each pair is a receiver (placed first) and an actor (moved). A contact kind
 //! ([`ContactKind`]) picks a point of the receiver's body (shoulder, back, waist, arm, chest,
@@ -13,13 +14,23 @@
 //! distance, the upper arm for the direction, the elbow kept low and outside), then moves the
 //! actor along its approach direction to the smallest distance at which the bodies
 //! interpenetrate by at most [`MAX_PENETRATION`] (the `close` category's bisection). Body kinds
-//! (back to back, side by side, front to back) skip the arm. The truth is whatever the
-//! contact definition then finds; a composition whose intended region pair does not touch is
-//! drawn again (at most [`COMPOSE_TRIES`] times).
+//! (back to back, side by side, front to back) skip the arm and stand with half the stride. A
+//! hug opens both people's arms, moves the actor in until the torsos touch, wraps both pairs of
+//! arms to the other's back (one pair high, one low) and opens any arm that cuts into the other
+//! just enough (bisection). The truth is whatever the contact definition then finds; a
+//! composition whose intended contact is missing (the actor's hand on the kind's regions; for
+//! body kinds and hugs, any upper-body pair) or whose bodies interpenetrate by more than
+//! [`MAX_PENETRATION`] (every vertex tested) is drawn again: new people, poses and targets, the
+//! same kinds for [`KEEP_KIND_TRIES`] tries, then new kinds, then body kinds for the last two of
+//! [`COMPOSE_TRIES`].
 //!
-//! Hard negatives ([`NEGATIVE_SHARE`] of scenes): the same compositions, with every actor moved
-//! further out along its approach direction until the closest distance between the bodies is
-//! a drawn gap of 2-20 cm: a hand hovering near a shoulder, two backs a few cm apart.
+//! Hard negatives ([`NEGATIVE_SHARE`] of scenes, no hugs): the same compositions, with every
+//! actor moved further out along its approach direction until its closest distance to the
+//! people placed before it is a drawn gap of 2-20 cm: a hand hovering near a shoulder, two backs
+//! a few cm apart. A negative with any contact is drawn again.
+//!
+//! The group is turned about the vertical so that the first pair is seen from the side, more or
+//! less (within +-0.5 rad; the camera adds its own +-60 degrees).
 
 use std::f64::consts::PI;
 use std::path::Path;
