@@ -225,13 +225,16 @@ pub enum ContactKind {
     SideBySide,
     /// One behind the other, front against back.
     FrontToBack,
+    /// Side by side, the actor's near hand in the crook of the receiver's near elbow (walking
+    /// arm in arm, more or less).
+    ArmInArm,
     /// A hug: face to face, both wrap their arms around the other (one pair of arms higher,
     /// at the shoulder blades, the other around the waist). Not among the negatives.
     Hug,
 }
 
 impl ContactKind {
-    const ALL: [ContactKind; 12] = [
+    const ALL: [ContactKind; 13] = [
         ContactKind::HandOnShoulder,
         ContactKind::HandOnBack,
         ContactKind::HandOnWaist,
@@ -243,6 +246,7 @@ impl ContactKind {
         ContactKind::BackToBack,
         ContactKind::SideBySide,
         ContactKind::FrontToBack,
+        ContactKind::ArmInArm,
         ContactKind::Hug,
     ];
     /// Relative frequency of each kind.
@@ -253,7 +257,8 @@ impl ContactKind {
             | ContactKind::HandOnWaist
             | ContactKind::HandOnArm
             | ContactKind::TwoHandsFront
-            | ContactKind::SideBySide => 2.0,
+            | ContactKind::SideBySide
+            | ContactKind::ArmInArm => 2.0,
             ContactKind::HandOnChest
             | ContactKind::TwoHandsBack
             | ContactKind::BackToBack
@@ -274,6 +279,7 @@ impl ContactKind {
             ContactKind::BackToBack => "back_to_back",
             ContactKind::SideBySide => "side_by_side",
             ContactKind::FrontToBack => "front_to_back",
+            ContactKind::ArmInArm => "arm_in_arm",
             ContactKind::Hug => "hug",
         }
     }
@@ -312,7 +318,7 @@ impl ContactKind {
                 &["chest.", "abdomen.", "pelvis.", "upperarm."]
             }
             ContactKind::HandOnWaist => &["abdomen.", "pelvis.", "chest.", "forearm."],
-            ContactKind::HandOnArm => &["upperarm.", "forearm.", "hand."],
+            ContactKind::HandOnArm | ContactKind::ArmInArm => &["upperarm.", "forearm.", "hand."],
             ContactKind::HandOnChest | ContactKind::TwoHandsFront => {
                 &["chest.", "abdomen.", "neck.", "upperarm."]
             }
@@ -689,6 +695,7 @@ impl Generator {
             Side::Right => "R",
         };
         let shoulder = w[self.bone(&format!("upperarm01.{s}"))?];
+        let elbow = w[self.bone(&format!("lowerarm01.{s}"))?];
         let shoulders_z = 0.5 * (w[self.bone("upperarm01.L")?].z + w[self.bone("upperarm01.R")?].z);
         let hip_z = 0.5 * (w[self.bone("upperleg01.L")?].z + w[self.bone("upperleg01.R")?].z);
         let root = w[0];
@@ -736,6 +743,14 @@ impl Generator {
                         && p.z < shoulders_z
                         && (p - root).dot(&left) * if side == Side::Left { 1.0 } else { -1.0 }
                             > 0.04
+                }
+                ContactKind::ArmInArm => {
+                    // the crook and the outside of the elbow: facing front or sideways out
+                    let out_dir = if side == Side::Left { left } else { -left };
+                    has(&["upperarm.", "forearm."])
+                        && on_side
+                        && (p - elbow).norm() < 0.09
+                        && (n.dot(&front) > 0.3 || n.dot(&out_dir) > 0.3)
                 }
                 _ => false,
             };
@@ -950,6 +965,44 @@ impl Generator {
                     0.0,
                 ];
                 Ok(Some(Approach::moving(d, Vec::new())))
+            }
+            ContactKind::ArmInArm => {
+                // The actor beside the receiver (on the receiver's `rs` side), about as turned;
+                // the actor's near hand (its other side) to the receiver's near elbow.
+                let rs = pick_side(rng);
+                let targets = self.targets(receiver, kind, rs)?;
+                if targets.is_empty() {
+                    return Ok(None);
+                }
+                let (t, n) = targets[rng.below(targets.len())];
+                let lat = rot_z(
+                    ryaw,
+                    if rs == Side::Left {
+                        [1.0, 0.0]
+                    } else {
+                        [-1.0, 0.0]
+                    },
+                );
+                let front = rot_z(ryaw, [0.0, -1.0]);
+                actor.p.params.global_rotation = [0.0, 0.0, ryaw + rng.normal(0.2)];
+                self.repose(actor)?;
+                let (_, wr) = self.kinematics(receiver);
+                let spacing = rng.range(0.4, 0.55);
+                let ahead = rng.normal(0.06);
+                let root_r = wr[0];
+                let t0 = actor.p.params.translation;
+                actor.p.offset = [
+                    (root_r.x + lat[0] * spacing + front[0] * ahead - t0[0]) as f32,
+                    (root_r.y + lat[1] * spacing + front[1] * ahead - t0[1]) as f32,
+                    0.0,
+                ];
+                let hand = if rs == Side::Left {
+                    Side::Right
+                } else {
+                    Side::Left
+                };
+                self.reach(actor, hand, t + 0.012 * n, rng)?;
+                Ok(Some(Approach::moving(lat, vec![hand])))
             }
             ContactKind::Hug => self.compose_hug(receiver, actor, rng),
         }
