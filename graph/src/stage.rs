@@ -357,6 +357,11 @@ pub struct Context {
 }
 
 impl Stage {
+    /// Whether the graph connects `input` (an optional input may be left unconnected).
+    pub fn has_input<S>(&self, input: Input<S>) -> bool {
+        self.input_names.iter().any(|n| n == input.name)
+    }
+
     fn open(spec: &StageSpec, defaults: serde_json::Value) -> anyhow::Result<Self> {
         let raw = std::env::var(LAUNCH_ENV).unwrap_or_default();
         let launch: Launch = serde_json::from_str(&raw)

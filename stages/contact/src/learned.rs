@@ -4,6 +4,17 @@
 //! keypoints, so that the training data (`examples/evaluate.rs --write-pairs`) and this stage feed
 //! it the same thing from one function, [`pair_input`].
 
+use std::path::Path;
+
+use troupe_nn::{LoadError, OnnxModel, RunError, SessionOptions, TensorData, TensorInput};
+use troupe_schemas::REGION_COUNT;
+
+use crate::PairContact;
+
+/// The command that makes the model file, quoted when it is missing.
+pub const MAKE_COMMAND: &str =
+    "python3 tools/train_contact.py --make-data DATA && python3 tools/train_contact.py --data DATA";
+
 /// Side of the window, pixels.
 pub const INPUT_SIZE: usize = 128;
 /// Margin around the union of the two boxes, as a share of its larger side.
@@ -104,6 +115,111 @@ pub fn pair_input(
         rgb,
         parts,
         keypoints,
+    }
+}
+
+/// The trained network (`models/contact/contact_net.onnx`, made by `tools/train_contact.py`):
+/// inputs `rgb` (pairs x 3 x S x S, 0-1), `parts` (pairs x 2 x S x S, region + 1) and `keypoints`
+/// (pairs x 2 x 17 x 3); outputs the probabilities `contact` (pairs), `segmentation` (pairs x 2 x
+/// 75) and `signature` (pairs x 75 x 75).
+pub struct LearnedEstimator {
+    model: OnnxModel,
+}
+
+impl LearnedEstimator {
+    pub fn load(path: &Path, threads: usize) -> Result<Self, LoadError> {
+        Ok(Self {
+            model: OnnxModel::load(path, MAKE_COMMAND, &SessionOptions::with_threads(threads))?,
+        })
+    }
+
+    /// Every pair of `people` (person id and view, in the `width` x `height` RGB `frame`), in one
+    /// batch. The signature's row maxima are not the segmentation here: f_CS predicts it.
+    pub fn estimate_all(
+        &mut self,
+        frame: &[u8],
+        width: usize,
+        height: usize,
+        people: &[(u32, PersonView<'_>)],
+    ) -> Result<Vec<PairContact>, RunError> {
+        let mut pairs = Vec::new();
+        for i in 0..people.len() {
+            for j in i + 1..people.len() {
+                pairs.push((i, j));
+            }
+        }
+        if pairs.is_empty() {
+            return Ok(Vec::new());
+        }
+        let n = INPUT_SIZE * INPUT_SIZE;
+        let b = pairs.len();
+        let (mut rgb, mut parts, mut keypoints) = (
+            Vec::with_capacity(b * 3 * n),
+            Vec::with_capacity(b * 2 * n),
+            Vec::with_capacity(b * 2 * 17 * 3),
+        );
+        for &(i, j) in &pairs {
+            let input = pair_input(frame, width, height, &people[i].1, &people[j].1);
+            // interleaved RGB -> planes, 0-1
+            for c in 0..3 {
+                rgb.extend((0..n).map(|d| input.rgb[3 * d + c] as f32 / 255.0));
+            }
+            parts.extend(input.parts.iter().map(|&v| v as f32));
+            keypoints.extend(input.keypoints.iter().flatten().flatten());
+        }
+        let s = INPUT_SIZE;
+        let outputs = self.model.run(&[
+            TensorInput {
+                shape: &[b, 3, s, s],
+                data: TensorData::F32(&rgb),
+            },
+            TensorInput {
+                shape: &[b, 2, s, s],
+                data: TensorData::F32(&parts),
+            },
+            TensorInput {
+                shape: &[b, 2, 17, 3],
+                data: TensorData::F32(&keypoints),
+            },
+        ])?;
+        let output = |name: &str, len: usize| -> Result<&[f32], RunError> {
+            outputs
+                .iter()
+                .find(|o| o.name == name && o.data.len() == b * len)
+                .map(|o| o.data.as_slice())
+                .ok_or_else(|| RunError::Output {
+                    model: self.model.name().to_string(),
+                    message: format!(
+                        "expected an output {name} of {b} x {len} values, got {}",
+                        outputs
+                            .iter()
+                            .map(|o| format!("{} {:?}", o.name, o.shape))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                })
+        };
+        let r = REGION_COUNT;
+        let contact = output("contact", 1)?;
+        let segmentation = output("segmentation", 2 * r)?;
+        let signature = output("signature", r * r)?;
+        Ok(pairs
+            .iter()
+            .enumerate()
+            .map(|(k, &(i, j))| {
+                let seg = &segmentation[k * 2 * r..(k + 1) * 2 * r];
+                PairContact {
+                    person_a: people[i].0,
+                    person_b: people[j].0,
+                    probability: contact[k],
+                    segmentation_a: std::array::from_fn(|q| seg[q]),
+                    segmentation_b: std::array::from_fn(|q| seg[r + q]),
+                    signature: signature[k * r * r..(k + 1) * r * r].to_vec(),
+                    distance: Vec::new(),
+                    adjacency: Vec::new(),
+                }
+            })
+            .collect())
     }
 }
 

@@ -25,10 +25,27 @@ pub mod log;
 /// Entries of one signature.
 pub const SIGNATURE_LEN: usize = REGION_COUNT * REGION_COUNT;
 
+/// Which estimator the stage runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContactMethod {
+    /// The geometric baseline: 3D proximity of the initial bodies (+ 2D adjacency).
+    #[default]
+    Proximity,
+    /// The trained network of [`learned`] on the image, part masks and keypoints.
+    Learned,
+}
+
 /// The stage's configuration (`[stage.config]` in a graph file; every key optional).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ContactConfig {
+    /// `proximity` (default) or `learned` (needs the `frames` input and `model`).
+    pub method: ContactMethod,
+    /// The learned estimator's ONNX file (relative paths: the Troupe home).
+    pub model: std::path::PathBuf,
+    /// ONNX Runtime threads of the learned estimator.
+    pub threads: usize,
     /// Distance (metres, after the depth discount) at which the 3D cue alone gives probability 0.5.
     pub contact_distance_m: f32,
     /// Width of the logistic from distance to probability, metres: how far the initial bodies may be
@@ -72,6 +89,9 @@ pub struct ContactConfig {
 impl Default for ContactConfig {
     fn default() -> Self {
         Self {
+            method: ContactMethod::Proximity,
+            model: "models/contact/contact_net.onnx".into(),
+            threads: 1,
             contact_distance_m: 0.01,
             distance_scale_m: 0.004,
             depth_discount: 3.0,

@@ -6,13 +6,17 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context as _;
+use troupe_contact::learned::{LearnedEstimator, PersonView};
 use troupe_contact::{
-    contacts_message, log, person_inputs, ContactConfig, ContactEstimator, FrameJson,
+    contacts_message, log, person_inputs, ContactConfig, ContactEstimator, ContactMethod,
+    FrameJson, PairContact,
 };
 use troupe_graph::stage::{self, Input, Output, StageSpec};
-use troupe_schemas::{ContactsSchema, FrameSchema, Meshes, MeshesSchema, People, PeopleSchema};
+use troupe_schemas::{
+    ContactsSchema, Frame, FrameSchema, Meshes, MeshesSchema, People, PeopleSchema,
+};
 
-/// Joined but not read by this estimator (a learned one reads the image).
+/// Read by the learned estimator only.
 const FRAMES: Input<FrameSchema> = Input::optional("frames");
 const PEOPLE: Input<PeopleSchema> = Input::required("people");
 const MESHES: Input<MeshesSchema> = Input::required("meshes");
@@ -23,7 +27,7 @@ const SPEC: StageSpec = StageSpec {
     about: "per pair of people: contact probability, 75-region segmentations and 75x75 signature (non-learned baseline: 3D proximity of the initial bodies + 2D part-mask adjacency)",
     inputs: &[FRAMES.port(), PEOPLE.port(), MESHES.port()],
     outputs: &[CONTACTS.port()],
-    paths: &[],
+    paths: &["model"],
 };
 
 /// Writes `value` to `path` through a temporary file and a rename.
@@ -37,9 +41,63 @@ fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::
     Ok(())
 }
 
+/// The learned estimator on every pair of `people` in `frame`.
+fn learned_pairs(
+    net: &mut LearnedEstimator,
+    frame: &Frame,
+    people: &People,
+) -> anyhow::Result<Vec<PairContact>> {
+    let (w, h) = (frame.info.width as usize, frame.info.height as usize);
+    anyhow::ensure!(
+        people.info.keypoint_2d_count == 17,
+        "the learned estimator needs the 17 COCO keypoints per person, People has {}",
+        people.info.keypoint_2d_count
+    );
+    anyhow::ensure!(
+        people.info.mask_width as usize == w && people.info.mask_height as usize == h,
+        "part masks of {}x{} for a {w}x{h} frame: the learned estimator needs frame-sized part masks",
+        people.info.mask_width,
+        people.info.mask_height
+    );
+    let views: Vec<(u32, PersonView)> = people
+        .persons
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let keypoints: &[[f32; 3]; 17] = people
+                .keypoints_2d_of(i)
+                .try_into()
+                .context("17 keypoints")?;
+            let part_mask = people
+                .part_masks
+                .get(i * w * h..(i + 1) * w * h)
+                .context("People without part masks: the learned estimator needs them")?;
+            Ok((
+                p.person_id,
+                PersonView {
+                    bbox: p.bbox,
+                    part_mask,
+                    keypoints,
+                },
+            ))
+        })
+        .collect::<anyhow::Result<_>>()?;
+    Ok(net.estimate_all(frame.pixels, w, h, &views)?)
+}
+
 fn main() -> ExitCode {
     stage::main(&SPEC, |stage, config: ContactConfig| {
         let estimator = ContactEstimator::new(config.clone())?;
+        let mut learned = match config.method {
+            ContactMethod::Proximity => None,
+            ContactMethod::Learned => {
+                anyhow::ensure!(
+                    stage.has_input(FRAMES),
+                    "method = \"learned\" reads the image: connect the `frames` input (e.g. `frames = \"source.frames\"`)"
+                );
+                Some(LearnedEstimator::load(&config.model, config.threads)?)
+            }
+        };
         let json_dir = stage.ctx.out_dir.join("contacts");
         stage.for_each_frame(|ctx, joined| {
             let people: People = joined.get(PEOPLE)?;
@@ -56,9 +114,16 @@ fn main() -> ExitCode {
                 people.info.mask_width as usize,
                 people.info.mask_height as usize,
             );
-            let pairs = estimator
-                .estimate_all(&inputs, size)
-                .with_context(|| format!("frame {}", joined.key.frame_index))?;
+            let pairs = match learned.as_mut() {
+                None => estimator
+                    .estimate_all(&inputs, size)
+                    .map_err(anyhow::Error::from),
+                Some(net) => {
+                    let frame: Frame = joined.get(FRAMES)?;
+                    learned_pairs(net, &frame, &people)
+                }
+            }
+            .with_context(|| format!("frame {}", joined.key.frame_index))?;
             let ms = start.elapsed().as_secs_f64() * 1e3;
             let touching = pairs
                 .iter()
