@@ -22,9 +22,20 @@ fn columns(has_truth: bool, predicted_contacts: bool) -> Vec<&'static str> {
     }
     c.extend(["pen %", "pen mean cm", "pen max cm"]);
     if has_truth {
-        c.extend(["GT pen %", "sig IoU", "seg IoU", "false contacts"]);
+        c.extend([
+            "GT pen %",
+            "sig IoU",
+            "seg IoU",
+            "false contacts",
+            "contact F1",
+        ]);
         if predicted_contacts {
-            c.extend(["pred sig IoU", "pred seg IoU", "pred false contacts"]);
+            c.extend([
+                "pred sig IoU",
+                "pred seg IoU",
+                "pred false contacts",
+                "pred contact F1",
+            ]);
         }
         c.extend([
             "root err cm",
@@ -74,15 +85,16 @@ fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec
     r.push(cell(s.penetration_max_cm, 2));
     if has_truth {
         r.push(cell(s.truth_penetration_pct, 2));
-        let contact = |c: &Option<ContactSummary>| -> [String; 3] {
+        let contact = |c: &Option<ContactSummary>| -> [String; 4] {
             match c {
                 Some(c) => [
                     c.signature.map_or("-".into(), |x| format!("{:.3}", x.iou)),
                     c.segmentation
                         .map_or("-".into(), |x| format!("{:.3}", x.iou)),
                     format!("{}/{}", c.false_contacts, c.pairs_without_contact),
+                    cell(c.contact_f1, 3),
                 ],
-                None => ["-".into(), "-".into(), "-".into()],
+                None => ["-".into(), "-".into(), "-".into(), "-".into()],
             }
         };
         r.extend(contact(&s.contacts_geometric));

@@ -13,6 +13,11 @@ pub struct ContactSummary {
     /// Ground-truth pairs not in contact, and how many of them the prediction says touch.
     pub pairs_without_contact: usize,
     pub false_contacts: usize,
+    /// Pairs in contact that the prediction says touch.
+    pub found_contacts: usize,
+    /// Touching or not, over all pairs: 2 TP / (2 TP + FP + FN) (`None` without a pair in
+    /// contact or a predicted one).
+    pub contact_f1: Option<f64>,
 }
 
 pub(crate) fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -> ContactSummary {
@@ -27,6 +32,7 @@ pub(crate) fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -
     for p in pairs {
         if p.in_contact {
             s.pairs_in_contact += 1;
+            s.found_contacts += p.predicted_contact as usize;
             add(&mut sig, &p.signature);
             add(&mut seg, &p.segmentation);
         } else {
@@ -44,6 +50,14 @@ pub(crate) fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -
     if s.pairs_in_contact > 0 {
         s.signature = Some(sig);
         s.segmentation = Some(seg);
+    }
+    let (tp, fp, fn_) = (
+        s.found_contacts,
+        s.false_contacts,
+        s.pairs_in_contact - s.found_contacts,
+    );
+    if tp + fp + fn_ > 0 {
+        s.contact_f1 = Some(2.0 * tp as f64 / (2 * tp + fp + fn_) as f64);
     }
     s
 }
@@ -212,4 +226,37 @@ pub fn summarise(scenes: &[SceneScores]) -> Vec<Summary> {
         rows.push(summary_of("all", &scenes.iter().collect::<Vec<_>>()));
     }
     rows
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pair(in_contact: bool, predicted_contact: bool) -> PairScores {
+        PairScores {
+            people: [0, 1],
+            in_contact,
+            predicted_contact,
+            signature: Scores::default(),
+            segmentation: Scores::default(),
+        }
+    }
+
+    #[test]
+    fn contact_f1_counts_pairs_touching_or_not() {
+        // 2 found, 1 missed, 1 false, 1 right "no contact": F1 = 4 / (4 + 1 + 1)
+        let pairs = [
+            pair(true, true),
+            pair(true, true),
+            pair(true, false),
+            pair(false, true),
+            pair(false, false),
+        ];
+        let s = contact_summary(pairs.iter());
+        assert_eq!((s.found_contacts, s.false_contacts), (2, 1));
+        assert!((s.contact_f1.unwrap_or(f64::NAN) - 4.0 / 6.0).abs() < 1e-12);
+        // nothing touches and nothing is predicted: no F1
+        let none = [pair(false, false)];
+        assert_eq!(contact_summary(none.iter()).contact_f1, None);
+    }
 }

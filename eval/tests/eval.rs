@@ -158,6 +158,8 @@ fn ground_truth_fed_back_scores_perfectly() {
                 let c = &s[key];
                 assert_eq!(c["false_contacts"], 0, "{cat} {key}");
                 if c["pairs_in_contact"].as_u64().unwrap() > 0 {
+                    assert_eq!(c["found_contacts"], c["pairs_in_contact"], "{cat} {key}");
+                    assert_eq!(f(c, "contact_f1"), 1.0, "{cat} {key}: {c}");
                     assert_eq!(f(&c["signature"], "iou"), 1.0, "{cat} {key}: {c}");
                     assert_eq!(f(&c["segmentation"], "iou"), 1.0, "{cat} {key}: {c}");
                     assert_eq!(f(&c["signature"], "f1"), 1.0, "{cat} {key}: {c}");
