@@ -59,6 +59,10 @@ pub const NEGATIVE_SHARE: f64 = 0.28;
 pub const THREE_SHARE: f64 = 0.2;
 /// Compositions tried per scene before the last one is kept.
 pub const COMPOSE_TRIES: u32 = 12;
+/// Largest turn of a wrist that puts a palm towards a surface (radians).
+pub const MAX_WRIST_TURN: f64 = 1.2;
+/// Largest wrist rotation left by that turn (radians).
+pub const MAX_WRIST: f64 = 1.4;
 /// Tries that keep the scene's first drawn kinds.
 pub const KEEP_KIND_TRIES: u32 = 4;
 /// Adjustments tried to free a hug from interpenetration.
@@ -421,8 +425,11 @@ struct Arm {
     lower: usize,
     wrist: usize,
     knuckle: usize,
+    index: usize,
+    pinky: usize,
     upper_pose: usize,
     lower_pose: usize,
+    wrist_pose: usize,
     axis: Vector3<f64>,
     straight: f64,
 }
@@ -484,8 +491,11 @@ impl Generator {
             lower: self.bone(&lower_name)?,
             wrist: self.bone(&format!("wrist.{s}"))?,
             knuckle: self.bone(&format!("finger3-1.{s}"))?,
+            index: self.bone(&format!("finger2-1.{s}"))?,
+            pinky: self.bone(&format!("finger5-1.{s}"))?,
             upper_pose: pose_index(&format!("upperarm01.{s}"))?,
             lower_pose: pose_index(&lower_name)?,
+            wrist_pose: pose_index(&format!("wrist.{s}"))?,
             axis: Vector3::from(hinge.axis),
             straight: hinge.straight,
         })
@@ -580,17 +590,19 @@ impl Generator {
             + (0.5 * (z[arm.wrist] + z[arm.knuckle]) - z[arm.lower]).norm()
     }
 
-    /// Two-bone inverse kinematics: bends the elbow (about its hinge) so that the palm is as far
-    /// from the shoulder as `target`, then turns the upper arm so that it points there, the
-    /// elbow low and outside. Re-poses `b`; returns the distance left (metres).
+    /// Puts the palm's centre of `b`'s `side` hand on `target` ([`Generator::ik_arm`], the elbow
+    /// low and outside) with the palm turned towards `facing` (a unit direction: the palm's
+    /// normal is turned to it at the wrist by at most [`MAX_WRIST_TURN`], then the arm is
+    /// solved again, twice). Re-poses `b`; returns the distance left (metres).
     fn reach(
         &self,
         b: &mut Body,
         side: Side,
         target: Vector3<f64>,
+        facing: Vector3<f64>,
         rng: &mut Rng,
     ) -> Result<f64, SynthError> {
-        self.reach_with(b, side, target, false, rng)
+        self.reach_with(b, side, target, false, facing, rng)
     }
 
     /// [`Generator::reach`]; `wide`: the elbow as far out as it goes (around someone), not low.
@@ -600,7 +612,59 @@ impl Generator {
         side: Side,
         target: Vector3<f64>,
         wide: bool,
+        facing: Vector3<f64>,
         rng: &mut Rng,
+    ) -> Result<f64, SynthError> {
+        let jitter = rng.normal(if wide { 0.1 } else { 0.25 });
+        let mut left = self.ik_arm(b, side, target, wide, jitter)?;
+        for _ in 0..2 {
+            self.turn_palm(b, side, facing)?;
+            left = self.ik_arm(b, side, target, wide, jitter)?;
+        }
+        Ok(left)
+    }
+
+    /// Turns `b`'s `side` wrist so that the palm's normal points along `facing`, by at most
+    /// [`MAX_WRIST_TURN`]; the wrist's rotation is kept within [`MAX_WRIST`]. Re-poses `b`.
+    fn turn_palm(&self, b: &mut Body, side: Side, facing: Vector3<f64>) -> Result<(), SynthError> {
+        let arm = self.arm_bones(side)?;
+        let (om, w) = self.kinematics(b);
+        // The palm's normal: the hand's direction crossed with the knuckles' line, signed so that
+        // the fingers curl towards it (measured on the reference pose).
+        let along = w[arm.knuckle] - w[arm.wrist];
+        let across = w[arm.index] - w[arm.pinky];
+        let sign = if side == Side::Left { 1.0 } else { -1.0 };
+        let Some(palm) = (sign * along.cross(&across)).try_normalize(1e-9) else {
+            return Ok(());
+        };
+        let Some(turn) = Rotation3::rotation_between(&palm, &facing) else {
+            return Ok(());
+        };
+        let turn = match turn.axis_angle() {
+            Some((axis, angle)) => Rotation3::from_axis_angle(&axis, angle.min(MAX_WRIST_TURN)),
+            None => return Ok(()),
+        };
+        let parent = self.model.parents()[arm.wrist].unwrap_or(0);
+        let mut r = (om[parent].inverse() * turn * om[arm.wrist]).scaled_axis();
+        let angle = r.norm();
+        if angle > MAX_WRIST {
+            r *= MAX_WRIST / angle;
+        }
+        b.p.params.body_pose[arm.wrist_pose] = [r.x, r.y, r.z];
+        self.repose(b)
+    }
+
+    /// Two-bone inverse kinematics: bends the elbow (about its hinge) so that the palm's centre
+    /// is as far from the shoulder as `target`, then turns the upper arm so that it points
+    /// there, the elbow low and outside (`wide`: as far out as it goes), then by `jitter`
+    /// radians about the shoulder-target line. Re-poses `b`; returns the distance left (metres).
+    fn ik_arm(
+        &self,
+        b: &mut Body,
+        side: Side,
+        target: Vector3<f64>,
+        wide: bool,
+        jitter: f64,
     ) -> Result<f64, SynthError> {
         let arm = self.arm_bones(side)?;
         let parents = self.model.parents();
@@ -647,7 +711,7 @@ impl Generator {
                     spin = phi;
                 }
             }
-            spin += rng.normal(if wide { 0.1 } else { 0.25 });
+            spin += jitter;
         }
         let r = match Unit::try_new(t, 1e-9) {
             Some(axis) => Rotation3::from_axis_angle(&axis, spin) * turn,
@@ -801,7 +865,7 @@ impl Generator {
             0.0,
         ];
         // The palm's centre a little outside the surface.
-        self.reach(actor, side, target + 0.012 * normal, rng)?;
+        self.reach(actor, side, target + 0.015 * normal, -normal, rng)?;
         Ok(Some([-u[0], -u[1]]))
     }
 
@@ -865,7 +929,8 @@ impl Generator {
                     elevation.cos() * dir[1],
                     elevation.sin(),
                 );
-                self.reach(receiver, rs, meet, rng)?;
+                let towards = Vector3::new(dir[0], dir[1], 0.0);
+                self.reach(receiver, rs, meet, towards, rng)?;
                 let normal = Vector3::new(dir[0], dir[1], 0.0);
                 let side = pick_side(rng);
                 Ok(self
@@ -926,8 +991,20 @@ impl Generator {
                     o[1] + (at.y - root.y) as f32,
                     0.0,
                 ];
-                self.reach(actor, Side::Left, left_t.0 + 0.012 * left_t.1, rng)?;
-                self.reach(actor, Side::Right, right_t.0 + 0.012 * right_t.1, rng)?;
+                self.reach(
+                    actor,
+                    Side::Left,
+                    left_t.0 + 0.015 * left_t.1,
+                    -left_t.1,
+                    rng,
+                )?;
+                self.reach(
+                    actor,
+                    Side::Right,
+                    right_t.0 + 0.015 * right_t.1,
+                    -right_t.1,
+                    rng,
+                )?;
                 Ok(Some(Approach::moving(
                     [-u[0], -u[1]],
                     vec![Side::Left, Side::Right],
@@ -1001,7 +1078,7 @@ impl Generator {
                 } else {
                     Side::Left
                 };
-                self.reach(actor, hand, t + 0.012 * n, rng)?;
+                self.reach(actor, hand, t + 0.015 * n, -n, rng)?;
                 Ok(Some(Approach::moving(lat, vec![hand])))
             }
             ContactKind::Hug => self.compose_hug(receiver, actor, rng),
@@ -1144,9 +1221,9 @@ impl Generator {
             let shift = Vector3::new(d[0] * clearance, d[1] * clearance, 0.0);
             for &(on_receiver, side, (t, n)) in &picks {
                 if on_receiver {
-                    self.reach_with(actor, side, t + 0.015 * n, true, rng)?;
+                    self.reach_with(actor, side, t + 0.015 * n, true, -n, rng)?;
                 } else {
-                    self.reach_with(receiver, side, t + shift + 0.015 * n, true, rng)?;
+                    self.reach_with(receiver, side, t + shift + 0.015 * n, true, -n, rng)?;
                 }
             }
             // Opening one person's arm can move it into the other's arm: two rounds.
