@@ -1,8 +1,9 @@
 //! Synthetic interacting, dressed people with exact ground truth (`troupe synth`).
 //!
 //! - [`garment`]: MakeHuman `.mhclo` clothing and hair bound to Anny's `notoes` body.
-//! - [`scene`]: the deterministic scene generator (five categories), its rendering and its
-//!   ground truth.
+//! - [`scene`]: the deterministic scene generator (the paper's five categories, and `contact`:
+//!   interactions composed procedurally from the pose prior, with hard negatives), its
+//!   rendering and its ground truth.
 //! - [`output`]: [`output::write_scene`] writes the folder layout of `docs/synth.md`.
 //! - [`truth`]: [`truth::SceneTruth`] reads a scene folder back into the camera frame;
 //!   [`truth::region_contacts`] is the contact definition, for evaluating predictions.
