@@ -206,25 +206,34 @@ def iou(pred, truth):
     return 1.0 if union == 0 else float(inter) / float(union)
 
 
-def evaluate(model, data, device, batch=64):
-    """Contact F1 over all pairs; mean signature and segmentation IoU over touching pairs."""
+def logits(model, data, device, batch=64):
+    """The three heads' logits on every pair of `data`."""
     import numpy as np
     import torch
 
     model.eval()
-    preds = {"contact": [], "seg": [], "sig": []}
+    out = {"contact": [], "seg": [], "sig": []}
     with torch.no_grad():
         for s in range(0, len(data["contact"]), batch):
             idx = np.arange(s, min(s + batch, len(data["contact"])))
             rgb, parts, kp, *_ = tensors(data, idx, device)
             c, seg, sig = model(rgb, parts, kp)
-            preds["contact"].append(torch.sigmoid(c).cpu().numpy())
-            preds["seg"].append(torch.sigmoid(seg).cpu().numpy())
-            preds["sig"].append(torch.sigmoid(sig).cpu().numpy())
+            out["contact"].append(c.cpu().numpy())
+            out["seg"].append(seg.cpu().numpy())
+            out["sig"].append(sig.cpu().numpy())
     model.train()
-    c = np.concatenate(preds["contact"]) > 0.5
-    seg = np.concatenate(preds["seg"]) > 0.5
-    sig = np.concatenate(preds["sig"]) > 0.5
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def evaluate(model, data, device, offsets=(0.0, 0.0, 0.0), raw=None):
+    """Contact F1 over all pairs; mean signature and segmentation IoU over touching pairs; a head
+    says yes where its logit is above its offset (probability above 0.5 after calibration)."""
+    import numpy as np
+
+    raw = raw if raw is not None else logits(model, data, device)
+    c = raw["contact"] > offsets[0]
+    seg = raw["seg"] > offsets[1]
+    sig = raw["sig"] > offsets[2]
     truth_c = data["contact"][:, 0] > 0
     tp = int((c & truth_c).sum())
     precision = tp / max(int(c.sum()), 1)
@@ -240,7 +249,27 @@ def evaluate(model, data, device, batch=64):
             "pairs": int(len(truth_c)), "touching": int(len(touching))}
 
 
-def export(model, size: int, path: Path) -> None:
+def calibrate(model, data, device):
+    """Logit offsets, one per head, chosen on `data` (the validation split): the balanced loss
+    weighs the rare positives as much as all negatives, so its 0.5 says yes too often; the offset
+    that maximises contact F1 (contact) or the mean IoU over touching pairs (segmentation,
+    signature) moves each head's 0.5 there."""
+    import numpy as np
+
+    raw = logits(model, data, device)
+    grid = np.arange(-2.0, 12.01, 0.25)
+    best = [0.0, 0.0, 0.0]
+    for head, key in ((0, "contact_f1"), (1, "segmentation_iou"), (2, "signature_iou")):
+        scores = []
+        for t in grid:
+            offsets = list(best)
+            offsets[head] = float(t)
+            scores.append(evaluate(model, data, device, offsets, raw)[key])
+        best[head] = float(grid[int(np.argmax(scores))])
+    return best
+
+
+def export(model, size: int, path: Path, offsets=(0.0, 0.0, 0.0)) -> None:
     import torch
 
     class Probabilities(torch.nn.Module):
@@ -250,7 +279,8 @@ def export(model, size: int, path: Path) -> None:
 
         def forward(self, rgb, parts, keypoints):
             c, seg, sig = self.net(rgb, parts, keypoints)
-            return torch.sigmoid(c), torch.sigmoid(seg), torch.sigmoid(sig)
+            return (torch.sigmoid(c - offsets[0]), torch.sigmoid(seg - offsets[1]),
+                    torch.sigmoid(sig - offsets[2]))
 
     wrapped = Probabilities(model.cpu().eval())
     example = (torch.zeros(1, 3, size, size), torch.zeros(1, 2, size, size),
@@ -275,6 +305,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--export-only", action="store_true",
+                    help="no training: calibrate, score and export OUT/contact_net.pt again")
     args = ap.parse_args()
     if args.make_data:
         make_data(args.make_data)
@@ -294,6 +326,11 @@ def main() -> None:
           f"{len(val['contact'])} validation pairs ({int(val['contact'].sum())} touching), {device}",
           flush=True)
     model = build_model(size).to(device)
+    state = args.out / "contact_net.pt"  # the trained weights (not committed: the ONNX file is)
+    if args.export_only:
+        model.load_state_dict(torch.load(state, map_location=device))
+        finish(args, model, val, size, device, start=time.time(), history=[], best=(None, None))
+        return
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     steps_per_epoch = (len(train["contact"]) + args.batch - 1) // args.batch
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, epochs=args.epochs,
@@ -325,27 +362,36 @@ def main() -> None:
         key = scores["signature_iou"] + scores["segmentation_iou"] + scores["contact_f1"]
         if best is None or key > best[0]:
             best = (key, epoch + 1)
-            torch.save(model.state_dict(), args.out / "contact_net.pt.tmp")
+            torch.save(model.state_dict(), state)
         if elapsed > args.minutes:
             print(f"time budget of {args.minutes} min reached after epoch {epoch + 1}", flush=True)
             break
-    model.load_state_dict(torch.load(args.out / "contact_net.pt.tmp"))
-    os.remove(args.out / "contact_net.pt.tmp")
+    model.load_state_dict(torch.load(state, map_location=device))
+    finish(args, model, val, size, device, start, history, best)
+
+
+def finish(args, model, val, size, device, start, history, best) -> None:
+    """Calibrates on the validation split, scores the test split per category, exports."""
+    import numpy as np
+
+    offsets = calibrate(model, val, device)
+    print(f"logit offsets (contact, segmentation, signature) from the validation split: {offsets}; "
+          f"validation after: {json.dumps(evaluate(model, val, device, offsets))}", flush=True)
     test = {}
     if (args.data / "test" / "pairs" / "layout.json").exists():
         data, index, _ = load_pairs(args.data / "test" / "pairs")
         categories = np.array([r["category"] for r in index])
         for category in sorted(set(categories)) + ["all"]:
             keep = np.flatnonzero(categories == category) if category != "all" else np.arange(len(index))
-            test[category] = evaluate(model, {k: v[keep] for k, v in data.items()}, device)
+            test[category] = evaluate(model, {k: v[keep] for k, v in data.items()}, device, offsets)
             print(f"test {category}: {json.dumps(test[category])}", flush=True)
     onnx_path = args.out / "contact_net.onnx"
-    export(model, size, onnx_path)
+    export(model, size, onnx_path, offsets)
     digest = hashlib.sha256(onnx_path.read_bytes()).hexdigest()
     (args.out / "training.json").write_text(json.dumps({
-        "best_epoch": best[1], "history": history, "test": test, "seed": args.seed, "device": device,
-        "minutes": round((time.time() - start) / 60, 2), "sha256": digest,
-        "args": {k: str(v) for k, v in vars(args).items()}}, indent=1))
+        "best_epoch": best[1], "history": history, "offsets": offsets, "test": test,
+        "seed": args.seed, "device": device, "minutes": round((time.time() - start) / 60, 2),
+        "sha256": digest, "args": {k: str(v) for k, v in vars(args).items()}}, indent=1))
     print(f"wrote {onnx_path} (sha256 {digest}), best epoch {best[1]}", flush=True)
 
 
