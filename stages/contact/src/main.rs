@@ -93,7 +93,7 @@ fn main() -> ExitCode {
             ContactMethod::Learned => {
                 anyhow::ensure!(
                     stage.has_input(FRAMES),
-                    "method = \"learned\" reads the image: connect the `frames` input (e.g. `frames = \"source.frames\"`)"
+                    "method = \"learned\" reads the image: connect the `frames` input (`inputs.frames = \"source.frames\"` in its [[stage]] table)"
                 );
                 Some(LearnedEstimator::load(&config.model, config.threads)?)
             }
