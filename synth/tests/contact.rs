@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use troupe_geometry::metrics::penetration;
 use troupe_geometry::TriMesh;
@@ -13,41 +13,19 @@ use troupe_synth::output::write_scene;
 use troupe_synth::scene::{Category, Generator, PoseSampler, SynthOptions, MAX_PENETRATION};
 use troupe_synth::truth::SceneTruth;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+mod common;
+use common::{files, root, square};
 
+/// The generator with the pose prior the contact category draws from.
 fn generator() -> Generator {
-    let mut g = Generator::load(
-        &root().join("models/body/anny_notoes.safetensors"),
-        &root().join("assets/makehuman"),
-    )
-    .expect("load");
+    let mut g = common::generator();
     g.load_pose_prior(&root().join("models/prior/pose_gmm.safetensors"))
         .expect("prior");
     g
 }
 
 fn small() -> SynthOptions {
-    SynthOptions {
-        width: 128,
-        height: 128,
-    }
-}
-
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| {
-            let p = e.unwrap().path();
-            (
-                p.file_name().unwrap().to_string_lossy().into_owned(),
-                std::fs::read(&p).unwrap(),
-            )
-        })
-        .collect();
-    v.sort();
-    v
+    square(128)
 }
 
 const TEMPLATES: [&str; 7] = [

@@ -3,47 +3,13 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
 
-use std::path::{Path, PathBuf};
-
 use troupe_geometry::metrics::penetration;
 use troupe_geometry::TriMesh;
 use troupe_synth::output::write_scene;
-use troupe_synth::scene::{Category, Generator, SynthOptions};
+use troupe_synth::scene::Category;
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn generator() -> Generator {
-    Generator::load(
-        &root().join("models/body/anny_notoes.safetensors"),
-        &root().join("assets/makehuman"),
-    )
-    .expect("load")
-}
-
-/// Images of `size` x `size` pixels.
-fn square(size: u32) -> SynthOptions {
-    SynthOptions {
-        width: size,
-        height: size,
-    }
-}
-
-fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
-    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| {
-            let p = e.unwrap().path();
-            (
-                p.file_name().unwrap().to_string_lossy().into_owned(),
-                std::fs::read(&p).unwrap(),
-            )
-        })
-        .collect();
-    v.sort();
-    v
-}
+mod common;
+use common::{files, generator, square};
 
 #[test]
 fn ten_scenes_of_every_category() {

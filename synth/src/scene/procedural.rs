@@ -1337,12 +1337,7 @@ impl Generator {
     fn exact_penetration(&self, a: &Placed, sa: &Solid, b: &Placed, sb: &Solid) -> f32 {
         let mut worst = 0f32;
         for (x, sx, y) in [(a, sa, b), (b, sb, a)] {
-            let shift = [0, 1, 2].map(|k| y.offset[k] - x.offset[k]);
-            let pts: Vec<[f32; 3]> = y
-                .local
-                .iter()
-                .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
-                .collect();
+            let pts: Vec<[f32; 3]> = in_frame_of(x, y).collect();
             for (_, depth) in sx.sdf().points_inside(&pts) {
                 worst = worst.max(depth);
             }
@@ -1355,11 +1350,7 @@ impl Generator {
         const NEAR: f32 = 0.25;
         let mut best = f32::INFINITY;
         for (x, sx, y) in [(a, sa, b), (b, sb, a)] {
-            let shift = [0, 1, 2].map(|k| y.offset[k] - x.offset[k]);
-            let pts: Vec<[f32; 3]> = y
-                .local
-                .iter()
-                .map(|v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
+            let pts: Vec<[f32; 3]> = in_frame_of(x, y)
                 .filter(|p| (0..3).all(|k| p[k] > sx.lo[k] - NEAR && p[k] < sx.hi[k] + NEAR))
                 .collect();
             if pts.is_empty() {
@@ -1624,4 +1615,13 @@ impl Generator {
             ok,
         ))
     }
+}
+
+/// `y`'s posed vertices in `x`'s local frame (where `x`'s solid lies): shifted by the difference of
+/// their horizontal offsets.
+fn in_frame_of<'a>(x: &Placed, y: &'a Placed) -> impl Iterator<Item = [f32; 3]> + 'a {
+    let shift = [0, 1, 2].map(|k| y.offset[k] - x.offset[k]);
+    y.local
+        .iter()
+        .map(move |v| [v[0] + shift[0], v[1] + shift[1], v[2] + shift[2]])
 }
