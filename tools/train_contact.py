@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import os
 import subprocess
 import sys
@@ -43,7 +44,7 @@ OPSET = 17
 # the training and validation scenes: the procedural contact category, interacting and three; the
 # `close` category (7 authored templates) is held out as the test family, in the test split only
 SPLITS = {
-    "train": {"seed": 100, "contact": 3000, "interacting": 800, "three": 600},
+    "train": {"seed": 100, "contact": 3200, "interacting": 500, "three": 850},
     "val": {"seed": 200, "contact": 300, "interacting": 100, "three": 100},
     "test": {"seed": 300, "close": 150, "contact": 150, "interacting": 50, "three": 50},
 }
@@ -74,6 +75,11 @@ def make_data(out: Path) -> None:
                             "--seed", str(spec["seed"]), "--out", str(scenes)], check=True, cwd=ROOT)
         subprocess.run([str(evaluate), str(scenes), "--bodies", "preprocess", "--write-pairs",
                         str(out / split / "pairs")], check=True, cwd=ROOT)
+        if split != "test":
+            # the pairs hold all that training reads; the true meshes (~3 MB a scene) are kept
+            # for the test split only, which `troupe eval` scores through the pipeline
+            for mesh in scenes.glob("*/*.ply"):
+                mesh.unlink()
 
 
 def load_pairs(folder: Path):
@@ -104,9 +110,15 @@ def load_pairs(folder: Path):
     return {name: field(name) for name in fields}, index, layout["input_size"]
 
 
-def build_model(size: int):
+def build_model(size: int, inputs: str = "all"):
+    """The network; `inputs` is the input study's choice: `rgb` (the image and each person's
+    silhouette, so the two paths know who is who), `rgb+heatmaps`, `rgb+parts` or `all`."""
     import torch
+    import torch.nn.functional as F
     from torch import nn
+
+    use_heatmaps = inputs in ("rgb+heatmaps", "all")
+    use_parts = inputs in ("rgb+parts", "all")
 
     def conv(cin, cout):
         return nn.Sequential(nn.Conv2d(cin, cout, 3, stride=2, padding=1, bias=False),
@@ -115,24 +127,32 @@ def build_model(size: int):
                              nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
     class ContactNet(nn.Module):
-        def __init__(self, embed: int = 8, feature: int = 256):
+        def __init__(self, embed: int = 8, feature: int = 256, dense: int = 96, hidden: int = 160):
             super().__init__()
             self.size = size
             self.parts = nn.Embedding(REGIONS + 1, embed)
-            cin = 3 + 2 * embed + 2 * KEYPOINTS
+            # region r's indicator of a part label (label r + 1), for pooling features per region
+            self.register_buffer("indicator", torch.eye(REGIONS + 1)[:, 1:], persistent=False)
+            cin = 3 + 2 * embed + (2 * KEYPOINTS if use_heatmaps else 0)
             # the window is halved first (128 -> 64 px): CPU training time
             self.pool = nn.AvgPool2d(2)
-            self.encoder = nn.Sequential(conv(cin, 32), conv(32, 64), conv(64, 96),
-                                         conv(96, 128))  # 64 -> 4
+            self.s32 = conv(cin, 32)
+            self.s16 = conv(32, 64)
+            self.s8 = conv(64, 96)
+            self.s4 = conv(96, 128)
             self.feature = nn.Sequential(nn.Flatten(), nn.Linear(128 * (size // 32) ** 2, feature),
                                          nn.ReLU(inplace=True))
+            # a 16 x 16 map of local features with context, pooled under each region's pixels
+            self.dense = nn.Sequential(nn.Conv2d(64 + 96 + 128, dense, 1, bias=False),
+                                       nn.BatchNorm2d(dense), nn.ReLU(inplace=True))
+            self.region_id = nn.Parameter(torch.randn(REGIONS, 32) * 0.1)
+            self.region = nn.Sequential(nn.Linear(dense + feature + 32 + 1, hidden),
+                                        nn.ReLU(inplace=True), nn.Linear(hidden, hidden),
+                                        nn.ReLU(inplace=True))
+            self.segmentation = nn.Linear(hidden, 1)
+            self.signature = nn.Linear(hidden, 10)
             self.contact = nn.Sequential(nn.Linear(2 * feature, 128), nn.ReLU(inplace=True),
                                          nn.Linear(128, 1))
-            self.segmentation = nn.Sequential(nn.Linear(feature, 256), nn.ReLU(inplace=True),
-                                              nn.Linear(256, 256), nn.ReLU(inplace=True),
-                                              nn.Linear(256, REGIONS))
-            self.signature = nn.Sequential(nn.Linear(feature + REGIONS, 256), nn.ReLU(inplace=True),
-                                           nn.Linear(256, REGIONS * 10))
             # heatmaps on the halved grid: its pixel centres in window pixels
             centres = (torch.arange(size // 2, dtype=torch.float32) + 0.5) * 2.0
             self.register_buffer("centres", centres, persistent=False)
@@ -146,26 +166,53 @@ def build_model(size: int):
             gy = torch.exp(-((self.centres - y) ** 2) / (2 * HEATMAP_SIGMA ** 2))
             return gy.unsqueeze(-1) * gx.unsqueeze(-2)
 
-        def path(self, rgb, own_parts, other_parts, own_heat, other_heat):
-            x = torch.cat([rgb, own_parts, other_parts, own_heat, other_heat], dim=1)
-            return self.feature(self.encoder(x))
+        def path(self, rgb, own_parts, other_parts, own_heat, other_heat, regions):
+            """One person's path: its global feature [B, F] and per-region features [B, 75, H]."""
+            x = [rgb, own_parts, other_parts] + ([own_heat, other_heat] if use_heatmaps else [])
+            x32 = self.s32(torch.cat(x, dim=1))
+            x16 = self.s16(x32)
+            x8 = self.s8(x16)
+            x4 = self.s4(x8)
+            g = self.feature(x4)
+            d = self.dense(torch.cat([x16, F.interpolate(x8, scale_factor=2.0),
+                                      F.interpolate(x4, scale_factor=4.0)], dim=1))
+            # regions [B, 75, 16, 16]: the share of each cell that shows the region
+            area = regions.sum(dim=(2, 3))
+            pooled = torch.einsum("brhw,bdhw->brd", regions, d) / (area.unsqueeze(-1) + 1e-3)
+            b = g.shape[0]
+            h = torch.cat([pooled, g.unsqueeze(1).expand(b, REGIONS, g.shape[1]),
+                           self.region_id.unsqueeze(0).expand(b, REGIONS, 32),
+                           torch.log1p(area).unsqueeze(-1)], dim=2)
+            return g, self.region(h)
+
+        def region_maps(self, labels):
+            # labels [B, S, S] (region + 1) -> [B, 75, 16, 16]
+            small = labels[:, ::2, ::2]
+            if use_parts:
+                onehot = self.indicator[small]  # [B, S/2, S/2, 75]
+            else:  # the silhouette under every region
+                onehot = (small > 0).float().unsqueeze(-1).expand(*small.shape, REGIONS)
+            return F.avg_pool2d(onehot.permute(0, 3, 1, 2), 4)
 
         def forward(self, rgb, parts, keypoints):
             # rgb [B, 3, S, S] in 0-1; parts [B, 2, S, S] region + 1 (float); keypoints [B, 2, 17, 3]
-            emb = self.parts(parts.long()).permute(0, 1, 4, 2, 3)  # [B, 2, E, S, S]
-            emb = torch.stack([self.pool(emb[:, 0]), self.pool(emb[:, 1])], dim=1)
-            heat_a = self.heatmaps(keypoints[:, 0])
-            heat_b = self.heatmaps(keypoints[:, 1])
+            labels = parts.long()
+            if not use_parts:
+                labels_in = labels.clamp(max=1)
+            else:
+                labels_in = labels
+            emb = self.parts(labels_in).permute(0, 1, 4, 2, 3)  # [B, 2, E, S, S]
+            emb_a, emb_b = self.pool(emb[:, 0]), self.pool(emb[:, 1])
+            heat_a = self.heatmaps(keypoints[:, 0]) if use_heatmaps else None
+            heat_b = self.heatmaps(keypoints[:, 1]) if use_heatmaps else None
+            reg_a, reg_b = self.region_maps(labels[:, 0]), self.region_maps(labels[:, 1])
             rgb = self.pool(rgb) - 0.5
-            fa = self.path(rgb, emb[:, 0], emb[:, 1], heat_a, heat_b)
-            fb = self.path(rgb, emb[:, 1], emb[:, 0], heat_b, heat_a)
+            fa, ha = self.path(rgb, emb_a, emb_b, heat_a, heat_b, reg_a)
+            fb, hb = self.path(rgb, emb_b, emb_a, heat_b, heat_a, reg_b)
             contact = self.contact(torch.cat([fa + fb, fa * fb], dim=1))[:, 0]
-            seg_a = self.segmentation(fa)
-            seg_b = self.segmentation(fb)
-            emb_a = self.signature(torch.cat([fa, torch.sigmoid(seg_a)], 1)).view(-1, REGIONS, 10)
-            emb_b = self.signature(torch.cat([fb, torch.sigmoid(seg_b)], 1)).view(-1, REGIONS, 10)
-            signature = emb_a @ emb_b.transpose(1, 2)
-            return contact, torch.stack([seg_a, seg_b], dim=1), signature
+            seg = torch.stack([self.segmentation(ha)[..., 0], self.segmentation(hb)[..., 0]], dim=1)
+            signature = self.signature(ha) @ self.signature(hb).transpose(1, 2)
+            return contact, seg, signature
 
     return ContactNet()
 
@@ -300,8 +347,11 @@ def main() -> None:
     ap.add_argument("--make-data", type=Path, help="write the scenes and pairs into this folder")
     ap.add_argument("--data", type=Path, help="a folder made by --make-data (train/pairs, val/pairs)")
     ap.add_argument("--out", type=Path, default=ROOT / "models" / "contact")
-    ap.add_argument("--minutes", type=float, default=90.0, help="training time budget")
-    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--minutes", type=float, default=80.0,
+                    help="training time budget (calibration and export take a few minutes more)")
+    ap.add_argument("--epochs", type=int, default=40, help="at most this many epochs")
+    ap.add_argument("--inputs", default="all", choices=["rgb", "rgb+heatmaps", "rgb+parts", "all"],
+                    help="the input study: what the network sees besides the image")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--seed", type=int, default=0)
@@ -321,51 +371,65 @@ def main() -> None:
     np.random.seed(args.seed)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     train, _, size = load_pairs(args.data / "train" / "pairs")
+    args.training_pairs = len(train["contact"])
     val, _, _ = load_pairs(args.data / "val" / "pairs")
     print(f"{len(train['contact'])} training pairs ({int(train['contact'].sum())} touching), "
           f"{len(val['contact'])} validation pairs ({int(val['contact'].sum())} touching), {device}",
           flush=True)
-    model = build_model(size).to(device)
+    model = build_model(size, args.inputs).to(device)
     state = args.out / "contact_net.pt"  # the trained weights (not committed: the ONNX file is)
     if args.export_only:
         model.load_state_dict(torch.load(state, map_location=device))
-        finish(args, model, val, size, device, start=time.time(), history=[], best=(None, None))
+        previous = args.out / "training.json"
+        record = json.loads(previous.read_text()) if previous.exists() else {}
+        finish(args, model, val, size, device, start=time.time(),
+               history=record.get("history", []), best=(None, record.get("best_epoch")))
         return
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     steps_per_epoch = (len(train["contact"]) + args.batch - 1) // args.batch
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, epochs=args.epochs,
-                                                steps_per_epoch=steps_per_epoch)
+    # warm-up, then a cosine decay to the planned end: the epoch count that fits the time budget,
+    # planned again after every epoch from the time the epochs took
+    planned = args.epochs
     rng = np.random.default_rng(args.seed)
     start = time.time()
     history, best = [], None
     args.out.mkdir(parents=True, exist_ok=True)
-    for epoch in range(args.epochs):
+    epoch = 0
+    while epoch < planned:
         order = rng.permutation(len(train["contact"]))
         total = 0.0
-        for s in range(0, len(order), args.batch):
+        for k, s in enumerate(range(0, len(order), args.batch)):
+            progress = (epoch * steps_per_epoch + k) / (planned * steps_per_epoch)
+            warm = min(1.0, (epoch * steps_per_epoch + k + 1) / steps_per_epoch)
+            for group in opt.param_groups:
+                group["lr"] = args.lr * warm * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
             batch = tensors(train, np.sort(order[s:s + args.batch]), device)
             if rng.random() < 0.5:
                 batch = swap(batch)
             rgb, parts, kp, contact, seg, sig = batch
             c, seg_logits, sig_logits = model(rgb, parts, kp)
-            loss = balanced_bce(c, contact) + balanced_bce(seg_logits, seg) + balanced_bce(sig_logits, sig)
+            # the regions are learned on touching pairs only: elsewhere there is nothing to segment
+            touching = contact > 0.5
+            loss = balanced_bce(c, contact)
+            if bool(touching.any()):
+                loss = loss + balanced_bce(seg_logits[touching], seg[touching]) \
+                    + balanced_bce(sig_logits[touching], sig[touching])
             opt.zero_grad()
             loss.backward()
             opt.step()
-            sched.step()
             total += float(loss.detach())
         scores = evaluate(model, val, device)
         elapsed = (time.time() - start) / 60
-        scores.update(epoch=epoch + 1, loss=total / steps_per_epoch, minutes=round(elapsed, 2))
+        epoch += 1
+        planned = max(epoch, min(args.epochs, int(args.minutes / (elapsed / epoch))))
+        scores.update(epoch=epoch, planned_epochs=planned, loss=total / steps_per_epoch,
+                      minutes=round(elapsed, 2))
         history.append(scores)
         print(json.dumps(scores), flush=True)
         key = scores["signature_iou"] + scores["segmentation_iou"] + scores["contact_f1"]
         if best is None or key > best[0]:
-            best = (key, epoch + 1)
+            best = (key, epoch)
             torch.save(model.state_dict(), state)
-        if elapsed > args.minutes:
-            print(f"time budget of {args.minutes} min reached after epoch {epoch + 1}", flush=True)
-            break
     model.load_state_dict(torch.load(state, map_location=device))
     finish(args, model, val, size, device, start, history, best)
 
@@ -377,22 +441,159 @@ def finish(args, model, val, size, device, start, history, best) -> None:
     offsets = calibrate(model, val, device)
     print(f"logit offsets (contact, segmentation, signature) from the validation split: {offsets}; "
           f"validation after: {json.dumps(evaluate(model, val, device, offsets))}", flush=True)
-    test = {}
+    test, subsets = {}, {}
     if (args.data / "test" / "pairs" / "layout.json").exists():
         data, index, _ = load_pairs(args.data / "test" / "pairs")
         categories = np.array([r["category"] for r in index])
         for category in sorted(set(categories)) + ["all"]:
             keep = np.flatnonzero(categories == category) if category != "all" else np.arange(len(index))
-            test[category] = evaluate(model, {k: v[keep] for k, v in data.items()}, device, offsets)
+            subsets[category] = {k: v[keep] for k, v in data.items()}
+            test[category] = evaluate(model, subsets[category], device, offsets)
             print(f"test {category}: {json.dumps(test[category])}", flush=True)
+    # float16 weights where every test figure stays within 0.005 of float32's (computation
+    # stays float32: the weights are cast back when the model loads)
+    rounded = build_model(size, args.inputs).to(device)
+    rounded.load_state_dict({k: v.half().float() if v.is_floating_point() and v.numel() >= 256 else v
+                             for k, v in model.state_dict().items()})
+    worst = 0.0
+    for category, scores in test.items():
+        again = evaluate(rounded, subsets[category], device, offsets)
+        for key in ("contact_f1", "false_contact_share", "segmentation_iou", "signature_iou"):
+            worst = max(worst, abs(again[key] - scores[key]))
+    half_ok = worst <= 0.005
+    print(f"float16 weights: largest change of a test figure {worst:.4f} -> "
+          f"{'float16' if half_ok else 'float32'}", flush=True)
     onnx_path = args.out / "contact_net.onnx"
     export(model, size, onnx_path, offsets)
+    if half_ok:
+        float16_weights(onnx_path)
     digest = hashlib.sha256(onnx_path.read_bytes()).hexdigest()
-    (args.out / "training.json").write_text(json.dumps({
-        "best_epoch": best[1], "history": history, "offsets": offsets, "test": test,
-        "seed": args.seed, "device": device, "minutes": round((time.time() - start) / 60, 2),
-        "sha256": digest, "args": {k: str(v) for k, v in vars(args).items()}}, indent=1))
+    minutes = round((time.time() - start) / 60, 2)
+    record = {"best_epoch": best[1], "history": history, "offsets": offsets, "test": test,
+              "seed": args.seed, "device": device, "minutes": minutes, "inputs": args.inputs,
+              "weights": "float16" if half_ok else "float32", "float16_largest_change": worst,
+              "sha256": digest, "bytes": onnx_path.stat().st_size,
+              "training_pairs": getattr(args, "training_pairs", None),
+              "args": {k: str(v) for k, v in vars(args).items()}}
+    (args.out / "training.json").write_text(json.dumps(record, indent=1))
+    if history:
+        plot_curve(history, args.out / "training_curve.png")
+        write_readme(args.out / "README.md", record)
     print(f"wrote {onnx_path} (sha256 {digest}), best epoch {best[1]}", flush=True)
+
+
+README_MARKER = "<!-- written by tools/train_contact.py above this line; kept below it -->"
+
+
+def write_readme(path: Path, r: dict) -> None:
+    """models/contact/README.md from the training record; the hand-written part below
+    README_MARKER is kept."""
+    kept = ""
+    if path.exists() and README_MARKER in path.read_text():
+        kept = path.read_text().split(README_MARKER, 1)[1]
+    rows = []
+    for category, s in r["test"].items():
+        rows.append(f"| {category} | {s['pairs']} | {s['touching']} | {s['contact_f1']:.3f} | "
+                    f"{100 * s['false_contact_share']:.1f} % | {s['segmentation_iou']:.3f} | "
+                    f"{s['signature_iou']:.3f} |")
+    last = r["history"][-1]
+    text = f"""# Contact estimation network (`contact_net.onnx`)
+
+The learned contact estimator of `troupe-contact` (`method = "learned"`; issue 13): the paper's
+f_Contact, f_CS and f_sig in one network (`ContactNet` in `tools/train_contact.py`; input, network and
+stage in `stages/contact/README.md`). Inputs `rgb` (pairs x 3 x 128 x 128, 0-1), `parts` (pairs x 2 x
+128 x 128, region + 1) and `keypoints` (pairs x 2 x 17 x 3, window pixels); outputs the probabilities
+`contact` (pairs), `segmentation` (pairs x 2 x 75) and `signature` (pairs x 75 x 75).
+
+- File: `contact_net.onnx`, {r['bytes']:,} bytes, {r['weights']} weights (largest change of a test
+  figure with float16 weights: {r['float16_largest_change']:.4f}), opset {OPSET}.
+- sha256: `{r['sha256']}`
+- Made by (from the repository root; the data stays out of git):
+  ```
+  python3 tools/train_contact.py --make-data DATA
+  python3 tools/train_contact.py --data DATA --minutes {float(r['args']['minutes']):g} --seed {r['seed']} --inputs {r['inputs']}
+  ```
+- Data: `troupe synth` seeds 100 (train: {', '.join(f'{v} {k}' for k, v in SPLITS['train'].items() if k != 'seed')}),
+  200 (validation), 300 (test: the 7 authored `close` templates, held out of training and
+  validation, plus {', '.join(f'{v} {k}' for k, v in SPLITS['test'].items() if k not in ('seed', 'close'))}),
+  each scene run through the real preprocess stage; {r['training_pairs']:,} training pairs.
+- Training: seed {r['seed']}, {r['device']}, {r['minutes']} min in all (training, calibration,
+  test and export); {last['epoch']} epochs, the best validation epoch ({r['best_epoch']}) kept;
+  logit offsets (contact, segmentation, signature) calibrated on the validation split and baked
+  into the file: {r['offsets']}.
+- Training curve: `training_curve.png` (loss; validation contact F1, IoUs and false contacts at
+  logit offset 0 per epoch). Every figure of the run, per epoch: `training.json`.
+
+Test split (seed 300, pairs as preprocess finds them; IoUs are means over touching pairs; a head
+says yes at probability 0.5):
+
+| category | pairs | touching | contact F1 | false contacts | segmentation IoU | signature IoU |
+|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+## Licences of the inputs
+- The trained weights: made here, Apache-2.0 like Troupe.
+- Bodies: Anny (`models/body/README.md`: Apache-2.0 code, CC0 MakeHuman assets); clothes and hair
+  on the synthetic people: CC0 MakeHuman assets (`assets/makehuman/LICENSE.txt`).
+- Poses: the pose prior fitted on the CMU Graphics Lab Motion Capture Database
+  (`models/prior/README.md` gives its terms) and the 7 authored templates of `troupe synth`.
+- The preprocess outputs in the training pairs come from MoveNet, BlazePose and selfie
+  segmentation (Apache-2.0, `models/perception/`).
+- PyTorch (BSD-3-Clause) and the packages of `tools/requirements-contact.txt` are used to train;
+  none of their weights are in the file.
+{README_MARKER}"""
+    path.write_text(text + kept)
+
+
+def float16_weights(path: Path) -> None:
+    """Stores the float initializers of `path` (256 values or more) as float16, each cast back to
+    float32 by a Cast node at the start of the graph."""
+    import numpy as np
+    import onnx
+    from onnx import helper, numpy_helper
+
+    m = onnx.load(str(path))
+    g = m.graph
+    casts = []
+    for init in list(g.initializer):
+        if init.data_type == onnx.TensorProto.FLOAT and int(np.prod(init.dims)) >= 256:
+            half = numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float16),
+                                           init.name + "_f16")
+            g.initializer.remove(init)
+            g.initializer.append(half)
+            casts.append(helper.make_node("Cast", [half.name], [init.name],
+                                          to=onnx.TensorProto.FLOAT))
+    nodes = casts + list(g.node)
+    del g.node[:]
+    g.node.extend(nodes)
+    onnx.checker.check_model(m)
+    tmp = path.with_suffix(".onnx.tmp")
+    onnx.save(m, str(tmp))
+    os.replace(tmp, path)
+
+
+def plot_curve(history, path: Path) -> None:
+    """The training loss and the validation figures per epoch."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [h["epoch"] for h in history]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
+    a.plot(epochs, [h["loss"] for h in history], "o-")
+    a.set_xlabel("epoch")
+    a.set_ylabel("training loss (balanced BCE, 3 heads)")
+    for key, label in (("contact_f1", "contact F1"), ("segmentation_iou", "segmentation IoU"),
+                       ("signature_iou", "signature IoU"), ("false_contact_share", "false contacts")):
+        b.plot(epochs, [h[key] for h in history], "o-", label=label)
+    b.set_xlabel("epoch")
+    b.set_ylabel("validation (seed 200, logit offset 0)")
+    b.set_ylim(0, 1)
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=90)
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

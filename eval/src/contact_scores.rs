@@ -12,14 +12,16 @@ fn flags(values: &[f32]) -> Vec<bool> {
     values.iter().map(|&v| v > 0.5).collect()
 }
 
-/// Contact scores of every ground-truth pair from a predicted contact list already in
-/// ground-truth indices (`predicted` pairs a < b).
+/// Contact scores of every pair of the `found.len()` ground-truth people from a predicted contact
+/// list already in ground-truth indices (`predicted` pairs a < b); `found[t]`: whether truth person
+/// `t` was matched to a prediction.
 pub(crate) fn pair_scores(
     truth: &[ContactTruth],
     predicted: &[ContactTruth],
-    n: usize,
+    found: &[bool],
     scene: &str,
 ) -> Result<Vec<PairScores>, EvalError> {
+    let n = found.len();
     let metric = |e: metrics::MetricsError| EvalError::Metric {
         scene: scene.to_string(),
         why: e.to_string(),
@@ -45,6 +47,7 @@ pub(crate) fn pair_scores(
                 people: [a, b],
                 in_contact: gt.iter().any(|&v| v > 0.5),
                 predicted_contact: pr.iter().any(|&v| v > 0.5),
+                both_found: found[a] && found[b],
                 signature: metrics::contact_signature_scores(&flags(&pr), &flags(&gt))
                     .map_err(metric)?
                     .into(),
@@ -122,7 +125,8 @@ mod tests {
             people: [0, 1],
             regions: vec![[1, 2], [3, 4]],
         }];
-        let s = pair_scores(&truth, &truth, 3, "x").unwrap();
+        let s = pair_scores(&truth, &truth, &[true, true, false], "x").unwrap();
+        assert!(s[0].both_found && !s[1].both_found);
         assert_eq!(s.len(), 3);
         assert!(s[0].in_contact && s[0].predicted_contact);
         assert_eq!(s[0].signature.iou, 1.0);
@@ -132,7 +136,7 @@ mod tests {
             people: [0, 1],
             regions: vec![[1, 2], [5, 6]],
         }];
-        let s = pair_scores(&truth, &other, 2, "x").unwrap();
+        let s = pair_scores(&truth, &other, &[true; 2], "x").unwrap();
         assert!((s[0].signature.iou - 1.0 / 3.0).abs() < 1e-12);
         // segmentation: truth {1, 3 | 2, 4}, prediction {1, 5 | 2, 6}: 2 of 6.
         assert!((s[0].segmentation.iou - 2.0 / 6.0).abs() < 1e-12);

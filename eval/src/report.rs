@@ -35,6 +35,8 @@ fn columns(has_truth: bool, predicted_contacts: bool) -> Vec<&'static str> {
                 "pred seg IoU",
                 "pred false contacts",
                 "pred contact F1",
+                "pred sig IoU, both found",
+                "pred seg IoU, both found",
             ]);
         }
         c.extend([
@@ -85,12 +87,12 @@ fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec
     r.push(cell(s.penetration_max_cm, 2));
     if has_truth {
         r.push(cell(s.truth_penetration_pct, 2));
+        let iou = |x: Option<crate::Scores>| x.map_or("-".into(), |x| format!("{:.3}", x.iou));
         let contact = |c: &Option<ContactSummary>| -> [String; 4] {
             match c {
                 Some(c) => [
-                    c.signature.map_or("-".into(), |x| format!("{:.3}", x.iou)),
-                    c.segmentation
-                        .map_or("-".into(), |x| format!("{:.3}", x.iou)),
+                    iou(c.signature),
+                    iou(c.segmentation),
                     format!("{}/{}", c.false_contacts, c.pairs_without_contact),
                     cell(c.contact_f1, 3),
                 ],
@@ -100,6 +102,9 @@ fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec
         r.extend(contact(&s.contacts_geometric));
         if predicted_contacts {
             r.extend(contact(&s.contacts_predicted));
+            let c = s.contacts_predicted.as_ref();
+            r.push(iou(c.and_then(|c| c.signature_found)));
+            r.push(iou(c.and_then(|c| c.segmentation_found)));
         }
         r.push(cell(s.root_error_cm, 2));
         r.push(cell(s.depth_order_pct, 1));

@@ -22,6 +22,8 @@ pub struct PairScores {
     pub in_contact: bool,
     /// Whether the prediction says it touches.
     pub predicted_contact: bool,
+    /// Whether both people were found (matched to a prediction).
+    pub both_found: bool,
     pub signature: Scores,
     /// Over both people's 75 regions (a's, then b's).
     pub segmentation: Scores,
@@ -466,20 +468,23 @@ impl<'a> Comparison<'a> {
         // are (see SceneTruth::camera_frame_contacts).
         let truth_contacts = region_contacts(&truth_refs, self.truth.contact_distance_m)
             .map_err(|e| self.metric("contacts", e.to_string()))?;
+        let found: Vec<bool> = (0..n)
+            .map(|t| self.matches.iter().any(|m| m.0 == t))
+            .collect();
         let geometric = pair_scores(
             &truth_contacts,
             &in_truth_indices(geometric, &self.matches),
-            n,
+            &found,
             self.scene,
         )?;
         let predicted = match frame.and_then(|f| f.contacts.as_ref()) {
             None => None,
             Some(list) => {
-                let found = exported_contacts(list, self.predicted);
+                let exported = exported_contacts(list, self.predicted);
                 Some(pair_scores(
                     &truth_contacts,
-                    &in_truth_indices(found, &self.matches),
-                    n,
+                    &in_truth_indices(exported, &self.matches),
+                    &found,
                     self.scene,
                 )?)
             }

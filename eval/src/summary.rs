@@ -10,6 +10,10 @@ pub struct ContactSummary {
     pub pairs_in_contact: usize,
     pub signature: Option<Scores>,
     pub segmentation: Option<Scores>,
+    /// The same over the pairs in contact whose two people were both found.
+    pub pairs_in_contact_found: usize,
+    pub signature_found: Option<Scores>,
+    pub segmentation_found: Option<Scores>,
     /// Ground-truth pairs not in contact, and how many of them the prediction says touch.
     pub pairs_without_contact: usize,
     pub false_contacts: usize,
@@ -23,6 +27,7 @@ pub struct ContactSummary {
 pub(crate) fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -> ContactSummary {
     let mut s = ContactSummary::default();
     let (mut sig, mut seg) = (Scores::default(), Scores::default());
+    let (mut sig_found, mut seg_found) = (Scores::default(), Scores::default());
     let add = |acc: &mut Scores, x: &Scores| {
         acc.iou += x.iou;
         acc.precision += x.precision;
@@ -35,22 +40,31 @@ pub(crate) fn contact_summary<'a>(pairs: impl Iterator<Item = &'a PairScores>) -
             s.found_contacts += p.predicted_contact as usize;
             add(&mut sig, &p.signature);
             add(&mut seg, &p.segmentation);
+            if p.both_found {
+                s.pairs_in_contact_found += 1;
+                add(&mut sig_found, &p.signature);
+                add(&mut seg_found, &p.segmentation);
+            }
         } else {
             s.pairs_without_contact += 1;
             s.false_contacts += p.predicted_contact as usize;
         }
     }
-    let n = s.pairs_in_contact as f64;
-    for x in [&mut sig, &mut seg] {
-        x.iou /= n;
-        x.precision /= n;
-        x.recall /= n;
-        x.f1 /= n;
-    }
-    if s.pairs_in_contact > 0 {
-        s.signature = Some(sig);
-        s.segmentation = Some(seg);
-    }
+    let mean = |x: Scores, n: usize| {
+        (n > 0).then(|| {
+            let n = n as f64;
+            Scores {
+                iou: x.iou / n,
+                precision: x.precision / n,
+                recall: x.recall / n,
+                f1: x.f1 / n,
+            }
+        })
+    };
+    s.signature = mean(sig, s.pairs_in_contact);
+    s.segmentation = mean(seg, s.pairs_in_contact);
+    s.signature_found = mean(sig_found, s.pairs_in_contact_found);
+    s.segmentation_found = mean(seg_found, s.pairs_in_contact_found);
     let (tp, fp, fn_) = (
         s.found_contacts,
         s.false_contacts,
@@ -237,6 +251,7 @@ mod tests {
             people: [0, 1],
             in_contact,
             predicted_contact,
+            both_found: true,
             signature: Scores::default(),
             segmentation: Scores::default(),
         }
@@ -258,5 +273,28 @@ mod tests {
         // nothing touches and nothing is predicted: no F1
         let none = [pair(false, false)];
         assert_eq!(contact_summary(none.iter()).contact_f1, None);
+    }
+
+    #[test]
+    fn the_found_subset_averages_only_pairs_whose_people_were_both_found() {
+        let scored = |iou: f64, both_found: bool| PairScores {
+            both_found,
+            signature: Scores {
+                iou,
+                ..Scores::default()
+            },
+            segmentation: Scores {
+                iou: 2.0 * iou,
+                ..Scores::default()
+            },
+            ..pair(true, true)
+        };
+        // a pair with a missed person scores 0 in the mean over all, and is left out of the other
+        let pairs = [scored(0.4, true), scored(0.0, false), pair(false, false)];
+        let s = contact_summary(pairs.iter());
+        assert_eq!((s.pairs_in_contact, s.pairs_in_contact_found), (2, 1));
+        assert!((s.signature.map_or(f64::NAN, |x| x.iou) - 0.2).abs() < 1e-12);
+        assert!((s.signature_found.map_or(f64::NAN, |x| x.iou) - 0.4).abs() < 1e-12);
+        assert!((s.segmentation_found.map_or(f64::NAN, |x| x.iou) - 0.8).abs() < 1e-12);
     }
 }

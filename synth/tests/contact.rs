@@ -7,14 +7,12 @@
 
 use std::path::Path;
 
-use troupe_geometry::metrics::penetration;
-use troupe_geometry::TriMesh;
 use troupe_synth::output::write_scene;
 use troupe_synth::scene::{Category, Generator, PoseSampler, SynthOptions, MAX_PENETRATION};
 use troupe_synth::truth::SceneTruth;
 
 mod common;
-use common::{files, root, square};
+use common::{files, penetrations, root, square};
 
 /// The generator with the pose prior the contact category draws from.
 fn generator() -> Generator {
@@ -85,13 +83,7 @@ fn contact_scenes_touch_where_intended_and_negatives_are_near_without_contact() 
             "{what}: {}",
             scene.max_penetration
         );
-        let meshes: Vec<TriMesh> = scene
-            .people
-            .iter()
-            .map(|p| TriMesh::new(p.body.clone(), g.model.faces().to_vec()))
-            .collect();
-        let refs: Vec<&TriMesh> = meshes.iter().collect();
-        for p in penetration(&refs).unwrap() {
+        for p in penetrations(&g, &scene) {
             assert!(p.max_depth_cm < 0.4, "{what}: {} cm", p.max_depth_cm);
         }
         if interaction.negative {

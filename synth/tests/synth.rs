@@ -3,13 +3,11 @@
 
 #![allow(clippy::unwrap_used)] // test helpers: a failed unwrap fails the test
 
-use troupe_geometry::metrics::penetration;
-use troupe_geometry::TriMesh;
 use troupe_synth::output::write_scene;
 use troupe_synth::scene::Category;
 
 mod common;
-use common::{files, generator, square};
+use common::{files, generator, penetrations, square};
 
 #[test]
 fn ten_scenes_of_every_category() {
@@ -99,13 +97,7 @@ fn ten_scenes_of_every_category() {
             }
             // Bodies do not interpenetrate by more than a few mm.
             if people > 1 {
-                let meshes: Vec<TriMesh> = scene
-                    .people
-                    .iter()
-                    .map(|p| TriMesh::new(p.body.clone(), g.model.faces().to_vec()))
-                    .collect();
-                let refs: Vec<&TriMesh> = meshes.iter().collect();
-                for p in penetration(&refs).unwrap() {
+                for p in penetrations(&g, &scene) {
                     assert!(
                         p.max_depth_cm < 0.5,
                         "{}: penetration {} cm",

@@ -5,13 +5,17 @@
 //! cargo run --release -p troupe-contact --example bench_contact -- [SCENES [REPEATS]]
 //! ```
 //! Run from the repository root. Prints ms per pair (mean and median) with the default config and
-//! with `vertex_stride = 2`.
+//! with `vertex_stride = 2`, and of the learned estimator (`models/contact/contact_net.onnx`, 1 and
+//! 2 ONNX Runtime threads) on the same images and part masks, one pair per call and the three pairs
+//! of three people in one batch. The network's time does not depend on what the window shows, so
+//! its keypoints are left unseen (score 0) there.
 
 use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Context as _;
 use troupe_body::BodyModel;
+use troupe_contact::learned::{LearnedEstimator, PersonView};
 use troupe_contact::{ContactConfig, ContactEstimator, PersonInput};
 use troupe_synth::scene::{Category, Generator, SynthOptions};
 use troupe_synth::truth::SceneTruth;
@@ -19,6 +23,22 @@ use troupe_synth::truth::SceneTruth;
 struct Pair {
     positions: [Vec<[f32; 3]>; 2],
     masks: [Vec<u8>; 2],
+    rgb: Vec<u8>,
+}
+
+/// The box of the non-zero pixels of a `width`-wide mask.
+fn bbox_of(mask: &[u8], width: usize) -> [f32; 4] {
+    let mut b = [f32::MAX, f32::MAX, f32::MIN, f32::MIN];
+    for (i, _) in mask.iter().enumerate().filter(|(_, &v)| v > 0) {
+        let (x, y) = ((i % width) as f32, (i / width) as f32);
+        b = [
+            b[0].min(x),
+            b[1].min(y),
+            b[2].max(x + 1.0),
+            b[3].max(y + 1.0),
+        ];
+    }
+    b
 }
 
 fn l8(path: &Path) -> anyhow::Result<Vec<u8>> {
@@ -57,9 +77,14 @@ fn main() -> anyhow::Result<()> {
                 .map(|(&r, &i)| if i as usize == k + 1 { r } else { 0 })
                 .collect()
         };
+        let rgb = image::open(out.join("rgb.png"))
+            .with_context(|| format!("{}", out.display()))?
+            .to_rgb8()
+            .into_raw();
         pairs.push(Pair {
             positions: [body(0)?, body(1)?],
             masks: [mask(0), mask(1)],
+            rgb,
         });
     }
     let size = (512, 512);
@@ -114,6 +139,47 @@ fn main() -> anyhow::Result<()> {
                 times[times.len() - 1],
                 touching,
                 times.len()
+            );
+        }
+    }
+    let model = root.join("models/contact/contact_net.onnx");
+    let unseen = [[0.0f32; 3]; 17];
+    for threads in [1, 2] {
+        let mut net = LearnedEstimator::load(&model, threads)?;
+        for (case, people) in [("1 pair", 2usize), ("3 people", 3)] {
+            let mut times = Vec::new();
+            for (k, p) in pairs.iter().enumerate() {
+                // three people: this pair and the first person of the next pair's image
+                let other = &pairs[(k + 1) % pairs.len()].masks[0];
+                let masks = [&p.masks[0], &p.masks[1], other];
+                let views: Vec<(u32, PersonView)> = masks[..people]
+                    .iter()
+                    .enumerate()
+                    .map(|(i, m)| {
+                        (
+                            i as u32,
+                            PersonView {
+                                bbox: bbox_of(m, size.0),
+                                part_mask: m,
+                                keypoints: &unseen,
+                            },
+                        )
+                    })
+                    .collect();
+                for _ in 0..repeats {
+                    let t = Instant::now();
+                    let r = net.estimate_all(&p.rgb, size.0, size.1, &views)?;
+                    times.push(t.elapsed().as_secs_f64() * 1e3 / r.len() as f64);
+                }
+            }
+            times.sort_by(f64::total_cmp);
+            let mean = times.iter().sum::<f64>() / times.len() as f64;
+            println!(
+                "{:>16} | {case:>9} | {} images x {repeats}: mean {mean:.2} ms, median {:.2} ms, max {:.2} ms per pair",
+                format!("learned, {threads} thr"),
+                pairs.len(),
+                times[times.len() / 2],
+                times[times.len() - 1],
             );
         }
     }

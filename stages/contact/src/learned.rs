@@ -208,13 +208,15 @@ impl LearnedEstimator {
             .enumerate()
             .map(|(k, &(i, j))| {
                 let seg = &segmentation[k * 2 * r..(k + 1) * 2 * r];
+                let mut signature = signature[k * r * r..(k + 1) * r * r].to_vec();
+                give_touching_pairs_a_region_pair(contact[k], &mut signature);
                 PairContact {
                     person_a: people[i].0,
                     person_b: people[j].0,
                     probability: contact[k],
                     segmentation_a: std::array::from_fn(|q| seg[q]),
                     segmentation_b: std::array::from_fn(|q| seg[r + q]),
-                    signature: signature[k * r * r..(k + 1) * r * r].to_vec(),
+                    signature,
                     distance: Vec::new(),
                     adjacency: Vec::new(),
                 }
@@ -223,9 +225,46 @@ impl LearnedEstimator {
     }
 }
 
+/// f_Contact decides whether a pair touches, f_sig where. When f_Contact says yes (`probability`
+/// at least 0.5) but no signature entry reaches 0.5, the most likely region pair is raised to the
+/// pair's probability: a touching pair always names where (refinement and `troupe eval` read the
+/// region pairs; without one, a pair the network found touching would count as not touching).
+fn give_touching_pairs_a_region_pair(probability: f32, signature: &mut [f32]) {
+    if probability < 0.5 || signature.iter().any(|&v| v >= 0.5) {
+        return;
+    }
+    let best = signature
+        .iter()
+        .enumerate()
+        .max_by(|x, y| x.1.total_cmp(y.1))
+        .map(|(i, _)| i);
+    if let Some(i) = best {
+        signature[i] = probability;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_touching_pair_names_its_most_likely_region_pair() {
+        let mut sig = vec![0.1f32; 9];
+        sig[5] = 0.3;
+        give_touching_pairs_a_region_pair(0.8, &mut sig);
+        assert_eq!(sig[5], 0.8);
+        assert_eq!(sig.iter().filter(|&&v| v >= 0.5).count(), 1);
+        // not touching, or already naming a region pair: unchanged
+        let mut apart = vec![0.1f32; 9];
+        give_touching_pairs_a_region_pair(0.4, &mut apart);
+        assert!(apart.iter().all(|&v| v == 0.1));
+        let mut named = vec![0.1f32; 9];
+        named[2] = 0.6;
+        named[7] = 0.45;
+        let before = named.clone();
+        give_touching_pairs_a_region_pair(0.9, &mut named);
+        assert_eq!(named, before);
+    }
 
     #[test]
     fn the_window_holds_both_people_and_maps_their_pixels_and_keypoints() {

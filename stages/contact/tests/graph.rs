@@ -127,3 +127,49 @@ fn graph_fed_by_the_oracle_finds_the_truth_contacts() {
         );
     }
 }
+
+/// source -> preprocess -> contact with `method = "learned"` and `extra` config on `image`.
+fn run_learned(image: &Path, extra: &str, out: &Path) -> troupe_tests::process::Finished {
+    let source = format!("paths = [{image:?}], fov_deg = 60");
+    let config = format!(r#"method = "learned"{extra}"#);
+    let text = pipeline(
+        "contact-learned-test",
+        &source,
+        &[stage("preprocess"), stage("contact").config(&config)],
+    );
+    run_graph_text(&text, &out.join("contact.toml"), out, &[])
+}
+
+#[test]
+fn learned_method_on_basketball1_finds_no_contact() {
+    // two players apart: the shipped network must not invent a contact
+    let out = tempfile::tempdir().unwrap();
+    let stderr = run_learned(&repo().join("examples/basketball1.png"), "", out.path()).success();
+    let p = out.path().join("contacts/frame_000000.json");
+    let json: FrameJson = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    assert_eq!(json.pairs.len(), 1, "{stderr}");
+    let pair = &json.pairs[0];
+    assert!(
+        pair.probability < json.threshold,
+        "false contact: {pair:?}\n{stderr}"
+    );
+}
+
+#[test]
+fn learned_method_without_its_model_fails_at_start_with_the_command_that_makes_it() {
+    let out = tempfile::tempdir().unwrap();
+    let missing = out.path().join("no_such_contact_net.onnx");
+    let run = run_learned(
+        &repo().join("examples/basketball1.png"),
+        &format!(", model = {missing:?}"),
+        out.path(),
+    );
+    assert!(!run.status.success(), "{}", run.stderr);
+    assert!(
+        run.stderr.contains("no_such_contact_net.onnx")
+            && run.stderr.contains("tools/train_contact.py"),
+        "{}",
+        run.stderr
+    );
+    assert!(!out.path().join("contacts/frame_000000.json").exists());
+}

@@ -5,7 +5,9 @@
 
 use std::path::{Path, PathBuf};
 
-use troupe_synth::scene::{Generator, SynthOptions};
+use troupe_geometry::metrics::{penetration, Penetration};
+use troupe_geometry::TriMesh;
+use troupe_synth::scene::{Generator, Scene, SynthOptions};
 
 /// The repository root.
 pub fn root() -> PathBuf {
@@ -43,4 +45,16 @@ pub fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
         .collect();
     v.sort();
     v
+}
+
+/// The interpenetration of every person of `scene` with the others, measured on their true bodies
+/// (independently of the generator's own bound).
+pub fn penetrations(g: &Generator, scene: &Scene) -> Vec<Penetration> {
+    let meshes: Vec<TriMesh> = scene
+        .people
+        .iter()
+        .map(|p| TriMesh::new(p.body.clone(), g.model.faces().to_vec()))
+        .collect();
+    let refs: Vec<&TriMesh> = meshes.iter().collect();
+    penetration(&refs).unwrap()
 }
