@@ -474,7 +474,8 @@ def finish(args, model, val, size, device, start, history, best) -> None:
               "weights": "float16" if half_ok else "float32", "float16_largest_change": worst,
               "sha256": digest, "bytes": onnx_path.stat().st_size,
               "training_pairs": getattr(args, "training_pairs", None),
-              "args": {k: str(v) for k, v in vars(args).items()}}
+              # paths as given, without the machine's folders (the data lives outside the repository)
+              "args": {k: (v.name if isinstance(v, Path) else str(v)) for k, v in vars(args).items()}}
     (args.out / "training.json").write_text(json.dumps(record, indent=1))
     if history:
         plot_curve(history, args.out / "training_curve.png")
