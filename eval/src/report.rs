@@ -35,8 +35,8 @@ fn columns(has_truth: bool, predicted_contacts: bool) -> Vec<&'static str> {
                 "pred seg IoU",
                 "pred false contacts",
                 "pred contact F1",
-                "pred sig IoU, both found",
-                "pred seg IoU, both found",
+                "pred sig IoU both found",
+                "pred seg IoU both found",
             ]);
         }
         c.extend([
