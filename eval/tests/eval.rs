@@ -182,6 +182,9 @@ fn ground_truth_fed_back_scores_perfectly() {
     // The CSV has the header and a row per category and all.
     let csv = std::fs::read_to_string(out.join("eval.csv")).unwrap();
     assert_eq!(csv.lines().count(), 7, "{csv}");
+    // every line has as many fields as the header (no header or cell holds a comma)
+    let fields: Vec<usize> = csv.lines().map(|l| l.split(',').count()).collect();
+    assert!(fields.iter().all(|&n| n == fields[0]), "{fields:?}\n{csv}");
     assert!(csv.starts_with("export,category,scenes,people"), "{csv}");
     assert!(
         csv.lines()
