@@ -197,11 +197,9 @@ def build_model(size: int, inputs: str = "all"):
         def forward(self, rgb, parts, keypoints):
             # rgb [B, 3, S, S] in 0-1; parts [B, 2, S, S] region + 1 (float); keypoints [B, 2, 17, 3]
             labels = parts.long()
-            if not use_parts:
-                labels_in = labels.clamp(max=1)
-            else:
-                labels_in = labels
-            emb = self.parts(labels_in).permute(0, 1, 4, 2, 3)  # [B, 2, E, S, S]
+            # without part masks, the embedding sees each person's silhouette only
+            emb = self.parts(labels if use_parts else labels.clamp(max=1))
+            emb = emb.permute(0, 1, 4, 2, 3)  # [B, 2, E, S, S]
             emb_a, emb_b = self.pool(emb[:, 0]), self.pool(emb[:, 1])
             heat_a = self.heatmaps(keypoints[:, 0]) if use_heatmaps else None
             heat_b = self.heatmaps(keypoints[:, 1]) if use_heatmaps else None
@@ -473,7 +471,7 @@ def finish(args, model, val, size, device, start, history, best) -> None:
               "seed": args.seed, "device": device, "minutes": minutes, "inputs": args.inputs,
               "weights": "float16" if half_ok else "float32", "float16_largest_change": worst,
               "sha256": digest, "bytes": onnx_path.stat().st_size,
-              "training_pairs": getattr(args, "training_pairs", None),
+              "training_pairs": args.training_pairs,
               # paths as given, without the machine's folders (the data lives outside the repository)
               "args": {k: (v.name if isinstance(v, Path) else str(v)) for k, v in vars(args).items()}}
     (args.out / "training.json").write_text(json.dumps(record, indent=1))

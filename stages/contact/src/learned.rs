@@ -230,16 +230,13 @@ impl LearnedEstimator {
 /// pair's probability: a touching pair always names where (refinement and `troupe eval` read the
 /// region pairs; without one, a pair the network found touching would count as not touching).
 fn give_touching_pairs_a_region_pair(probability: f32, signature: &mut [f32]) {
-    if probability < 0.5 || signature.iter().any(|&v| v >= 0.5) {
+    if probability < 0.5 {
         return;
     }
-    let best = signature
-        .iter()
-        .enumerate()
-        .max_by(|x, y| x.1.total_cmp(y.1))
-        .map(|(i, _)| i);
-    if let Some(i) = best {
-        signature[i] = probability;
+    if let Some(best) = signature.iter_mut().max_by(|x, y| x.total_cmp(y)) {
+        if *best < 0.5 {
+            *best = probability;
+        }
     }
 }
 

@@ -61,7 +61,8 @@ fn pairs_whose_window_leaves_the_frame_get_finite_probabilities_in_one_batch() {
             )
         })
         .collect();
-    let pairs = estimator().estimate_all(&frame, w, h, &views).unwrap();
+    let mut net = estimator();
+    let pairs = net.estimate_all(&frame, w, h, &views).unwrap();
     assert_eq!(pairs.len(), 3);
     let ids: Vec<_> = pairs.iter().map(|p| (p.person_a, p.person_b)).collect();
     assert_eq!(ids, [(0, 1), (0, 2), (1, 2)]);
@@ -76,7 +77,7 @@ fn pairs_whose_window_leaves_the_frame_get_finite_probabilities_in_one_batch() {
             .all(|v| (0.0..=1.0).contains(v)));
     }
     // one pair alone gets what it got in the batch
-    let alone = estimator().estimate_all(&frame, w, h, &views[1..]).unwrap();
+    let alone = net.estimate_all(&frame, w, h, &views[1..]).unwrap();
     assert_eq!(alone.len(), 1);
     assert!((alone[0].probability - pairs[2].probability).abs() < 1e-4);
 }
@@ -94,12 +95,7 @@ fn one_person_or_none_gives_no_pairs() {
             keypoints: &kp,
         },
     )];
-    assert!(estimator()
-        .estimate_all(&frame, w, h, &one)
-        .unwrap()
-        .is_empty());
-    assert!(estimator()
-        .estimate_all(&frame, w, h, &[])
-        .unwrap()
-        .is_empty());
+    let mut net = estimator();
+    assert!(net.estimate_all(&frame, w, h, &one).unwrap().is_empty());
+    assert!(net.estimate_all(&frame, w, h, &[]).unwrap().is_empty());
 }
