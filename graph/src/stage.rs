@@ -4,17 +4,15 @@
 //!
 //! A stage's `main` is one call:
 //! ```no_run
-//! use troupe_graph::stage::{self, Input, StageSpec};
+//! use troupe_graph::stage;
 //! use troupe_schemas::{Frame, FrameSchema};
 //!
-//! const FRAMES: Input<FrameSchema> = Input::required("frames");
-//! const SPEC: StageSpec = StageSpec {
-//!     stage: "count",
-//!     about: "counts frames",
-//!     inputs: &[FRAMES.port()],
-//!     outputs: &[],
-//!     paths: &[],
-//! };
+//! troupe_graph::stage_spec! {
+//!     SPEC: "count", "counts frames";
+//!     inputs: FRAMES: FrameSchema = required("frames");
+//!     outputs: ;
+//!     paths: ;
+//! }
 //!
 //! #[derive(Default, serde::Serialize, serde::Deserialize)]
 //! struct Config {}
@@ -56,7 +54,7 @@ use crate::transport::{
 pub const LAUNCH_ENV: &str = "TROUPE_LAUNCH";
 
 /// One port of a stage as `--describe` and the graph checks see it: its name and schema.
-/// Stages declare their ports as typed [`Input`]s and [`Output`]s and list them here with `.port()`.
+/// Stages declare their ports as typed [`Input`]s and [`Output`]s with [`stage_spec!`](crate::stage_spec).
 #[derive(Debug, Clone, Copy)]
 pub struct Port {
     pub name: &'static str,
@@ -158,6 +156,53 @@ impl<S: Schema> Output<S> {
             required: false,
         }
     }
+}
+
+/// Declares a stage's typed port constants and its [`StageSpec`] together, so that every port is
+/// named once: the spec lists exactly the ports the stage reads and sends.
+/// ```
+/// use troupe_schemas::{ContactsSchema, PeopleSchema};
+///
+/// troupe_graph::stage_spec! {
+///     SPEC: "pairs", "counts pairs of people";
+///     inputs: PEOPLE: PeopleSchema = required("people"), HINTS: ContactsSchema = optional("hints");
+///     outputs: CONTACTS: ContactsSchema = "contacts";
+///     paths: "model";
+/// }
+///
+/// assert_eq!(SPEC.inputs.len(), 2);
+/// assert!(SPEC.inputs[0].required && !SPEC.inputs[1].required);
+/// assert_eq!((SPEC.outputs[0].name, SPEC.outputs[0].schema), ("contacts", "CONT"));
+/// assert_eq!(PEOPLE.name, "people");
+/// assert_eq!(SPEC.paths, &["model"]);
+/// ```
+/// The constants are private to the calling module: `const SPEC: StageSpec`, one
+/// `const NAME: Input<Schema>` per input (`required` or `optional`) and one
+/// `const NAME: Output<Schema>` per output.
+#[macro_export]
+macro_rules! stage_spec {
+    (
+        $spec:ident : $stage:literal, $about:literal;
+        inputs: $($input:ident : $input_schema:ty = $need:ident ($input_name:literal)),* $(,)? ;
+        outputs: $($output:ident : $output_schema:ty = $output_name:literal),* $(,)? ;
+        paths: $($path:literal),* $(,)? ;
+    ) => {
+        $(
+            const $input: $crate::stage::Input<$input_schema> =
+                $crate::stage::Input::$need($input_name);
+        )*
+        $(
+            const $output: $crate::stage::Output<$output_schema> =
+                $crate::stage::Output::new($output_name);
+        )*
+        const $spec: $crate::stage::StageSpec = $crate::stage::StageSpec {
+            stage: $stage,
+            about: $about,
+            inputs: &[$($input.port()),*],
+            outputs: &[$($output.port()),*],
+            paths: &[$($path),*],
+        };
+    };
 }
 
 /// What a stage binary is: its kind, ports and (given to [`main`]) config defaults.

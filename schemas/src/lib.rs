@@ -223,6 +223,22 @@ pub struct PeopleBuf {
     pub crops: Vec<u8>,
 }
 
+/// One person's arrays for [`PeopleBuf::push`].
+#[derive(Debug, Clone, Copy)]
+pub struct PersonArrays<'a> {
+    /// `keypoint_2d_count` of (x, y, score), pixels.
+    pub keypoints_2d: &'a [[f32; 3]],
+    /// `keypoint_3d_count` of (x, y, z, score).
+    pub keypoints_3d: &'a [[f32; 4]],
+    /// `bone_count` axis-angle rotations of the body model's fitted bones (the body model's f64;
+    /// sent as f32).
+    pub bone_rotations: &'a [[f64; 3]],
+    pub mask: &'a [u8],
+    pub part_mask: &'a [u8],
+    pub heatmaps: &'a [f32],
+    pub crop: &'a [u8],
+}
+
 impl PeopleBuf {
     /// No people yet, with `info`'s sizes and camera.
     pub fn new(info: PeopleInfo) -> Self {
@@ -237,6 +253,22 @@ impl PeopleBuf {
             heatmaps: Vec::new(),
             crops: Vec::new(),
         }
+    }
+
+    /// Appends one person: its record and its arrays, laid out as the [`People`] fields describe
+    /// (a message with a wrong size is refused when it is decoded).
+    pub fn push(&mut self, record: PersonRecord, arrays: PersonArrays<'_>) {
+        self.persons.push(record);
+        self.keypoints_2d
+            .extend(arrays.keypoints_2d.iter().flatten());
+        self.keypoints_3d
+            .extend(arrays.keypoints_3d.iter().flatten());
+        let bones = arrays.bone_rotations.iter().flatten();
+        self.bone_rotations.extend(bones.map(|&v| v as f32));
+        self.masks.extend_from_slice(arrays.mask);
+        self.part_masks.extend_from_slice(arrays.part_mask);
+        self.heatmaps.extend_from_slice(arrays.heatmaps);
+        self.crops.extend_from_slice(arrays.crop);
     }
 
     /// The message; its `person_count` is the number of `persons`.

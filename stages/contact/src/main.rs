@@ -11,24 +11,18 @@ use troupe_contact::{
     contacts_message, log, person_inputs, ContactConfig, ContactEstimator, ContactMethod,
     FrameJson, PairContact,
 };
-use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_graph::stage;
 use troupe_schemas::{
     ContactsSchema, Frame, FrameSchema, Meshes, MeshesSchema, People, PeopleSchema,
 };
 
-/// Read by the learned estimator only.
-const FRAMES: Input<FrameSchema> = Input::optional("frames");
-const PEOPLE: Input<PeopleSchema> = Input::required("people");
-const MESHES: Input<MeshesSchema> = Input::required("meshes");
-const CONTACTS: Output<ContactsSchema> = Output::new("contacts");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "contact",
-    about: "per pair of people: contact probability, 75-region segmentations and 75x75 signature (non-learned baseline: 3D proximity of the initial bodies + 2D part-mask adjacency)",
-    inputs: &[FRAMES.port(), PEOPLE.port(), MESHES.port()],
-    outputs: &[CONTACTS.port()],
-    paths: &["model"],
-};
+// FRAMES: read by the learned estimator only.
+troupe_graph::stage_spec! {
+    SPEC: "contact", "per pair of people: contact probability, 75-region segmentations and 75x75 signature (non-learned baseline: 3D proximity of the initial bodies + 2D part-mask adjacency)";
+    inputs: FRAMES: FrameSchema = optional("frames"), PEOPLE: PeopleSchema = required("people"), MESHES: MeshesSchema = required("meshes");
+    outputs: CONTACTS: ContactsSchema = "contacts";
+    paths: "model";
+}
 
 /// Writes `value` to `path` through a temporary file and a rename.
 fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::Result<()> {

@@ -10,7 +10,7 @@ use troupe_export::{
 use troupe_geometry::io::write_bytes_atomically;
 use troupe_geometry::TriMesh;
 use troupe_graph::recording::rerun;
-use troupe_graph::stage::{self, Input, StageSpec};
+use troupe_graph::stage;
 use troupe_schemas::scene_file::{
     BodyEntry, PersonEntry, BODY_COORDINATE_FRAME, MESH_COORDINATE_FRAME, SCENE_FILE_FORMAT,
 };
@@ -19,18 +19,12 @@ use troupe_schemas::{
     SceneFile,
 };
 
-const FRAMES: Input<FrameSchema> = Input::required("frames");
-const MESHES: Input<MeshesSchema> = Input::optional("meshes");
-const PEOPLE: Input<PeopleSchema> = Input::optional("people");
-const CONTACTS: Input<ContactsSchema> = Input::optional("contacts");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "export",
-    about: "writes per-person OBJ/PLY/GLB, a scene GLB and scene.json for every frame",
-    inputs: &[FRAMES.port(), MESHES.port(), PEOPLE.port(), CONTACTS.port()],
-    outputs: &[],
-    paths: &["body_model"],
-};
+troupe_graph::stage_spec! {
+    SPEC: "export", "writes per-person OBJ/PLY/GLB, a scene GLB and scene.json for every frame";
+    inputs: FRAMES: FrameSchema = required("frames"), MESHES: MeshesSchema = optional("meshes"), PEOPLE: PeopleSchema = optional("people"), CONTACTS: ContactsSchema = optional("contacts");
+    outputs: ;
+    paths: "body_model";
+}
 
 fn main() -> ExitCode {
     stage::main(&SPEC, |stage, config: ExportConfig| {

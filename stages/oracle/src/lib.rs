@@ -21,7 +21,7 @@ use troupe_geometry::TriMesh;
 use troupe_nn::perception::{keypoint_heatmaps, rgb_crop, BoundingBox, RgbImage, SquareCrop};
 use troupe_schemas::{
     person_color, ContactsBuf, MeshKind, MeshesBuf, PairRecord, PeopleBuf, PeopleInfo,
-    PersonRecord, PinholeCamera,
+    PersonArrays, PersonRecord, PinholeCamera,
 };
 use troupe_synth::rng::Rng;
 use troupe_synth::truth::{
@@ -502,7 +502,7 @@ impl OracleFrame {
             let t = nalgebra::Vector3::from(p.params.translation);
             let t: [f64; 3] = (self.root_from_translation * t).into();
             let root = self.camera.project(t.map(|x| x as f32));
-            b.persons.push(PersonRecord {
+            let record = PersonRecord {
                 person_id: i as u32,
                 score: 1.0,
                 bbox: p.bbox,
@@ -513,15 +513,19 @@ impl OracleFrame {
                 shape: std::array::from_fn(|j| p.params.shape[j] as f32),
                 height_m: p.height_m,
                 reserved: [0; 2],
-            });
-            b.keypoints_2d.extend(p.keypoints_2d.iter().flatten());
-            for r in &p.params.body_pose {
-                b.bone_rotations.extend(r.iter().map(|&v| v as f32));
-            }
-            b.masks.extend_from_slice(&p.mask);
-            b.part_masks.extend_from_slice(&p.part_mask);
-            b.heatmaps.extend_from_slice(&p.heatmaps);
-            b.crops.extend_from_slice(&p.crop);
+            };
+            b.push(
+                record,
+                PersonArrays {
+                    keypoints_2d: &p.keypoints_2d,
+                    keypoints_3d: &[],
+                    bone_rotations: &p.params.body_pose,
+                    mask: &p.mask,
+                    part_mask: &p.part_mask,
+                    heatmaps: &p.heatmaps,
+                    crop: &p.crop,
+                },
+            );
         }
         b
     }

@@ -7,25 +7,19 @@ use std::process::ExitCode;
 use troupe_graph::recording::{
     log_person_2d, log_person_masks, person_label_images, rerun, Person2d,
 };
-use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_graph::stage;
 use troupe_nn::perception::COCO_SKELETON;
 use troupe_oracle::{Oracle, OracleConfig, OracleFrame};
 use troupe_schemas::{
     person_color, ContactsSchema, Frame, FrameSchema, Meshes, MeshesSchema, PeopleSchema,
 };
 
-const FRAMES: Input<FrameSchema> = Input::required("frames");
-const PEOPLE: Output<PeopleSchema> = Output::new("people");
-const MESHES: Output<MeshesSchema> = Output::new("meshes");
-const CONTACTS: Output<ContactsSchema> = Output::new("contacts");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "oracle",
-    about: "ground truth of troupe synth scenes (people, body or clothed meshes, contacts) in place of preprocess, optionally with noisy bodies",
-    inputs: &[FRAMES.port()],
-    outputs: &[PEOPLE.port(), MESHES.port(), CONTACTS.port()],
-    paths: &["body_model"],
-};
+troupe_graph::stage_spec! {
+    SPEC: "oracle", "ground truth of troupe synth scenes (people, body or clothed meshes, contacts) in place of preprocess, optionally with noisy bodies";
+    inputs: FRAMES: FrameSchema = required("frames");
+    outputs: PEOPLE: PeopleSchema = "people", MESHES: MeshesSchema = "meshes", CONTACTS: ContactsSchema = "contacts";
+    paths: "body_model";
+}
 
 fn main() -> ExitCode {
     stage::main(&SPEC, |stage, config: OracleConfig| {

@@ -31,7 +31,9 @@ use troupe_nn::perception::{
     MoveNetSize, Person, RgbImage, SelfieSegmentation, SquareCrop, CROP_SIZE, MOVENET_MAX_PEOPLE,
 };
 use troupe_nn::SessionOptions;
-use troupe_schemas::{MeshKind, MeshesBuf, PeopleBuf, PeopleInfo, PersonRecord, PinholeCamera};
+use troupe_schemas::{
+    MeshKind, MeshesBuf, PeopleBuf, PeopleInfo, PersonArrays, PersonRecord, PinholeCamera,
+};
 
 pub use config::PreprocessConfig;
 use fit::{BodyFit, FitOptions, Fitter, PersonObservation};
@@ -147,7 +149,7 @@ impl FrameResult {
         for p in &self.persons {
             let f = &p.fit;
             let shape: [f32; 6] = std::array::from_fn(|i| f.params.shape[i] as f32);
-            b.persons.push(PersonRecord {
+            let record = PersonRecord {
                 person_id: p.person_id,
                 score: p.score,
                 bbox: [p.bbox.x0, p.bbox.y0, p.bbox.x1, p.bbox.y1],
@@ -157,16 +159,19 @@ impl FrameResult {
                 shape,
                 height_m: f.height_m as f32,
                 reserved: [0; 2],
-            });
-            b.keypoints_2d.extend(p.keypoints_2d.iter().flatten());
-            b.keypoints_3d.extend(p.landmarks_3d.iter().flatten());
-            for r in &f.params.body_pose {
-                b.bone_rotations.extend(r.iter().map(|&v| v as f32));
-            }
-            b.masks.extend_from_slice(&p.mask);
-            b.part_masks.extend_from_slice(&p.part_mask);
-            b.heatmaps.extend_from_slice(&p.heatmaps);
-            b.crops.extend_from_slice(&p.crop);
+            };
+            b.push(
+                record,
+                PersonArrays {
+                    keypoints_2d: &p.keypoints_2d,
+                    keypoints_3d: &p.landmarks_3d,
+                    bone_rotations: &f.params.body_pose,
+                    mask: &p.mask,
+                    part_mask: &p.part_mask,
+                    heatmaps: &p.heatmaps,
+                    crop: &p.crop,
+                },
+            );
         }
         b
     }

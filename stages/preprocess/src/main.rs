@@ -3,21 +3,16 @@
 
 use std::process::ExitCode;
 
-use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_graph::stage;
 use troupe_preprocess::{log, PreprocessConfig, Preprocessor};
 use troupe_schemas::{Frame, FrameSchema, Meshes, MeshesSchema, PeopleSchema};
 
-const FRAMES: Input<FrameSchema> = Input::required("frames");
-const PEOPLE: Output<PeopleSchema> = Output::new("people");
-const MESHES: Output<MeshesSchema> = Output::new("meshes");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "preprocess",
-    about: "people, 2D/3D keypoints, masks, part masks, heatmaps, crops and initial bodies (IK + 2D fit) per frame",
-    inputs: &[FRAMES.port()],
-    outputs: &[PEOPLE.port(), MESHES.port()],
-    paths: &["movenet", "blazepose", "selfie", "fit_body", "mesh_body", "pose_prior"],
-};
+troupe_graph::stage_spec! {
+    SPEC: "preprocess", "people, 2D/3D keypoints, masks, part masks, heatmaps, crops and initial bodies (IK + 2D fit) per frame";
+    inputs: FRAMES: FrameSchema = required("frames");
+    outputs: PEOPLE: PeopleSchema = "people", MESHES: MeshesSchema = "meshes";
+    paths: "movenet", "blazepose", "selfie", "fit_body", "mesh_body", "pose_prior";
+}
 
 fn main() -> ExitCode {
     stage::main(&SPEC, |stage, config: PreprocessConfig| {

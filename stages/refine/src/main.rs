@@ -4,22 +4,16 @@
 
 use std::process::ExitCode;
 
-use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_graph::stage;
 use troupe_refine::{log, RefineConfig, Refiner};
 use troupe_schemas::{Contacts, ContactsSchema, Meshes, MeshesSchema, People, PeopleSchema};
 
-const PEOPLE_IN: Input<PeopleSchema> = Input::required("people");
-const CONTACTS: Input<ContactsSchema> = Input::required("contacts");
-const PEOPLE_OUT: Output<PeopleSchema> = Output::new("people");
-const MESHES: Output<MeshesSchema> = Output::new("meshes");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "refine",
-    about: "contact- and penetration-aware refinement of the people predicted to touch (L_opt over pose, shape, translation)",
-    inputs: &[PEOPLE_IN.port(), CONTACTS.port()],
-    outputs: &[PEOPLE_OUT.port(), MESHES.port()],
-    paths: &["body_model", "translation_body_model", "prior"],
-};
+troupe_graph::stage_spec! {
+    SPEC: "refine", "contact- and penetration-aware refinement of the people predicted to touch (L_opt over pose, shape, translation)";
+    inputs: PEOPLE_IN: PeopleSchema = required("people"), CONTACTS: ContactsSchema = required("contacts");
+    outputs: PEOPLE_OUT: PeopleSchema = "people", MESHES: MeshesSchema = "meshes";
+    paths: "body_model", "translation_body_model", "prior";
+}
 
 fn main() -> ExitCode {
     stage::main(&SPEC, |stage, config: RefineConfig| {

@@ -5,19 +5,16 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::anyhow;
 use troupe_graph::recording::rerun;
-use troupe_graph::stage::{self, Output, StageSpec};
+use troupe_graph::stage;
 use troupe_schemas::{Frame, FrameKey, FrameSchema};
 use troupe_source::{decode_image, list_images, OnError, SourceConfig};
 
-const FRAMES: Output<FrameSchema> = Output::new("frames");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "source",
-    about: "reads PNG/JPEG images (files, lists, folders) and sends them as Frames with a pinhole camera",
-    inputs: &[],
-    outputs: &[FRAMES.port()],
-    paths: &["paths"],
-};
+troupe_graph::stage_spec! {
+    SPEC: "source", "reads PNG/JPEG images (files, lists, folders) and sends them as Frames with a pinhole camera";
+    inputs: ;
+    outputs: FRAMES: FrameSchema = "frames";
+    paths: "paths";
+}
 
 fn main() -> ExitCode {
     stage::main(&SPEC, |stage, config: SourceConfig| {

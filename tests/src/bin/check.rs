@@ -2,29 +2,16 @@
 
 use std::process::ExitCode;
 
-use troupe_graph::stage::{self, Input, StageSpec};
+use troupe_graph::stage;
 use troupe_schemas::{ContactsSchema, Frame, FrameSchema, MeshesSchema, PeopleSchema, SceneSchema};
 use troupe_tests::*;
 
-const FRAMES: Input<FrameSchema> = Input::required("frames");
-const PEOPLE: Input<PeopleSchema> = Input::optional("people");
-const MESHES: Input<MeshesSchema> = Input::optional("meshes");
-const CONTACTS: Input<ContactsSchema> = Input::optional("contacts");
-const SCENE: Input<SceneSchema> = Input::optional("scene");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "test-check",
-    about: "test stage: verifies known content and reports what arrived",
-    inputs: &[
-        FRAMES.port(),
-        PEOPLE.port(),
-        MESHES.port(),
-        CONTACTS.port(),
-        SCENE.port(),
-    ],
-    outputs: &[],
-    paths: &[],
-};
+troupe_graph::stage_spec! {
+    SPEC: "test-check", "test stage: verifies known content and reports what arrived";
+    inputs: FRAMES: FrameSchema = required("frames"), PEOPLE: PeopleSchema = optional("people"), MESHES: MeshesSchema = optional("meshes"), CONTACTS: ContactsSchema = optional("contacts"), SCENE: SceneSchema = optional("scene");
+    outputs: ;
+    paths: ;
+}
 
 #[derive(Default, serde::Serialize, serde::Deserialize)]
 struct Config {

@@ -3,31 +3,18 @@
 use std::process::ExitCode;
 use std::time::Duration;
 
-use troupe_graph::stage::{self, Output, StageSpec};
+use troupe_graph::stage;
 use troupe_schemas::{
     ContactsSchema, Frame, FrameKey, FrameSchema, MeshesSchema, PeopleSchema, Scene, SceneSchema,
 };
 use troupe_tests::*;
 
-const FRAMES: Output<FrameSchema> = Output::new("frames");
-const PEOPLE: Output<PeopleSchema> = Output::new("people");
-const MESHES: Output<MeshesSchema> = Output::new("meshes");
-const CONTACTS: Output<ContactsSchema> = Output::new("contacts");
-const SCENE: Output<SceneSchema> = Output::new("scene");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "test-emit",
-    about: "test stage: emits frames of known content on every output",
-    inputs: &[],
-    outputs: &[
-        FRAMES.port(),
-        PEOPLE.port(),
-        MESHES.port(),
-        CONTACTS.port(),
-        SCENE.port(),
-    ],
-    paths: &[],
-};
+troupe_graph::stage_spec! {
+    SPEC: "test-emit", "test stage: emits frames of known content on every output";
+    inputs: ;
+    outputs: FRAMES: FrameSchema = "frames", PEOPLE: PeopleSchema = "people", MESHES: MeshesSchema = "meshes", CONTACTS: ContactsSchema = "contacts", SCENE: SceneSchema = "scene";
+    paths: ;
+}
 
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Config {

@@ -4,20 +4,16 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::bail;
-use troupe_graph::stage::{self, Input, Output, StageSpec};
+use troupe_graph::stage;
 use troupe_schemas::{Frame, FrameSchema};
 use troupe_tests::write_pid;
 
-const FRAMES_IN: Input<FrameSchema> = Input::required("frames");
-const FRAMES_OUT: Output<FrameSchema> = Output::new("frames");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "test-relay",
-    about: "test stage: forwards frames",
-    inputs: &[FRAMES_IN.port()],
-    outputs: &[FRAMES_OUT.port()],
-    paths: &[],
-};
+troupe_graph::stage_spec! {
+    SPEC: "test-relay", "test stage: forwards frames";
+    inputs: FRAMES_IN: FrameSchema = required("frames");
+    outputs: FRAMES_OUT: FrameSchema = "frames";
+    paths: ;
+}
 
 #[derive(serde::Serialize, serde::Deserialize)]
 struct Config {

@@ -6,19 +6,16 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use troupe_graph::stage::{self, Input, StageSpec};
+use troupe_graph::stage;
 use troupe_schemas::FrameSchema;
 use troupe_tests::write_pid;
 
-const FRAMES: Input<FrameSchema> = Input::required("frames");
-
-const SPEC: StageSpec = StageSpec {
-    stage: "test-stubborn",
-    about: "test stage: holds an input open and ignores SIGTERM",
-    inputs: &[FRAMES.port()],
-    outputs: &[],
-    paths: &[],
-};
+troupe_graph::stage_spec! {
+    SPEC: "test-stubborn", "test stage: holds an input open and ignores SIGTERM";
+    inputs: FRAMES: FrameSchema = required("frames");
+    outputs: ;
+    paths: ;
+}
 
 #[derive(Default, serde::Serialize, serde::Deserialize)]
 struct Config {
