@@ -8,6 +8,10 @@ pub enum EvalError {
     /// Bad command line.
     #[error("{0}")]
     Usage(String),
+    /// SIGINT or SIGTERM arrived: the graph run was stopped (its stages and shared memory are
+    /// gone) and nothing more was scored or written.
+    #[error("stopped by a signal; {0}")]
+    Stopped(String),
     /// The data set folder is missing or has nothing to evaluate.
     #[error("{path}: {why}")]
     Dataset {

@@ -106,17 +106,17 @@ pub fn load_model(path: &Path) -> Result<BodyModel, EvalError> {
     })
 }
 
-/// The exit status of an eval command: 0 done, 2 bad command line, 1 any other error (printed
-/// once, prefixed with the command's name).
+/// The exit status of an eval command: 0 done, 2 bad command line, 130 stopped by SIGINT or
+/// SIGTERM (as `troupe run`), 1 any other error (printed once, prefixed with the command's name).
 pub fn exit_code(command: &str, result: Result<(), EvalError>) -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("{command}: {e}");
-            if matches!(e, EvalError::Usage(_)) {
-                std::process::ExitCode::from(2)
-            } else {
-                std::process::ExitCode::FAILURE
+            match e {
+                EvalError::Usage(_) => std::process::ExitCode::from(2),
+                EvalError::Stopped(_) => std::process::ExitCode::from(130),
+                _ => std::process::ExitCode::FAILURE,
             }
         }
     }

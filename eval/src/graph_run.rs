@@ -1,8 +1,10 @@
 //! The graph that evaluation drives: its source and export stages ([`GraphPlan`]) and one
 //! `troupe run` over the whole data set ([`run_graph`]).
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use crate::{Dataset, EvalError};
 
@@ -146,7 +148,7 @@ pub fn run_graph(
     for s in &sets {
         cmd.arg("--set").arg(s);
     }
-    let output = cmd.output().map_err(|e| EvalError::Run {
+    let output = run_to_end(cmd).map_err(|e| EvalError::Run {
         graph: plan.file.clone(),
         status: format!("cannot start {}: {e}", troupe_executable().display()),
         tail: String::new(),
@@ -155,6 +157,13 @@ pub fn run_graph(
         + &String::from_utf8_lossy(&output.stdout);
     std::fs::create_dir_all(run_dir).ok();
     std::fs::write(run_dir.join("run.log"), &log).ok();
+    if output.stopped {
+        return Err(EvalError::Stopped(format!(
+            "the run of {} was stopped and cleaned up (its log: {})",
+            plan.file.display(),
+            run_dir.join("run.log").display()
+        )));
+    }
     if !output.status.success() {
         let lines: Vec<&str> = log.lines().collect();
         let tail = lines[lines.len().saturating_sub(25)..].join("\n");
@@ -165,6 +174,57 @@ pub fn run_graph(
         });
     }
     Ok(())
+}
+
+/// What a `troupe run` left: its exit status, output, and whether a stop request ended it.
+struct RunOutput {
+    status: std::process::ExitStatus,
+    stdout: Vec<u8>,
+    stderr: Vec<u8>,
+    stopped: bool,
+}
+
+/// Runs `cmd` (`troupe run`) to its end. A stop request to this process (SIGINT, SIGTERM: see
+/// `troupe_graph::signal`) is passed on as SIGTERM, and the launcher's clean stop (its stages
+/// stopped, shared memory removed) is waited for. The launcher has its own process group, so a
+/// Ctrl-C reaches it only through here, and it is told to stop if this process dies.
+fn run_to_end(mut cmd: Command) -> std::io::Result<RunOutput> {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    troupe_graph::signal::stop_with_this_process(&mut cmd);
+    let mut child = cmd.spawn()?;
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            if let Some(mut p) = pipe {
+                p.read_to_end(&mut bytes).ok();
+            }
+            bytes
+        })
+    };
+    let stdout = drain(child.stdout.take().map(|p| Box::new(p) as _));
+    let stderr = drain(child.stderr.take().map(|p| Box::new(p) as _));
+    let mut stopped = false;
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if !stopped && troupe_graph::signal::stop_requested() {
+            stopped = true;
+            // SAFETY: kill with a live child's pid.
+            unsafe {
+                libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    Ok(RunOutput {
+        status,
+        stdout: stdout.join().unwrap_or_default(),
+        stderr: stderr.join().unwrap_or_default(),
+        stopped,
+    })
 }
 
 #[cfg(test)]

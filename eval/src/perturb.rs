@@ -227,5 +227,7 @@ fn run() -> Result<(), EvalError> {
 }
 
 fn main() -> ExitCode {
+    // a stop request stops the graph run cleanly and ends with an error, nothing half-written
+    troupe_graph::signal::catch_stop_signals();
     exit_code("troupe perturb", run())
 }

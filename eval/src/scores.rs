@@ -516,6 +516,9 @@ pub fn evaluate_export(
                 let Some(item) = dataset.items.get(i) else {
                     return;
                 };
+                if troupe_graph::signal::stop_requested() {
+                    return;
+                }
                 let frame = frames.get(item.image.to_string_lossy().as_ref());
                 let r = evaluate_item(item, frame, model, options);
                 if let Ok(mut slot) = results[i].lock() {
@@ -524,6 +527,9 @@ pub fn evaluate_export(
             });
         }
     });
+    if troupe_graph::signal::stop_requested() {
+        return Err(EvalError::Stopped("scoring was left unfinished".into()));
+    }
     results
         .into_iter()
         .map(|m| {

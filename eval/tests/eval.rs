@@ -4,9 +4,14 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
+use std::time::Duration;
 use troupe_synth::output::write_scene;
 use troupe_synth::scene::{Category, Generator, SynthOptions};
-use troupe_tests::process::{binary, pipeline, repo_root as root, stage};
+
+use troupe_tests::process::{
+    alive, all_pids, binary, leftovers, pipeline, repo_root as root, run_id_in, spawn_troupe,
+    stage, wait_for_pid, wait_with_watchdog,
+};
 
 fn eval(args: &[&str]) -> Output {
     for b in ["troupe", "troupe-source", "troupe-oracle", "troupe-export"] {
@@ -408,4 +413,73 @@ fn perturb_prints_a_row_per_level_and_export() {
         5
     );
     assert!(out.join("level_0.1/eval.json").is_file());
+}
+
+/// SIGTERM to `troupe eval` (sent to `troupe`, which becomes `troupe-eval`) while its graph runs:
+/// the run is stopped as the launcher stops it (stages gone, shared memory removed), the command
+/// exits 130 naming the stop, and no eval.json is written.
+#[test]
+fn sigterm_stops_the_graph_run_cleanly() {
+    let (tmp, data) = temp_dataset(2);
+    for b in [
+        "troupe-eval",
+        "troupe-source",
+        "troupe-test-relay",
+        "troupe-oracle",
+        "troupe-export",
+    ] {
+        binary(b);
+    }
+    // the shipped oracle graph with a relay before the oracle that takes 400 ms a frame, so that
+    // the run is surely going when it is stopped
+    let oracle =
+        std::fs::read_to_string(root().join("graph/graphs/oracle.toml")).expect("oracle.toml");
+    let oracle_input = "exec = \"troupe-oracle\"\ninputs.frames = \"source.frames\"";
+    assert!(oracle.contains(oracle_input), "{oracle}");
+    let slow = oracle.replace(
+        oracle_input,
+        "exec = \"troupe-oracle\"\ninputs.frames = \"relay.frames\"",
+    ) + "\n[[stage]]\nid = \"relay\"\nexec = \"troupe-test-relay\"\ninputs.frames = \"source.frames\"\nconfig = { delay_ms = 400 }\n";
+    let graph = tmp.path().join("slow_oracle.toml");
+    std::fs::write(&graph, slow).expect("write the graph");
+    let out = tmp.path().join("out");
+    let child = spawn_troupe(&[
+        "eval",
+        "--graph",
+        graph.to_str().expect("UTF-8 path"),
+        "--dataset",
+        data.to_str().expect("UTF-8 path"),
+        "--out",
+        out.to_str().expect("UTF-8 path"),
+    ]);
+    let run_out = out.join("run");
+    let relay = wait_for_pid(&run_out, "relay", Duration::from_secs(60));
+    // SAFETY: kill with the pid of our own child.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGTERM);
+    }
+    let r = wait_with_watchdog(child, Duration::from_secs(60));
+    assert_eq!(r.status.code(), Some(130), "{}", r.stderr);
+    assert!(
+        r.stderr
+            .contains("troupe eval: stopped by a signal; the run of"),
+        "{}",
+        r.stderr
+    );
+    let log = std::fs::read_to_string(run_out.join("run.log")).expect("run.log");
+    assert!(
+        log.contains("troupe: interrupted; all stages stopped, shared memory removed"),
+        "{log}"
+    );
+    for pid in all_pids(&run_out) {
+        assert!(!alive(pid), "process {pid} of the run is still alive");
+    }
+    assert!(!alive(relay));
+    let run_id = run_id_in(&log).unwrap_or_else(|| panic!("no run id in:\n{log}"));
+    let left = leftovers(&run_id);
+    assert!(left.is_empty(), "files of the run remain: {left:?}");
+    assert!(
+        !out.join("eval.json").exists(),
+        "a stopped eval wrote eval.json"
+    );
 }

@@ -179,20 +179,20 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// `troupe X ARGS` runs the program `troupe-X ARGS` found beside `troupe` or on PATH (as git does),
-/// so that tools such as `troupe synth` live in their own crates.
+/// `troupe X ARGS` becomes the program `troupe-X ARGS` found beside `troupe` or on PATH (as git
+/// does), so that tools such as `troupe synth` live in their own crates. The program replaces this
+/// process (exec, as cargo does for its subcommands): same pid, so a signal sent to `troupe`
+/// reaches the tool, and its exit status is the command's.
 fn run_extension(command: &str) -> ExitCode {
+    use std::os::unix::process::CommandExt;
     let name = format!("troupe-{command}");
     let Ok(exe) = crate::describe::find_executable(&name, std::path::Path::new(".")) else {
         eprintln!("troupe: unknown command `{command}`\n\n{USAGE}");
         return ExitCode::from(2);
     };
-    let args: Vec<String> = std::env::args().skip(2).collect();
-    match std::process::Command::new(&exe).args(&args).status() {
-        Ok(status) => ExitCode::from(status.code().unwrap_or(1).clamp(0, 255) as u8),
-        Err(e) => {
-            eprintln!("troupe: cannot run {}: {e}", exe.display());
-            ExitCode::FAILURE
-        }
-    }
+    let args: Vec<std::ffi::OsString> = std::env::args_os().skip(2).collect();
+    // exec returns only when it failed
+    let e = std::process::Command::new(&exe).args(&args).exec();
+    eprintln!("troupe: cannot run {}: {e}", exe.display());
+    ExitCode::FAILURE
 }

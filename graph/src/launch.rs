@@ -3,10 +3,9 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, IsTerminal, Write};
-use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -37,12 +36,6 @@ pub enum RunOutcome {
     Interrupted,
     /// A stage failed; the message names it, its status and its last log lines.
     Failed(String),
-}
-
-static LAUNCHER_STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_launcher_signal(_: libc::c_int) {
-    LAUNCHER_STOP.store(true, Ordering::Relaxed);
 }
 
 struct Running {
@@ -122,14 +115,7 @@ pub fn launches(
 
 /// Runs the graph to its end. Always removes the run's shared-memory resources before returning.
 pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<RunOutcome> {
-    // SAFETY: the handler only stores to an atomic.
-    unsafe {
-        let mut action: libc::sigaction = std::mem::zeroed();
-        action.sa_sigaction = on_launcher_signal as *const () as usize;
-        libc::sigemptyset(&mut action.sa_mask);
-        libc::sigaction(libc::SIGINT, &action, std::ptr::null_mut());
-        libc::sigaction(libc::SIGTERM, &action, std::ptr::null_mut());
-    }
+    crate::signal::catch_stop_signals();
     std::fs::create_dir_all(&options.out_dir).map_err(|e| {
         anyhow::anyhow!(
             "cannot create the output folder {}: {e}",
@@ -166,7 +152,7 @@ pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<
     let tty = std::io::stderr().is_terminal();
     let mut last_line = String::new();
     while outcome.is_none() {
-        if LAUNCHER_STOP.load(Ordering::Relaxed) {
+        if crate::signal::stop_requested() {
             outcome = Some(RunOutcome::Interrupted);
             break;
         }
@@ -319,16 +305,10 @@ fn spawn_stage(id: &str, exec: &PathBuf, launch: &Launch) -> anyhow::Result<Runn
     cmd.env(LAUNCH_ENV, serde_json::to_string(launch)?)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        // own process group: a Ctrl-C reaches the launcher only, which stops the stages in order
-        .process_group(0);
-    // SAFETY: prctl is async-signal-safe; a stage dies with its launcher, even one killed by SIGKILL.
-    unsafe {
-        cmd.pre_exec(|| {
-            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-            Ok(())
-        });
-    }
+        .stderr(Stdio::piped());
+    // a Ctrl-C reaches the launcher only, which stops the stages in order; a stage dies with its
+    // launcher, even one killed by SIGKILL
+    crate::signal::stop_with_this_process(&mut cmd);
     let mut child = cmd.spawn()?;
     let tail = Arc::new(Mutex::new(VecDeque::new()));
     let frames = Arc::new(Mutex::new(0u64));

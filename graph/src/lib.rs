@@ -13,6 +13,7 @@ pub mod describe;
 pub mod file;
 pub mod launch;
 pub mod recording;
+pub mod signal;
 pub mod stage;
 pub mod transport;
 

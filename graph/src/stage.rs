@@ -32,7 +32,6 @@
 use std::collections::BTreeMap;
 use std::marker::PhantomData;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::{anyhow, bail, Context as _};
@@ -259,23 +258,6 @@ pub struct Launch {
     pub out_dir: std::path::PathBuf,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Relaxed);
-}
-
-fn install_signal_handlers() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        let mut action: libc::sigaction = std::mem::zeroed();
-        action.sa_sigaction = on_signal as *const () as usize;
-        libc::sigemptyset(&mut action.sa_mask);
-        libc::sigaction(libc::SIGINT, &action, std::ptr::null_mut());
-        libc::sigaction(libc::SIGTERM, &action, std::ptr::null_mut());
-    }
-}
-
 /// Config structs hold `f32`s, which serde turns into the nearest `f64` (0.3 becomes
 /// 0.30000001192092896). Numbers that are exactly an `f32` get that `f32`'s shortest decimal back, so
 /// `--describe` and the graph tools show the value the stage's author wrote.
@@ -336,7 +318,7 @@ where
             ExitCode::SUCCESS
         };
     }
-    install_signal_handlers();
+    crate::signal::catch_stop_signals();
     let result = Stage::open(spec, config_defaults).and_then(|mut stage| {
         let r = stage
             .ctx
@@ -554,7 +536,7 @@ impl Stage {
             if ended.iter().all(|&e| e) {
                 break;
             }
-            if STOP.load(Ordering::Relaxed) {
+            if crate::signal::stop_requested() {
                 return Err(TransportError::Stopped.into());
             }
             waitset
@@ -599,14 +581,14 @@ impl Stage {
             };
             for (_, senders) in self.ctx.outputs.values_mut() {
                 for s in senders.iter_mut() {
-                    if let Err(e) = s.send_with(&header, 0, &STOP, |_| {}) {
+                    if let Err(e) = s.send_with(&header, 0, crate::signal::stop_flag(), |_| {}) {
                         result = Err(e.into());
                     }
                 }
             }
             for (_, senders) in self.ctx.outputs.values_mut() {
                 for s in senders.iter_mut() {
-                    if let Err(e) = s.flush(&STOP, Duration::from_secs(30)) {
+                    if let Err(e) = s.flush(crate::signal::stop_flag(), Duration::from_secs(30)) {
                         if !matches!(e, TransportError::ConsumerGone { .. }) {
                             result = Err(e.into());
                         }
@@ -685,7 +667,7 @@ impl Context {
 
     /// Whether a stop (SIGINT, SIGTERM) has been requested; long computations should check it.
     pub fn stopping(&self) -> bool {
-        STOP.load(Ordering::Relaxed)
+        crate::signal::stop_requested()
     }
 
     /// Sends `msg` for frame `key` on `output` to every input it feeds. The message type must be
@@ -723,7 +705,7 @@ impl Context {
         layout_arrays::<S>(&mut header, &lens);
         let len = payload_len_for(&lens);
         for s in senders.iter_mut() {
-            s.send_with(&header, len, &STOP, |payload| {
+            s.send_with(&header, len, crate::signal::stop_flag(), |payload| {
                 write_message(&arrays, payload)
             })?;
         }

@@ -121,6 +121,66 @@ pub fn wait_with_watchdog(mut child: Child, watchdog: Duration) -> Finished {
     }
 }
 
+/// Every file or folder in `/dev/shm` and `/tmp/iceoryx2` that belongs to run `run_id`.
+pub fn leftovers(run_id: &str) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().contains(run_id) {
+                    found.push(e.path());
+                }
+            }
+        }
+    }
+    found
+}
+
+/// Whether a process with this pid still exists (zombies count as gone).
+pub fn alive(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => {
+            // field 3 is the state; Z = zombie, X = dead
+            let state = stat
+                .rsplit_once(')')
+                .and_then(|(_, rest)| rest.split_whitespace().next())
+                .unwrap_or("");
+            state != "Z" && state != "X"
+        }
+        Err(_) => false,
+    }
+}
+
+/// Waits (at most `timeout`) for `<out>/pids/<stage>.pid` and returns the pid in it.
+pub fn wait_for_pid(out: &Path, stage: &str, timeout: Duration) -> i32 {
+    let path = out.join("pids").join(format!("{stage}.pid"));
+    let start = Instant::now();
+    loop {
+        if let Ok(s) = std::fs::read_to_string(&path) {
+            if let Ok(pid) = s.trim().parse() {
+                return pid;
+            }
+        }
+        assert!(
+            start.elapsed() < timeout,
+            "stage `{stage}` never wrote {}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+pub fn all_pids(out: &Path) -> Vec<i32> {
+    std::fs::read_dir(out.join("pids"))
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| std::fs::read_to_string(e.path()).ok())
+                .filter_map(|s| s.trim().parse().ok())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 /// How long a test's `troupe` run may take before it is killed.
 pub const WATCHDOG: Duration = Duration::from_secs(180);
 
