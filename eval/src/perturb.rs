@@ -11,7 +11,8 @@ use troupe_eval::{evaluate, exit_code, load_model, say, EvalError, Evaluation, S
 const USAGE: &str =
     "usage: troupe perturb --dataset DIR [--levels 0.05,0.1,0.2] [--out DIR (out/perturb)]
        [--graph graph/graphs/perturb.toml] [--samples N (10000)] [--seed S (1): the noise]
-       [--translation-noise M (0)] [--workers N] [--model models/body/anny_notoes.safetensors]
+       [--translation-noise M (0)] [--workers N] [--set stage.key=value ...]
+       [--model models/body/anny_notoes.safetensors]
 For each level (radians: standard deviation of the noise on every axis-angle component of the
 global rotation and the body pose) runs the graph over the `troupe synth` scenes of DIR and prints
 one table: level x {before, after with the truth's contacts, after with the contact stage's}: CD,
@@ -72,6 +73,8 @@ fn parse() -> Result<Option<Parsed>, EvalError> {
             "--translation-noise" => translation = float(&value()?, "--translation-noise")?,
             "--workers" => e.workers = float(&value()?, "--workers")?.clamp(1.0, 64.0) as usize,
             "--model" => e.model = PathBuf::from(value()?),
+            // more graph overrides, e.g. `--set 'contact.method="learned"'`
+            "--set" => e.sets.push(value()?),
             "-h" | "--help" => {
                 say(&(USAGE.to_string() + "\n"));
                 return Ok(None);
@@ -104,6 +107,7 @@ fn run() -> Result<(), EvalError> {
             format!("oracle.translation_noise_m={translation}"),
             format!("oracle.seed={seed}"),
         ];
+        e.sets.extend(base.sets.iter().cloned());
         let (report, run_s, score_s) = evaluate(&e, &model)?;
         if !report.has_truth {
             return Err(EvalError::Dataset {

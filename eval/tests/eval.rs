@@ -413,6 +413,24 @@ fn perturb_prints_a_row_per_level_and_export() {
         5
     );
     assert!(out.join("level_0.1/eval.json").is_file());
+    // --set reaches the graph: a misspelt key is refused by name
+    let o = Command::new(binary("troupe-perturb"))
+        .args([
+            "--dataset",
+            data.to_str().unwrap(),
+            "--graph",
+            graph.to_str().unwrap(),
+        ])
+        .args(["--levels", "0", "--set", "oracle.pose_nois_rad=1"])
+        .args(["--out", tmp.path().join("out_set").to_str().unwrap()])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    let stderr = failed(o);
+    assert!(
+        stderr.contains("has no config key `pose_nois_rad`"),
+        "{stderr}"
+    );
 }
 
 /// SIGTERM to `troupe eval` (sent to `troupe`, which becomes `troupe-eval`) while its graph runs:
