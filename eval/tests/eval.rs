@@ -371,22 +371,18 @@ fn perturb_prints_a_row_per_level_and_export() {
     );
     std::fs::write(&graph, graph_text).unwrap();
     let out = tmp.path().join("out");
-    let o = Command::new(binary("troupe-perturb"))
-        .args([
-            "--dataset",
-            data.to_str().unwrap(),
-            "--graph",
-            graph.to_str().unwrap(),
-            "--levels",
-            "0,0.1",
-            "--samples",
-            "1000",
-            "--out",
-            out.to_str().unwrap(),
-        ])
-        .current_dir(root())
-        .output()
-        .unwrap();
+    // `troupe perturb` of the graph on the data set into `out`, plus `extra`
+    let perturb = |out: &Path, extra: &[&str]| {
+        Command::new(binary("troupe-perturb"))
+            .args(["--dataset", data.to_str().unwrap()])
+            .args(["--graph", graph.to_str().unwrap()])
+            .args(["--out", out.to_str().unwrap()])
+            .args(extra)
+            .current_dir(root())
+            .output()
+            .unwrap()
+    };
+    let o = perturb(&out, &["--levels", "0,0.1", "--samples", "1000"]);
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -414,18 +410,10 @@ fn perturb_prints_a_row_per_level_and_export() {
     );
     assert!(out.join("level_0.1/eval.json").is_file());
     // --set reaches the graph: a misspelt key is refused by name
-    let o = Command::new(binary("troupe-perturb"))
-        .args([
-            "--dataset",
-            data.to_str().unwrap(),
-            "--graph",
-            graph.to_str().unwrap(),
-        ])
-        .args(["--levels", "0", "--set", "oracle.pose_nois_rad=1"])
-        .args(["--out", tmp.path().join("out_set").to_str().unwrap()])
-        .current_dir(root())
-        .output()
-        .unwrap();
+    let o = perturb(
+        &tmp.path().join("out_set"),
+        &["--levels", "0", "--set", "oracle.pose_nois_rad=1"],
+    );
     let stderr = failed(o);
     assert!(
         stderr.contains("has no config key `pose_nois_rad`"),
