@@ -194,17 +194,8 @@ fn run_to_end(mut cmd: Command) -> std::io::Result<RunOutput> {
         .stderr(Stdio::piped());
     troupe_graph::signal::stop_with_this_process(&mut cmd);
     let mut child = cmd.spawn()?;
-    let drain = |pipe: Option<Box<dyn Read + Send>>| {
-        std::thread::spawn(move || {
-            let mut bytes = Vec::new();
-            if let Some(mut p) = pipe {
-                p.read_to_end(&mut bytes).ok();
-            }
-            bytes
-        })
-    };
-    let stdout = drain(child.stdout.take().map(|p| Box::new(p) as _));
-    let stderr = drain(child.stderr.take().map(|p| Box::new(p) as _));
+    let stdout = read_on_a_thread(child.stdout.take());
+    let stderr = read_on_a_thread(child.stderr.take());
     let mut stopped = false;
     let status = loop {
         if let Some(status) = child.try_wait()? {
@@ -224,6 +215,17 @@ fn run_to_end(mut cmd: Command) -> std::io::Result<RunOutput> {
         stdout: stdout.join().unwrap_or_default(),
         stderr: stderr.join().unwrap_or_default(),
         stopped,
+    })
+}
+
+/// Reads `pipe` to its end on a thread of its own (so that neither pipe of a child fills up).
+fn read_on_a_thread<R: Read + Send + 'static>(pipe: Option<R>) -> std::thread::JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut bytes = Vec::new();
+        if let Some(mut p) = pipe {
+            p.read_to_end(&mut bytes).ok();
+        }
+        bytes
     })
 }
 
