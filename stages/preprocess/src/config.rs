@@ -62,6 +62,12 @@ pub struct PreprocessConfig {
     pub pose_prior: PathBuf,
     pub ik_pose_prior_weight: f64,
     pub fit_pose_prior_weight: f64,
+    /// Weight of the silhouette terms in the fit in the scene (`silhouette.rs`: the body within the
+    /// person's mask, the mask's outline covered; 1 weighs as much as 17 keypoints; 0: keypoints only).
+    pub silhouette_weight: f64,
+    /// With the silhouette: the pull of the girth phenotypes (gender, muscle, weight, proportions)
+    /// towards the inverse kinematics' (100 holds them; the stature stays the scene's either way).
+    pub silhouette_shape_prior: f64,
     /// A mask pixel belongs to a person when BlazePose's probability is above this.
     pub mask_threshold: f32,
     /// ... and the selfie segmentation's probability is above this.
@@ -126,6 +132,8 @@ impl Default for PreprocessConfig {
             pose_prior: "models/prior/pose_gmm.safetensors".into(),
             ik_pose_prior_weight: 0.03,
             fit_pose_prior_weight: 1.0,
+            silhouette_weight: 0.0,
+            silhouette_shape_prior: 100.0,
             mask_threshold: 0.5,
             selfie_threshold: 0.3,
             heatmap_size: 64,
@@ -205,11 +213,13 @@ impl PreprocessConfig {
         for (name, v) in [
             ("ik_pose_prior_weight", self.ik_pose_prior_weight),
             ("fit_pose_prior_weight", self.fit_pose_prior_weight),
+            ("silhouette_weight", self.silhouette_weight),
+            ("silhouette_shape_prior", self.silhouette_shape_prior),
         ] {
             // NaN is refused too
             if !(v >= 0.0 && v.is_finite()) {
                 return bad(format!(
-                    "{name} = {v} must be 0 (no pose prior) or a positive weight"
+                    "{name} = {v} must be 0 (left out) or a positive weight"
                 ));
             }
         }

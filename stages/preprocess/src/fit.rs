@@ -11,6 +11,10 @@ use troupe_body::prior::PosePrior;
 use troupe_body::{BodyModel, BodyParams, ParamsError, BLAZEPOSE_FROM_ANNY, SHAPE_COUNT};
 use troupe_schemas::PinholeCamera;
 
+use troupe_geometry::raster::{render, RenderOptions};
+
+use crate::silhouette::Silhouette;
+
 /// Index of the phenotype `height` among Anny's 6.
 const HEIGHT_PHENOTYPE: usize = 4;
 /// Prior weights of the inverse kinematics (residuals in metres).
@@ -41,6 +45,15 @@ const CAMERA_UP: Vector3<f64> = Vector3::new(0.0, -1.0, 0.0);
 const BLAZEPOSE_HIP_WEIGHT: f64 = 0.3;
 /// Weight of a BlazePose 2D landmark in the 2D fit relative to a MoveNet keypoint of the same score.
 const BLAZEPOSE_2D_WEIGHT: f64 = 0.5;
+/// Every this many vertices of the fitted body are projected for the silhouette terms.
+const SILHOUETTE_VERTEX_STRIDE: usize = 3;
+/// An outline point farther than this share of the box height from the body is left out (a mask
+/// error, or a part of someone not found).
+const SILHOUETTE_OUTLINE_CAP: f64 = 0.15;
+/// Weight of holding the stature while the silhouette changes the shape: residual per 1 % of it.
+const SILHOUETTE_STATURE: f64 = 10.0;
+/// The phenotypes the silhouette may change (the girth): gender, muscle, weight, proportions.
+const GIRTH_PHENOTYPES: [usize; 4] = [0, 2, 3, 5];
 
 /// How the fit runs.
 #[derive(Debug, Clone, Copy)]
@@ -59,6 +72,13 @@ pub struct FitOptions {
     /// inverse kinematics and in the 2D fit; 0 leaves it out.
     pub ik_pose_prior_weight: f64,
     pub fit_pose_prior_weight: f64,
+    /// Weight of the silhouette terms in the fit in the scene ([`crate::silhouette`]; 1: as much as
+    /// 17 keypoints); 0 leaves them out.
+    pub silhouette_weight: f64,
+    /// With the silhouette: the pull of the phenotypes that set the body's girth (gender, muscle,
+    /// weight, proportions) towards the inverse kinematics' (units as [`FIT_SHAPE_PRIOR`]); the
+    /// stature stays the scene's.
+    pub silhouette_shape_prior: f64,
 }
 
 impl Default for FitOptions {
@@ -73,6 +93,8 @@ impl Default for FitOptions {
             prior_age: ADULT_AGE,
             ik_pose_prior_weight: 0.0,
             fit_pose_prior_weight: 0.0,
+            silhouette_weight: 0.0,
+            silhouette_shape_prior: FIT_SHAPE_PRIOR,
         }
     }
 }
@@ -122,6 +144,8 @@ pub struct Fitter {
     root_from_translation: Matrix3<f64>,
     /// The pose prior over the body pose, when the fits use one.
     pose_prior: Option<PosePrior>,
+    /// The vertices whose projections the silhouette terms compare with the mask.
+    silhouette_vertices: Vec<u32>,
 }
 
 fn v3(p: [f64; 3]) -> Vector3<f64> {
@@ -250,6 +274,9 @@ impl Fitter {
             neutral_frame,
             root_from_translation,
             pose_prior: None,
+            silhouette_vertices: (0..model.vertex_count() as u32)
+                .step_by(SILHOUETTE_VERTEX_STRIDE)
+                .collect(),
         })
     }
 
@@ -282,6 +309,98 @@ impl Fitter {
                 j[start + 3 + c] = w * pj[i * d + c];
             }
         }
+    }
+
+    /// Rows of the silhouette terms ([`crate::silhouette`]) at `bp`: the projected vertices that
+    /// fall where the person cannot be seen, and the mask's outline points not covered by the body.
+    /// Each term together weighs `options.silhouette_weight` times 17 keypoints' worth.
+    #[allow(clippy::too_many_arguments)]
+    fn push_silhouette(
+        &self,
+        r: &mut Vec<f64>,
+        j: &mut Vec<f64>,
+        model: &BodyModel,
+        bp: &BodyParams,
+        camera: &PinholeCamera,
+        sil: &Silhouette,
+        options: &FitOptions,
+        scale: f64,
+        obs: &PersonObservation,
+    ) -> Result<(), ParamsError> {
+        let vj = model.vertex_jacobian(bp, Some(&self.silhouette_vertices))?;
+        let cols = model.parameter_count();
+        let (fx, fy, cx, cy) = (
+            camera.fx as f64,
+            camera.fy as f64,
+            camera.cx as f64,
+            camera.cy as f64,
+        );
+        let n = vj.points.len();
+        // projections and their Jacobians (rows u, v per vertex)
+        let mut uv = Vec::with_capacity(n);
+        let mut duv = vec![0.0; 2 * n * cols];
+        for (i, p) in vj.points.iter().enumerate() {
+            let z = p[2].max(0.05);
+            uv.push([fx * p[0] / z + cx, fy * p[1] / z + cy]);
+            let block = vj.jacobian.point(i);
+            for c in 0..cols {
+                let dz = block[2 * cols + c];
+                duv[2 * i * cols + c] = fx * (block[c] / z - p[0] * dz / (z * z));
+                duv[(2 * i + 1) * cols + c] = fy * (block[cols + c] / z - p[1] * dz / (z * z));
+            }
+        }
+        let w = options.silhouette_weight / scale;
+        let wa = w * (17.0 / n.max(1) as f64).sqrt();
+        for (i, &[u, v]) in uv.iter().enumerate() {
+            let (d, g) = sil.outside_distance(u, v);
+            if d <= 0.0 {
+                continue;
+            }
+            r.push(wa * d);
+            let (ju, jv) = (
+                &duv[2 * i * cols..(2 * i + 1) * cols],
+                &duv[(2 * i + 1) * cols..(2 * i + 2) * cols],
+            );
+            j.extend((0..cols).map(|c| wa * (g[0] * ju[c] + g[1] * jv[c])));
+        }
+        // the outline points the body's projection leaves uncovered (one-sided: a point-to-vertex
+        // distance would also pull at points already covered, and inflate the body)
+        let posed = model.pose(bp)?.vertices;
+        let mesh = crate::render::labelled_mesh(model, &posed);
+        let covered: Vec<bool> = match render(
+            &sil.grid_camera(camera),
+            &nalgebra::Isometry3::identity(),
+            &[&mesh],
+            &RenderOptions::default(),
+        ) {
+            Ok(rendering) => rendering.instance.iter().map(|&i| i != 0).collect(),
+            // a body the grid cannot show (behind the camera): every point uncovered
+            Err(_) => Vec::new(),
+        };
+        let wb = w * (17.0 / sil.outline().len().max(1) as f64).sqrt();
+        let cap = SILHOUETTE_OUTLINE_CAP * obs.box_height as f64;
+        for b in sil.uncovered_outline(&covered) {
+            let Some((i, d2)) = uv
+                .iter()
+                .map(|p| (p[0] - b[0]).powi(2) + (p[1] - b[1]).powi(2))
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+            else {
+                continue;
+            };
+            if d2 > cap * cap {
+                continue;
+            }
+            for row in 0..2 {
+                r.push(wb * (uv[i][row] - b[row]));
+                j.extend(
+                    duv[(2 * i + row) * cols..(2 * i + row + 1) * cols]
+                        .iter()
+                        .map(|v| wb * v),
+                );
+            }
+        }
+        Ok(())
     }
 
     /// Root joint of `params` (bone 0's head) in the frame the parameters live in.
@@ -394,7 +513,9 @@ impl Fitter {
             self.shift(&mut params, Vector3::new(0.0, 0.0, 3.0) - kp_mid);
         }
         let prior = ik.clone();
-        self.fit_2d(model, camera, obs, options, params, &prior, ik, CAMERA_UP)
+        self.fit_2d(
+            model, camera, obs, options, params, &prior, ik, CAMERA_UP, None,
+        )
     }
 
     /// The fit again, in the scene found for everyone ([`crate::scene`]): the body scaled by
@@ -411,6 +532,7 @@ impl Fitter {
         first: &BodyFit,
         scale: f64,
         up: Vector3<f64>,
+        silhouette: Option<&Silhouette>,
     ) -> Result<BodyFit, ParamsError> {
         let shape = shape_with_stature(model, &first.params.shape, scale * first.height_m)?;
         let mut start = first.params.clone();
@@ -432,6 +554,7 @@ impl Fitter {
             &prior,
             first.ik_params.clone(),
             up,
+            silhouette,
         )
     }
 
@@ -448,6 +571,7 @@ impl Fitter {
         prior: &BodyParams,
         ik: BodyParams,
         up: Vector3<f64>,
+        silhouette: Option<&Silhouette>,
     ) -> Result<BodyFit, ParamsError> {
         let used: Vec<usize> = (0..17)
             .filter(|&k| obs.keypoints_2d[k][2] >= options.min_keypoint_score)
@@ -459,6 +583,9 @@ impl Fitter {
         let scale = (0.01 * obs.box_height as f64).max(0.5);
         let prior_x = prior.to_vector();
         let w_prior = options.prior_weight;
+        let silhouette = silhouette.filter(|_| options.silhouette_weight > 0.0);
+        // the stature the silhouette's shape changes must keep: the one the fit starts from
+        let stature = model.standing_height(&prior.shape)?;
         let (fx, fy, cx, cy) = (
             camera.fx as f64,
             camera.fy as f64,
@@ -509,12 +636,22 @@ impl Fitter {
             // leaning towards or away from the camera barely shows in 2D: the upright prior decides
             push_upright(&mut r, &mut j, x, cols, FIT_UPRIGHT_PRIOR, &up);
             self.push_pose_prior(&mut r, &mut j, x, cols, sc, options.fit_pose_prior_weight);
+            if let Some(sil) = silhouette {
+                self.push_silhouette(&mut r, &mut j, model, &bp, camera, sil, options, scale, obs)?;
+                push_stature(&mut r, &mut j, model, x, cols, sc, stature)?;
+            }
             Ok((r, j))
         };
         let x = if targets.is_empty() {
             params.to_vector()
         } else {
-            let prior = diagonal_prior(cols, sc, Some((&prior_x, w_prior)), options);
+            let mut prior = diagonal_prior(cols, sc, Some((&prior_x, w_prior)), options);
+            if silhouette.is_some() {
+                // the height phenotype too: the stature row holds the stature instead
+                for q in GIRTH_PHENOTYPES.iter().copied().chain([HEIGHT_PHENOTYPE]) {
+                    prior.weights[sc + q] = options.silhouette_shape_prior;
+                }
+            }
             levenberg_marquardt(
                 params.to_vector(),
                 options.fit_iterations,
@@ -605,6 +742,32 @@ fn diagonal_prior(
         }
     }
     DiagonalPrior { weights, targets }
+}
+
+/// One row holding the standing height of the shape `x[sc..sc + 6]` at `stature_m` (per 1 % of it,
+/// weighted by [`SILHOUETTE_STATURE`]); derivatives by finite differences over the phenotypes.
+fn push_stature(
+    r: &mut Vec<f64>,
+    j: &mut Vec<f64>,
+    model: &BodyModel,
+    x: &[f64],
+    cols: usize,
+    sc: usize,
+    stature_m: f64,
+) -> Result<(), ParamsError> {
+    let w = SILHOUETTE_STATURE / (0.01 * stature_m);
+    let shape = &x[sc..sc + SHAPE_COUNT];
+    let h = model.standing_height(shape)?;
+    r.push(w * (h - stature_m));
+    let start = j.len();
+    j.resize(start + cols, 0.0);
+    for q in GIRTH_PHENOTYPES.iter().copied().chain([HEIGHT_PHENOTYPE]) {
+        let mut t = shape.to_vec();
+        let step = if t[q] > 0.5 { -1e-4 } else { 1e-4 };
+        t[q] += step;
+        j[start + sc + q] = w * (model.standing_height(&t)? - h) / step;
+    }
+    Ok(())
 }
 
 /// Rows `w (R(theta) z - target)`: the body's up axis (+Z) towards `target` (camera frame).
@@ -784,6 +947,150 @@ mod tests {
         let mut partial = kp;
         partial[12][2] = 0.1;
         assert_eq!(to_body_convention(&partial, 0.3), partial);
+    }
+
+    /// The pixels where a body projects (`camera` frame parameters), as a 0/255 mask.
+    fn silhouette_of(model: &BodyModel, camera: &PinholeCamera, params: &BodyParams) -> Vec<u8> {
+        let posed = model.pose(params).expect("pose");
+        let mesh = crate::render::labelled_mesh(model, &posed.vertices);
+        let mut masks = crate::render::part_masks(camera, &[mesh]).expect("render");
+        masks
+            .pop()
+            .expect("one mask")
+            .iter()
+            .map(|&v| (v != 0) as u8 * 255)
+            .collect()
+    }
+
+    fn iou(a: &[u8], b: &[u8]) -> f64 {
+        let inter = a
+            .iter()
+            .zip(b)
+            .filter(|(x, y)| **x != 0 && **y != 0)
+            .count();
+        let union = a
+            .iter()
+            .zip(b)
+            .filter(|(x, y)| **x != 0 || **y != 0)
+            .count();
+        inter as f64 / union.max(1) as f64
+    }
+
+    #[test]
+    fn the_silhouette_gives_a_heavier_person_a_heavier_body_at_the_same_stature() {
+        let model = fit_body();
+        let camera = PinholeCamera {
+            fx: 500.0,
+            fy: 500.0,
+            cx: 160.0,
+            cy: 240.0,
+            width: 320,
+            height: 480,
+        };
+        // the person: muscular and heavy, facing the camera 3 m away
+        let mut truth = model.neutral_params();
+        truth.global_rotation = [std::f64::consts::FRAC_PI_2, 0.0, 0.0];
+        truth.shape = vec![0.5, 0.65, 0.9, 0.9, 0.5, 0.5];
+        let fitter = Fitter::new(&model).expect("fitter");
+        let root = v3(fitter.root(&truth));
+        fitter.shift(&mut truth, Vector3::new(0.0, 0.1, 3.0) - root);
+        let stature = model.standing_height(&truth.shape).expect("height");
+        let mask = silhouette_of(&model, &camera, &truth);
+        let kp = model.keypoints(&truth).expect("keypoints");
+        let keypoints_2d: [[f32; 3]; 17] = std::array::from_fn(|k| {
+            let p = kp[k];
+            [
+                (camera.fx as f64 * p[0] / p[2] + camera.cx as f64) as f32,
+                (camera.fy as f64 * p[1] / p[2] + camera.cy as f64) as f32,
+                0.9,
+            ]
+        });
+        let ys = keypoints_2d.iter().map(|k| k[1]);
+        let box_height = ys.clone().fold(f32::MIN, f32::max) - ys.fold(f32::MAX, f32::min);
+        let obs = PersonObservation {
+            keypoints_2d,
+            landmarks_3d: [[0.0; 4]; 33],
+            landmarks_2d: [[0.0; 3]; 33],
+            box_height,
+        };
+        // what the keypoints gave: the mean girth, at the right stature and place
+        let mut first_params = truth.clone();
+        first_params.shape =
+            shape_with_stature(&model, &[0.5, 0.65, 0.5, 0.5, 0.5, 0.5], stature).expect("stature");
+        let first = BodyFit {
+            ik_params: first_params.clone(),
+            weak_camera: [0.0; 3],
+            root: fitter.root(&first_params),
+            height_m: model.standing_height(&first_params.shape).expect("height"),
+            projected: [[0.0; 2]; 17],
+            median_error_px: 0.0,
+            used_keypoints: 17,
+            params: first_params,
+        };
+        let bbox = {
+            let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
+            for (i, _) in mask.iter().enumerate().filter(|(_, v)| **v != 0) {
+                let (x, y) = ((i % 320) as f32, (i / 320) as f32);
+                lo = [lo[0].min(x), lo[1].min(y)];
+                hi = [hi[0].max(x), hi[1].max(y)];
+            }
+            [lo[0], lo[1], hi[0], hi[1]]
+        };
+        let sil = Silhouette::new(std::slice::from_ref(&mask), 0, 320, 480, bbox).expect("mask");
+        let refit = |weight: f64| {
+            let options = FitOptions {
+                silhouette_weight: weight,
+                silhouette_shape_prior: 1.0,
+                ..FitOptions::default()
+            };
+            let up = Vector3::new(0.0, -1.0, 0.0);
+            fitter
+                .refit_in_scene(&model, &camera, &obs, &options, &first, 1.0, up, Some(&sil))
+                .expect("fit")
+        };
+        let (keypoints_only, with_silhouette) = (refit(0.0), refit(1.0));
+        // the surface: closer to the person's, vertex by vertex (pose and shape together)
+        let truth_vertices = model.pose(&truth).expect("pose").vertices;
+        let vertex_error = |p: &BodyParams| {
+            let v = model.pose(p).expect("pose").vertices;
+            let sum: f64 = v
+                .iter()
+                .zip(&truth_vertices)
+                .map(|(a, b)| v3(*a).metric_distance(&v3(*b)))
+                .sum();
+            sum / v.len() as f64
+        };
+        let (e_with, e_without) = (
+            vertex_error(&with_silhouette.params),
+            vertex_error(&keypoints_only.params),
+        );
+        assert!(
+            e_with < 0.85 * e_without,
+            "mean vertex error {e_with} m with the silhouette, {e_without} m without"
+        );
+        // a heavier body: the weight phenotype up (muscle and weight trade off in a frontal view)
+        assert!(
+            with_silhouette.params.shape[3] > keypoints_only.params.shape[3] + 0.1,
+            "weight phenotype {} with the silhouette, {} without (truth 0.9)",
+            with_silhouette.params.shape[3],
+            keypoints_only.params.shape[3]
+        );
+        let (a, b) = (
+            iou(
+                &silhouette_of(&model, &camera, &with_silhouette.params),
+                &mask,
+            ),
+            iou(
+                &silhouette_of(&model, &camera, &keypoints_only.params),
+                &mask,
+            ),
+        );
+        assert!(a > b + 0.01, "silhouette IoU {a} with, {b} without");
+        assert!(
+            (with_silhouette.height_m - stature).abs() < 0.01,
+            "stature {} m, asked {stature} m",
+            with_silhouette.height_m
+        );
     }
 
     #[test]

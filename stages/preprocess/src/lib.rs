@@ -20,6 +20,7 @@ pub mod log;
 pub mod masks;
 pub mod render;
 pub mod scene;
+pub mod silhouette;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -335,6 +336,8 @@ impl Preprocessor {
             prior_age: self.config.prior_age,
             ik_pose_prior_weight: self.config.ik_pose_prior_weight,
             fit_pose_prior_weight: self.config.fit_pose_prior_weight,
+            silhouette_weight: self.config.silhouette_weight,
+            silhouette_shape_prior: self.config.silhouette_shape_prior,
         }
     }
 
@@ -498,6 +501,23 @@ impl Preprocessor {
             let solved = scene::solve(&in_scene, &occlusions, &self.config.scene_options());
             let items: Vec<usize> = (0..fits.len()).collect();
             let first = &fits;
+            let use_silhouettes = options.silhouette_weight > 0.0 && masks.len() == fits.len();
+            let silhouettes = par_map(&items, self.config.workers, |&i| {
+                let b = &people[i].bbox;
+                Ok::<_, PreprocessError>(
+                    use_silhouettes
+                        .then(|| {
+                            silhouette::Silhouette::new(
+                                &masks,
+                                i,
+                                width,
+                                height,
+                                [b.x0, b.y0, b.x1, b.y1],
+                            )
+                        })
+                        .flatten(),
+                )
+            })?;
             fits = par_map(&items, self.config.workers, |&i| {
                 Ok::<_, PreprocessError>(fitter.refit_in_scene(
                     fit_body,
@@ -507,6 +527,7 @@ impl Preprocessor {
                     &first[i],
                     solved.scales[i],
                     solved.up,
+                    silhouettes[i].as_ref(),
                 )?)
             })?;
             scene = Some(solved);
