@@ -99,6 +99,9 @@ pub struct PreprocessConfig {
     /// How far the scene may scale one person away from the group's mean scale (a share, one
     /// standard deviation): small keeps the people's relative sizes as fitted.
     pub relative_scale_sd: f64,
+    /// The prior of a level camera in the scene: standard deviation of its pitch, radians (a camera
+    /// looking down steeply, as from a balcony, needs more).
+    pub pitch_sd: f64,
     /// Depth order from occlusion in the scene (whoever's mask covers another's body is nearer).
     /// Off: on the tuning scenes it ordered no more pairs right and moved close pairs apart
     /// (`README.md`, "One scene").
@@ -146,6 +149,7 @@ impl Default for PreprocessConfig {
             stature_sd: 0.045,
             fit_scale_sd: 0.15,
             relative_scale_sd: 0.01,
+            pitch_sd: 0.1,
             occlusion_order: false,
         }
     }
@@ -159,6 +163,7 @@ impl PreprocessConfig {
             stature_sd: self.stature_sd,
             fit_scale_sd: self.fit_scale_sd,
             relative_scale_sd: self.relative_scale_sd,
+            pitch_sd: self.pitch_sd,
             ..crate::scene::SceneOptions::default()
         }
     }
@@ -203,11 +208,12 @@ impl PreprocessConfig {
             || !between_0_and_1(self.stature_sd)
             || !between_0_and_1(self.fit_scale_sd)
             || !between_0_and_1(self.relative_scale_sd)
+            || !(1e-6..=1.5).contains(&self.pitch_sd)
         {
             return bad(format!(
                 "stature_m = {} must be between 1 and 2.5 (metres), stature_sd = {}, fit_scale_sd = {} and \
-                 relative_scale_sd = {} between 0 and 1 (shares)",
-                self.stature_m, self.stature_sd, self.fit_scale_sd, self.relative_scale_sd
+                 relative_scale_sd = {} between 0 and 1 (shares), pitch_sd = {} between 0 and 1.5 (radians)",
+                self.stature_m, self.stature_sd, self.fit_scale_sd, self.relative_scale_sd, self.pitch_sd
             ));
         }
         for (name, v) in [
@@ -268,6 +274,20 @@ mod tests {
                     ..PreprocessConfig::default()
                 },
                 "max_overlap",
+            ),
+            (
+                PreprocessConfig {
+                    silhouette_weight: -1.0,
+                    ..PreprocessConfig::default()
+                },
+                "silhouette_weight",
+            ),
+            (
+                PreprocessConfig {
+                    pitch_sd: 2.0,
+                    ..PreprocessConfig::default()
+                },
+                "pitch_sd",
             ),
         ] {
             let e = c.check().expect_err(name).to_string();
