@@ -68,6 +68,9 @@ pub struct PreprocessConfig {
     /// With the silhouette: the pull of the girth phenotypes (gender, muscle, weight, proportions)
     /// towards the inverse kinematics' (100 holds them; the stature stays the scene's either way).
     pub silhouette_shape_prior: f64,
+    /// Scale of the robust (Geman-McClure) cost on the 2D keypoints in the fits, % of the person's
+    /// box height; 0: least squares.
+    pub keypoint_robust_sigma: f64,
     /// A mask pixel belongs to a person when BlazePose's probability is above this.
     pub mask_threshold: f32,
     /// ... and the selfie segmentation's probability is above this.
@@ -137,6 +140,7 @@ impl Default for PreprocessConfig {
             fit_pose_prior_weight: 1.0,
             silhouette_weight: 0.0,
             silhouette_shape_prior: 100.0,
+            keypoint_robust_sigma: 5.0,
             mask_threshold: 0.5,
             selfie_threshold: 0.3,
             heatmap_size: 64,
@@ -221,6 +225,7 @@ impl PreprocessConfig {
             ("fit_pose_prior_weight", self.fit_pose_prior_weight),
             ("silhouette_weight", self.silhouette_weight),
             ("silhouette_shape_prior", self.silhouette_shape_prior),
+            ("keypoint_robust_sigma", self.keypoint_robust_sigma),
         ] {
             // NaN is refused too
             if !(v >= 0.0 && v.is_finite()) {

@@ -79,6 +79,10 @@ pub struct FitOptions {
     /// weight, proportions) towards the inverse kinematics' (units as [`FIT_SHAPE_PRIOR`]); the
     /// stature stays the scene's.
     pub silhouette_shape_prior: f64,
+    /// Scale (% of the box height) of the Geman-McClure robust cost on the 2D keypoints of both 2D
+    /// fits (as SMPLify's): a keypoint this far off counts half as much as in least squares, one much
+    /// farther (another person's, in an overlap) hardly at all; 0: least squares.
+    pub keypoint_robust_sigma: f64,
 }
 
 impl Default for FitOptions {
@@ -95,6 +99,7 @@ impl Default for FitOptions {
             fit_pose_prior_weight: 0.0,
             silhouette_weight: 0.0,
             silhouette_shape_prior: FIT_SHAPE_PRIOR,
+            keypoint_robust_sigma: 0.0,
         }
     }
 }
@@ -628,10 +633,15 @@ impl Fitter {
                     &block[cols..2 * cols],
                     &block[2 * cols..3 * cols],
                 );
-                r.push(w * (fx * p[0] / z + cx - u as f64));
-                j.extend((0..cols).map(|c| w * fx * (jx[c] / z - p[0] * jz[c] / (z * z))));
-                r.push(w * (fy * p[1] / z + cy - v as f64));
-                j.extend((0..cols).map(|c| w * fy * (jy[c] / z - p[1] * jz[c] / (z * z))));
+                let (eu, ev) = (fx * p[0] / z + cx - u as f64, fy * p[1] / z + cy - v as f64);
+                let (wr, wj) = robust_factors(
+                    (eu * eu + ev * ev) / (scale * scale),
+                    options.keypoint_robust_sigma,
+                );
+                r.push(w * wr * eu);
+                j.extend((0..cols).map(|c| w * wj * fx * (jx[c] / z - p[0] * jz[c] / (z * z))));
+                r.push(w * wr * ev);
+                j.extend((0..cols).map(|c| w * wj * fy * (jy[c] / z - p[1] * jz[c] / (z * z))));
             }
             // leaning towards or away from the camera barely shows in 2D: the upright prior decides
             push_upright(&mut r, &mut j, x, cols, FIT_UPRIGHT_PRIOR, &up);
@@ -742,6 +752,18 @@ fn diagonal_prior(
         }
     }
     DiagonalPrior { weights, targets }
+}
+
+/// Geman-McClure's robust cost `rho(s) = s sigma^2 / (s + sigma^2)` of a squared error `s` as factors
+/// of the residual (`sqrt(rho(s) / s)`, so that its square is the robust cost) and of its Jacobian
+/// (`sqrt(rho'(s))`, the first-order rule, as Ceres without its curvature correction); `(1, 1)`
+/// (plain least squares) when `sigma` is 0.
+fn robust_factors(s: f64, sigma: f64) -> (f64, f64) {
+    if sigma <= 0.0 {
+        return (1.0, 1.0);
+    }
+    let s2 = sigma * sigma;
+    ((s2 / (s + s2)).sqrt(), s2 / (s + s2))
 }
 
 /// One row holding the standing height of the shape `x[sc..sc + 6]` at `stature_m` (per 1 % of it,
@@ -976,26 +998,28 @@ mod tests {
         inter as f64 / union.max(1) as f64
     }
 
-    #[test]
-    fn the_silhouette_gives_a_heavier_person_a_heavier_body_at_the_same_stature() {
-        let model = fit_body();
-        let camera = PinholeCamera {
-            fx: 500.0,
-            fy: 500.0,
-            cx: 160.0,
-            cy: 240.0,
-            width: 320,
-            height: 480,
-        };
-        // the person: muscular and heavy, facing the camera 3 m away
+    const TEST_CAMERA: PinholeCamera = PinholeCamera {
+        fx: 500.0,
+        fy: 500.0,
+        cx: 160.0,
+        cy: 240.0,
+        width: 320,
+        height: 480,
+    };
+
+    /// A person of `shape` standing 3 m in front of [`TEST_CAMERA`], facing it, and its exact 2D
+    /// keypoints (score 0.9; no BlazePose evidence).
+    fn facing_person(
+        model: &BodyModel,
+        fitter: &Fitter,
+        shape: &[f64],
+    ) -> (BodyParams, PersonObservation) {
         let mut truth = model.neutral_params();
         truth.global_rotation = [std::f64::consts::FRAC_PI_2, 0.0, 0.0];
-        truth.shape = vec![0.5, 0.65, 0.9, 0.9, 0.5, 0.5];
-        let fitter = Fitter::new(&model).expect("fitter");
+        truth.shape = shape.to_vec();
         let root = v3(fitter.root(&truth));
         fitter.shift(&mut truth, Vector3::new(0.0, 0.1, 3.0) - root);
-        let stature = model.standing_height(&truth.shape).expect("height");
-        let mask = silhouette_of(&model, &camera, &truth);
+        let camera = TEST_CAMERA;
         let kp = model.keypoints(&truth).expect("keypoints");
         let keypoints_2d: [[f32; 3]; 17] = std::array::from_fn(|k| {
             let p = kp[k];
@@ -1013,20 +1037,76 @@ mod tests {
             landmarks_2d: [[0.0; 3]; 33],
             box_height,
         };
+        (truth, obs)
+    }
+
+    /// A first fit that is `params` (as the scene step receives it).
+    fn first_fit(model: &BodyModel, fitter: &Fitter, params: BodyParams) -> BodyFit {
+        BodyFit {
+            ik_params: params.clone(),
+            weak_camera: [0.0; 3],
+            root: fitter.root(&params),
+            height_m: model.standing_height(&params.shape).expect("height"),
+            projected: [[0.0; 2]; 17],
+            median_error_px: 0.0,
+            used_keypoints: 17,
+            params,
+        }
+    }
+
+    #[test]
+    fn the_robust_cost_keeps_a_body_off_keypoints_of_someone_else() {
+        let model = fit_body();
+        let fitter = Fitter::new(&model).expect("fitter");
+        let (truth, mut obs) = facing_person(&model, &fitter, &[0.5, 0.65, 0.5, 0.5, 0.5, 0.5]);
+        // the left knee and ankle taken from a person standing beside: 30 % of the box height to
+        // the side
+        let shift = 0.3 * obs.box_height;
+        obs.keypoints_2d[13][0] += shift;
+        obs.keypoints_2d[15][0] += shift;
+        let first = first_fit(&model, &fitter, truth.clone());
+        let truth_kp = model.keypoints(&truth).expect("keypoints");
+        let error = |sigma: f64| {
+            // the stage's pull towards the first fit's pose
+            let options = FitOptions {
+                keypoint_robust_sigma: sigma,
+                prior_weight: 5.0,
+                ..FitOptions::default()
+            };
+            let up = Vector3::new(0.0, -1.0, 0.0);
+            let fit = fitter
+                .refit_in_scene(&model, &TEST_CAMERA, &obs, &options, &first, 1.0, up, None)
+                .expect("fit");
+            let kp = model.keypoints(&fit.params).expect("keypoints");
+            // the joints the wrong keypoints do not name: did the rest of the body stay?
+            let others: Vec<usize> = (0..17).filter(|k| ![13, 15].contains(k)).collect();
+            others
+                .iter()
+                .map(|&k| v3(kp[k]).metric_distance(&v3(truth_kp[k])))
+                .sum::<f64>()
+                / others.len() as f64
+        };
+        let (least_squares, robust) = (error(0.0), error(5.0));
+        assert!(
+            robust < 0.6 * least_squares,
+            "mean error of the other joints {robust} m robust, {least_squares} m least squares"
+        );
+    }
+
+    #[test]
+    fn the_silhouette_gives_a_heavier_person_a_heavier_body_at_the_same_stature() {
+        let model = fit_body();
+        let camera = TEST_CAMERA;
+        let fitter = Fitter::new(&model).expect("fitter");
+        // the person: muscular and heavy
+        let (truth, obs) = facing_person(&model, &fitter, &[0.5, 0.65, 0.9, 0.9, 0.5, 0.5]);
+        let stature = model.standing_height(&truth.shape).expect("height");
+        let mask = silhouette_of(&model, &camera, &truth);
         // what the keypoints gave: the mean girth, at the right stature and place
         let mut first_params = truth.clone();
         first_params.shape =
             shape_with_stature(&model, &[0.5, 0.65, 0.5, 0.5, 0.5, 0.5], stature).expect("stature");
-        let first = BodyFit {
-            ik_params: first_params.clone(),
-            weak_camera: [0.0; 3],
-            root: fitter.root(&first_params),
-            height_m: model.standing_height(&first_params.shape).expect("height"),
-            projected: [[0.0; 2]; 17],
-            median_error_px: 0.0,
-            used_keypoints: 17,
-            params: first_params,
-        };
+        let first = first_fit(&model, &fitter, first_params);
         let bbox = {
             let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
             for (i, _) in mask.iter().enumerate().filter(|(_, v)| **v != 0) {

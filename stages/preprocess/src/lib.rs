@@ -338,6 +338,7 @@ impl Preprocessor {
             fit_pose_prior_weight: self.config.fit_pose_prior_weight,
             silhouette_weight: self.config.silhouette_weight,
             silhouette_shape_prior: self.config.silhouette_shape_prior,
+            keypoint_robust_sigma: self.config.keypoint_robust_sigma,
         }
     }
 
