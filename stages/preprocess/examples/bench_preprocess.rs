@@ -1,6 +1,6 @@
 //! Per-part timing of the preprocess stage on `examples/basketball1.png`.
 //! Run (release, from the repository root): `taskset -c 0,1 cargo run --release -p troupe-preprocess
-//! --example bench_preprocess [-- RUNS [THREADS [second_pass|no_pose_prior|silhouette|- [WIDTHxHEIGHT]]]]`; WIDTHxHEIGHT scales the
+//! --example bench_preprocess [-- RUNS [THREADS [second_pass|no_pose_prior|silhouette|least_squares|- [WIDTHxHEIGHT]]]]`; WIDTHxHEIGHT scales the
 //! image to that size first (e.g. `1920x1088`, the full-HD frame), stretching it. Prints the median over the runs (after one warm-up) of every
 //! part and of the total, in milliseconds.
 
@@ -35,7 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .unwrap_or(PreprocessConfig::default().threads);
     // a third argument `second_pass` turns MoveNet's second pass (at 512) on, `no_pose_prior`
     // leaves the fits' pose prior out (the baseline of that term), `silhouette` turns the silhouette
-    // terms on (weight 1, girth phenotypes free)
+    // terms on (weight 1, girth phenotypes free), `least_squares` leaves the keypoints' robust cost out
     let third = std::env::args().nth(3).unwrap_or_default();
     let second_pass = third == "second_pass";
     let defaults = PreprocessConfig::default();
@@ -52,7 +52,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     } else {
         (defaults.silhouette_weight, defaults.silhouette_shape_prior)
     };
+    let keypoint_robust_sigma = if third == "least_squares" {
+        0.0
+    } else {
+        defaults.keypoint_robust_sigma
+    };
     let config = PreprocessConfig {
+        keypoint_robust_sigma,
         threads,
         second_pass,
         ik_pose_prior_weight,
@@ -63,7 +69,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let mut pre = Preprocessor::load(config, &root)?;
     println!(
-        "ONNX Runtime threads per session: {threads}; MoveNet second pass: {second_pass}; pose prior weights (inverse kinematics, 2D fit): {ik_pose_prior_weight}, {fit_pose_prior_weight}; silhouette weight {silhouette_weight}"
+        "ONNX Runtime threads per session: {threads}; MoveNet second pass: {second_pass}; pose prior weights (inverse kinematics, 2D fit): {ik_pose_prior_weight}, {fit_pose_prior_weight}; silhouette weight {silhouette_weight}; keypoint robust sigma {keypoint_robust_sigma}"
     );
     let warm = pre.process(img.as_raw(), w, h, camera)?;
     println!(
