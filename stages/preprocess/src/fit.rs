@@ -9,9 +9,8 @@
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
 use troupe_body::prior::PosePrior;
 use troupe_body::{BodyModel, BodyParams, ParamsError, BLAZEPOSE_FROM_ANNY, SHAPE_COUNT};
-use troupe_schemas::PinholeCamera;
-
 use troupe_geometry::raster::{render, RenderOptions};
+use troupe_schemas::PinholeCamera;
 
 use crate::silhouette::Silhouette;
 
@@ -334,26 +333,16 @@ impl Fitter {
     ) -> Result<(), ParamsError> {
         let vj = model.vertex_jacobian(bp, Some(&self.silhouette_vertices))?;
         let cols = model.parameter_count();
-        let (fx, fy, cx, cy) = (
-            camera.fx as f64,
-            camera.fy as f64,
-            camera.cx as f64,
-            camera.cy as f64,
-        );
         let n = vj.points.len();
         // projections and their Jacobians (rows u, v per vertex)
-        let mut uv = Vec::with_capacity(n);
         let mut duv = vec![0.0; 2 * n * cols];
-        for (i, p) in vj.points.iter().enumerate() {
-            let z = p[2].max(0.05);
-            uv.push([fx * p[0] / z + cx, fy * p[1] / z + cy]);
-            let block = vj.jacobian.point(i);
-            for c in 0..cols {
-                let dz = block[2 * cols + c];
-                duv[2 * i * cols + c] = fx * (block[c] / z - p[0] * dz / (z * z));
-                duv[(2 * i + 1) * cols + c] = fy * (block[cols + c] / z - p[1] * dz / (z * z));
-            }
-        }
+        let uv: Vec<[f64; 2]> = vj
+            .points
+            .iter()
+            .zip(duv.chunks_mut(2 * cols))
+            .enumerate()
+            .map(|(i, (p, rows))| project(camera, p, vj.jacobian.point(i), rows))
+            .collect();
         let w = options.silhouette_weight / scale;
         let wa = w * (17.0 / n.max(1) as f64).sqrt();
         for (i, &[u, v]) in uv.iter().enumerate() {
@@ -590,7 +579,10 @@ impl Fitter {
         let w_prior = options.prior_weight;
         let silhouette = silhouette.filter(|_| options.silhouette_weight > 0.0);
         // the stature the silhouette's shape changes must keep: the one the fit starts from
-        let stature = model.standing_height(&prior.shape)?;
+        let stature = match silhouette {
+            Some(_) => model.standing_height(&prior.shape)?,
+            None => f64::NAN,
+        };
         let (fx, fy, cx, cy) = (
             camera.fx as f64,
             camera.fy as f64,
@@ -623,25 +615,19 @@ impl Fitter {
             let kj = model.keypoint_jacobian(&bp)?;
             let mut r = Vec::new();
             let mut j = Vec::new();
+            let mut rows = vec![0.0; 2 * cols];
             for &(k, u, v, weight) in &targets {
                 let w = weight / scale;
-                let p = kj.points[k];
-                let z = p[2].max(0.05);
-                let block = kj.jacobian.point(k);
-                let (jx, jy, jz) = (
-                    &block[..cols],
-                    &block[cols..2 * cols],
-                    &block[2 * cols..3 * cols],
-                );
-                let (eu, ev) = (fx * p[0] / z + cx - u as f64, fy * p[1] / z + cy - v as f64);
+                let [pu, pv] = project(camera, &kj.points[k], kj.jacobian.point(k), &mut rows);
+                let (eu, ev) = (pu - u as f64, pv - v as f64);
                 let (wr, wj) = robust_factors(
                     (eu * eu + ev * ev) / (scale * scale),
                     options.keypoint_robust_sigma,
                 );
                 r.push(w * wr * eu);
-                j.extend((0..cols).map(|c| w * wj * fx * (jx[c] / z - p[0] * jz[c] / (z * z))));
+                j.extend(rows[..cols].iter().map(|d| w * wj * d));
                 r.push(w * wr * ev);
-                j.extend((0..cols).map(|c| w * wj * fy * (jy[c] / z - p[1] * jz[c] / (z * z))));
+                j.extend(rows[cols..].iter().map(|d| w * wj * d));
             }
             // leaning towards or away from the camera barely shows in 2D: the upright prior decides
             push_upright(&mut r, &mut j, x, cols, FIT_UPRIGHT_PRIOR, &up);
@@ -752,6 +738,23 @@ fn diagonal_prior(
         }
     }
     DiagonalPrior { weights, targets }
+}
+
+/// The pixel of the camera-frame point `p` and, in `rows`, its Jacobian (the u row, then the v row)
+/// from the point's (`block`: the x, y and z rows).
+fn project(camera: &PinholeCamera, p: &[f64; 3], block: &[f64], rows: &mut [f64]) -> [f64; 2] {
+    let cols = block.len() / 3;
+    let (fx, fy) = (camera.fx as f64, camera.fy as f64);
+    let z = p[2].max(0.05);
+    for c in 0..cols {
+        let dz = block[2 * cols + c];
+        rows[c] = fx * (block[c] / z - p[0] * dz / (z * z));
+        rows[cols + c] = fy * (block[cols + c] / z - p[1] * dz / (z * z));
+    }
+    [
+        fx * p[0] / z + camera.cx as f64,
+        fy * p[1] / z + camera.cy as f64,
+    ]
 }
 
 /// Geman-McClure's robust cost `rho(s) = s sigma^2 / (s + sigma^2)` of a squared error `s` as factors

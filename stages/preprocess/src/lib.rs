@@ -502,23 +502,17 @@ impl Preprocessor {
             let solved = scene::solve(&in_scene, &occlusions, &self.config.scene_options());
             let items: Vec<usize> = (0..fits.len()).collect();
             let first = &fits;
-            let use_silhouettes = options.silhouette_weight > 0.0 && masks.len() == fits.len();
-            let silhouettes = par_map(&items, self.config.workers, |&i| {
-                let b = &people[i].bbox;
-                Ok::<_, PreprocessError>(
-                    use_silhouettes
-                        .then(|| {
-                            silhouette::Silhouette::new(
-                                &masks,
-                                i,
-                                width,
-                                height,
-                                [b.x0, b.y0, b.x1, b.y1],
-                            )
-                        })
-                        .flatten(),
-                )
-            })?;
+            let silhouettes = if options.silhouette_weight > 0.0 && masks.len() == fits.len() {
+                par_map(&items, self.config.workers, |&i| {
+                    let b = &people[i].bbox;
+                    let bbox = [b.x0, b.y0, b.x1, b.y1];
+                    Ok::<_, PreprocessError>(silhouette::Silhouette::new(
+                        &masks, i, width, height, bbox,
+                    ))
+                })?
+            } else {
+                vec![None; fits.len()]
+            };
             fits = par_map(&items, self.config.workers, |&i| {
                 Ok::<_, PreprocessError>(fitter.refit_in_scene(
                     fit_body,

@@ -5,9 +5,9 @@
 //! - *body in the mask*: a projected body vertex that falls where this person cannot be seen costs
 //!   its distance to the nearest pixel where it could be (its own mask, another person's mask,
 //!   which may hide it, or outside the image);
-//! - *mask covered by the body*: a point on the mask's outline costs its distance to the nearest
-//!   projected vertex, except where the outline borders another person or the image edge (there
-//!   the outline is the occluder's, not this person's).
+//! - *mask covered by the body*: a point on the mask's outline that the body's projection leaves
+//!   uncovered costs its distance to the nearest projected vertex, except where the outline borders
+//!   another person or the image edge (there the outline is the occluder's, not this person's).
 //!
 //! Masks are sampled on a grid of about [`GRID_CELLS`] cells over the person's height around its box,
 //! so the cost does not grow with the image's resolution.
