@@ -5,17 +5,20 @@ use std::path::{Path, PathBuf};
 
 use troupe_body::BodyModel;
 
+use crate::report::REPORT_FORMAT;
 use crate::{
     evaluate_export, export_dir, read_export, run_graph, summarise, write_outputs, Dataset,
-    EvalError, EvalOptions, ExportResults, GraphPlan, Report,
+    EvalError, EvalOptions, ExportResults, GraphPlan, GraphResults, Report,
 };
 
 /// What [`evaluate`] runs.
 #[derive(Debug, Clone)]
 pub struct Evaluation {
-    pub graph: PathBuf,
+    /// The graphs, each run once over the data set and scored side by side (at least one).
+    pub graphs: Vec<PathBuf>,
     pub dataset: PathBuf,
-    /// Output folder: `eval.json`, `eval.csv` and the run's files under `run/`.
+    /// Output folder: `eval.json`, `eval.csv`, the comparison picture and each graph's run
+    /// ([`run_dir`]).
     pub out: PathBuf,
     pub options: EvalOptions,
     pub workers: usize,
@@ -33,7 +36,7 @@ impl Evaluation {
     /// folder).
     pub fn new(graph: PathBuf, dataset: PathBuf, out: PathBuf) -> Self {
         Self {
-            graph,
+            graphs: vec![graph],
             dataset,
             out,
             options: EvalOptions::default(),
@@ -45,52 +48,101 @@ impl Evaluation {
     }
 }
 
-/// Runs the graph over the data set, scores every export stage and writes `eval.json` and
-/// `eval.csv`; returns the report and the seconds spent running and scoring.
-pub fn evaluate(e: &Evaluation, model: &BodyModel) -> Result<(Report, f64, f64), EvalError> {
-    let dataset = Dataset::open(&e.dataset)?;
-    let plan = GraphPlan::new(&e.graph)?;
-    let run_dir = e.out.join("run");
-    if run_dir.join("exports").exists() {
-        std::fs::remove_dir_all(run_dir.join("exports")).map_err(|x| EvalError::File {
-            path: run_dir.join("exports"),
-            why: format!("cannot clear the previous run's exports: {x}"),
-        })?;
+/// How each graph is named in the tables and files: its file stem, `-2`, `-3`, ... added to a
+/// stem met before (the same graph file twice, or two folders' `image.toml`).
+pub fn graph_labels(graphs: &[PathBuf]) -> Vec<String> {
+    let mut labels: Vec<String> = Vec::with_capacity(graphs.len());
+    for g in graphs {
+        let stem = g
+            .file_stem()
+            .map_or_else(|| "graph".into(), |s| s.to_string_lossy().into_owned());
+        let mut label = stem.clone();
+        let mut n = 1;
+        while labels.contains(&label) {
+            n += 1;
+            label = format!("{stem}-{n}");
+        }
+        labels.push(label);
     }
-    eprintln!(
-        "troupe eval: {} {} of {} through {} (exports: {})",
-        dataset.items.len(),
-        if dataset.has_truth {
-            "scenes"
-        } else {
-            "images"
-        },
-        e.dataset.display(),
-        e.graph.display(),
-        plan.exports.join(", ")
-    );
-    let t0 = std::time::Instant::now();
-    run_graph(&plan, &dataset, &run_dir, &e.model, &e.sets, &e.rerun)?;
-    let run_s = t0.elapsed().as_secs_f64();
-    let t1 = std::time::Instant::now();
-    let mut exports = Vec::new();
-    for id in &plan.exports {
-        let frames = read_export(&export_dir(&run_dir, id))?;
-        let scenes = evaluate_export(&dataset, &frames, model, &e.options, e.workers)?;
-        exports.push(ExportResults {
-            export: id.clone(),
-            summaries: summarise(&scenes),
-            scenes,
+    labels
+}
+
+/// Where the run of the graph labelled `label` keeps its files: `OUT/run` when one graph is
+/// evaluated, `OUT/runs/LABEL` for each of several.
+pub fn run_dir(out: &Path, label: &str, graphs: usize) -> PathBuf {
+    if graphs == 1 {
+        out.join("run")
+    } else {
+        out.join("runs").join(label)
+    }
+}
+
+/// Runs every graph over the data set (one after the other, each checked before any runs),
+/// scores every export stage and writes `eval.json`, `eval.csv` and, with ground truth, the
+/// comparison picture; returns the report and the seconds spent running and scoring.
+pub fn evaluate(e: &Evaluation, model: &BodyModel) -> Result<(Report, f64, f64), EvalError> {
+    if e.graphs.is_empty() {
+        return Err(EvalError::Usage(
+            "no graph to evaluate (--graph FILE)".into(),
+        ));
+    }
+    let dataset = Dataset::open(&e.dataset)?;
+    let plans = e
+        .graphs
+        .iter()
+        .map(|g| GraphPlan::new(g))
+        .collect::<Result<Vec<_>, _>>()?;
+    let labels = graph_labels(&e.graphs);
+    let (mut run_s, mut score_s) = (0.0, 0.0);
+    let mut graphs = Vec::with_capacity(plans.len());
+    for (plan, label) in plans.iter().zip(&labels) {
+        let run_dir = run_dir(&e.out, label, plans.len());
+        if run_dir.join("exports").exists() {
+            std::fs::remove_dir_all(run_dir.join("exports")).map_err(|x| EvalError::File {
+                path: run_dir.join("exports"),
+                why: format!("cannot clear the previous run's exports: {x}"),
+            })?;
+        }
+        eprintln!(
+            "troupe eval: {} {} of {} through {} (exports: {})",
+            dataset.items.len(),
+            if dataset.has_truth {
+                "scenes"
+            } else {
+                "images"
+            },
+            e.dataset.display(),
+            plan.file.display(),
+            plan.exports.join(", ")
+        );
+        let t0 = std::time::Instant::now();
+        run_graph(plan, &dataset, &run_dir, &e.model, &e.sets, &e.rerun)?;
+        run_s += t0.elapsed().as_secs_f64();
+        let t1 = std::time::Instant::now();
+        let mut exports = Vec::new();
+        for id in &plan.exports {
+            let frames = read_export(&export_dir(&run_dir, id))?;
+            let scenes = evaluate_export(&dataset, &frames, model, &e.options, e.workers)?;
+            exports.push(ExportResults {
+                export: id.clone(),
+                summaries: summarise(&scenes),
+                scenes,
+            });
+        }
+        score_s += t1.elapsed().as_secs_f64();
+        graphs.push(GraphResults {
+            label: label.clone(),
+            graph: plan.file.to_string_lossy().into_owned(),
+            run: run_dir.to_string_lossy().into_owned(),
+            exports,
         });
     }
-    let score_s = t1.elapsed().as_secs_f64();
     let report = Report {
-        format: "troupe-eval/1",
-        graph: e.graph.to_string_lossy().into_owned(),
+        format: REPORT_FORMAT,
         dataset: e.dataset.to_string_lossy().into_owned(),
         samples: e.options.samples,
         has_truth: dataset.has_truth,
-        exports,
+        graphs,
     };
     write_outputs(&e.out, &report)?;
     Ok((report, run_s, score_s))

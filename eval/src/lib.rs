@@ -8,9 +8,9 @@
 //! - [`evaluate_export`] reads one export stage's files back (glTF axes undone, `exported`),
 //!   matches predicted to ground-truth people (`matching`) and computes the figures per scene
 //!   (`scores`, `contact_scores`, [`joints`]); [`summarise`] aggregates them per category
-//!   (`summary`); [`tables`] prints them; [`write_outputs`] writes `eval.json` and `eval.csv`
-//!   (`report`).
-//! - [`evaluate`] does all of it for the binaries (`evaluation`).
+//!   (`summary`); [`tables`] prints them (side by side for several graphs); [`write_outputs`]
+//!   writes `eval.json`, `eval.csv` (`report`) and the comparison picture (`plot`).
+//! - [`evaluate`] does all of it for the binaries, for one graph or several (`evaluation`).
 
 mod contact_scores;
 mod dataset;
@@ -20,17 +20,18 @@ mod exported;
 mod graph_run;
 pub mod joints;
 mod matching;
+mod plot;
 mod report;
 mod scores;
 mod summary;
 
 pub use dataset::{Dataset, Item};
 pub use error::EvalError;
-pub use evaluation::{evaluate, exit_code, load_model, say, Evaluation};
+pub use evaluation::{evaluate, exit_code, graph_labels, load_model, run_dir, say, Evaluation};
 pub use exported::{read_export, PredictedFrame, PredictedPerson};
 pub use graph_run::{export_dir, run_graph, troupe_executable, GraphPlan};
 pub use matching::{match_people, silhouette, silhouette_iou, similarities, MIN_MATCH_SIMILARITY};
-pub use report::{tables, write_outputs, ExportResults, Report};
+pub use report::{tables, write_outputs, ExportResults, GraphResults, Report, REPORT_FORMAT};
 pub use scores::{
     evaluate_export, evaluate_item, EvalOptions, PairScores, PenetrationScores, PersonScores,
     SceneScores, Scores,

@@ -5,18 +5,19 @@ use std::process::ExitCode;
 
 use troupe_eval::{evaluate, exit_code, load_model, say, tables, EvalError, Evaluation};
 
-const USAGE: &str = "usage: troupe eval --graph FILE --dataset DIR [--out DIR (out/eval)] [--samples N (10000)]
+const USAGE: &str = "usage: troupe eval --graph FILE [--graph FILE ...] --dataset DIR [--out DIR (out/eval)] [--samples N (10000)]
        [--seed S (0)] [--workers N (all cores)] [--rerun off|save (off)] [--set stage.key=value ...]
        [--model models/body/anny_notoes.safetensors]
-Runs the graph once over every scene of DIR (`troupe synth` folders; or plain images: then only people
-found and penetration are reported), scores every export stage against the ground truth and prints
-one table per export stage with a row per category; writes eval.json and eval.csv into --out
-(docs/eval.md). Paths are relative to the current folder; the model and the graph file's own
+Runs each graph once over every scene of DIR (`troupe synth` folders; or plain images: then only
+people found and penetration are reported), scores every export stage against the ground truth and
+prints one table per graph and export stage with a row per category, then, for more than one, the
+main figures side by side; writes eval.json, eval.csv and (with ground truth) compare.svg and
+compare.png into --out (docs/eval.md). `--set` applies to every graph. Paths are relative to the current folder; the model and the graph file's own
 paths resolve as for `troupe run` (docs/architecture.md, \"Files and paths\").";
 
 fn parse() -> Result<Option<Evaluation>, EvalError> {
     let mut it = std::env::args().skip(1);
-    let (mut graph, mut dataset) = (None, None);
+    let (mut graphs, mut dataset) = (Vec::new(), None);
     let mut e = Evaluation::new(PathBuf::new(), PathBuf::new(), PathBuf::from("out/eval"));
     let usage = |m: String| EvalError::Usage(format!("{m}\n{USAGE}"));
     while let Some(arg) = it.next() {
@@ -29,7 +30,7 @@ fn parse() -> Result<Option<Evaluation>, EvalError> {
                 .map_err(|_| usage(format!("{name}: {s:?} is not a number")))
         };
         match arg.as_str() {
-            "--graph" => graph = Some(PathBuf::from(value()?)),
+            "--graph" => graphs.push(PathBuf::from(value()?)),
             "--dataset" => dataset = Some(PathBuf::from(value()?)),
             "--out" => e.out = PathBuf::from(value()?),
             "--samples" => e.options.samples = number(value()?, "--samples")?.max(1) as usize,
@@ -45,7 +46,10 @@ fn parse() -> Result<Option<Evaluation>, EvalError> {
             _ => return Err(usage(format!("unknown argument {arg:?}"))),
         }
     }
-    e.graph = graph.ok_or_else(|| usage("--graph is required".into()))?;
+    if graphs.is_empty() {
+        return Err(usage("--graph is required".into()));
+    }
+    e.graphs = graphs;
     e.dataset = dataset.ok_or_else(|| usage("--dataset is required".into()))?;
     Ok(Some(e))
 }
@@ -56,12 +60,22 @@ fn run() -> Result<(), EvalError> {
     };
     let model = load_model(&e.model)?;
     let (report, run_s, score_s) = evaluate(&e, &model)?;
-    say(&tables(&report.exports, report.has_truth));
+    say(&tables(&report));
+    let picture = if report.has_truth {
+        format!(", {}", e.out.join("compare.png").display())
+    } else {
+        String::new()
+    };
+    let logs: Vec<String> = report
+        .graphs
+        .iter()
+        .map(|g| format!("{}/run.log", g.run))
+        .collect();
     say(&(format!(
-        "graph run {run_s:.1} s, scoring {score_s:.1} s; wrote {} and {} (run log: {})",
+        "graph run {run_s:.1} s, scoring {score_s:.1} s; wrote {}, {}{picture} (run log: {})",
         e.out.join("eval.json").display(),
         e.out.join("eval.csv").display(),
-        e.out.join("run/run.log").display()
+        logs.join(", ")
     ) + "\n"));
     Ok(())
 }

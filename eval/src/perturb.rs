@@ -67,7 +67,7 @@ fn parse() -> Result<Option<Parsed>, EvalError> {
                     .collect::<Result<_, _>>()?
             }
             "--out" => e.out = PathBuf::from(value()?),
-            "--graph" => e.graph = PathBuf::from(value()?),
+            "--graph" => e.graphs = vec![PathBuf::from(value()?)],
             "--samples" => e.options.samples = float(&value()?, "--samples")?.max(1.0) as usize,
             "--seed" => seed = float(&value()?, "--seed")? as u64,
             "--translation-noise" => translation = float(&value()?, "--translation-noise")?,
@@ -118,7 +118,7 @@ fn run() -> Result<(), EvalError> {
         eprintln!(
             "troupe perturb: level {level} rad: graph run {run_s:.1} s, scoring {score_s:.1} s"
         );
-        for r in &report.exports {
+        for r in report.graphs.iter().flat_map(|g| &g.exports) {
             let variant = VARIANTS
                 .iter()
                 .find(|v| v.0 == r.export)
@@ -212,7 +212,7 @@ fn run() -> Result<(), EvalError> {
     let json = serde_json::to_string_pretty(&serde_json::json!({
         "format": "troupe-perturb/1",
         "dataset": base.dataset.to_string_lossy(),
-        "graph": base.graph.to_string_lossy(),
+        "graph": base.graphs[0].to_string_lossy(),
         "samples": base.options.samples,
         "seed": seed,
         "translation_noise_m": translation,

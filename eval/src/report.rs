@@ -1,5 +1,6 @@
-//! What evaluation reports: the printed tables ([`tables`]), one per export stage with a row per
-//! category, and the files `eval.json` and `eval.csv` ([`write_outputs`]).
+//! What evaluation reports: the printed tables ([`tables`]), one per graph and export stage with a
+//! row per category and, for several, one side by side; the files `eval.json` and `eval.csv` and
+//! the comparison picture ([`write_outputs`], `plot`).
 
 use std::path::Path;
 
@@ -130,86 +131,251 @@ impl ExportResults {
     }
 }
 
-/// The printed tables: one per export stage, a row per category.
-pub fn tables(results: &[ExportResults], has_truth: bool) -> String {
+/// Lays out `rows` under `head` in columns (the first left-aligned, the others right-aligned), with
+/// a rule under the header; `groups` (name, columns spanned), when given, is a line above.
+fn layout(head: &[String], rows: &[Vec<String>], groups: Option<&[(String, usize)]>) -> String {
+    let mut widths: Vec<usize> = (0..head.len())
+        .map(|i| {
+            rows.iter()
+                .map(|r| r[i].len())
+                .chain([head[i].len()])
+                .max()
+                .unwrap_or(0)
+        })
+        .collect();
     let mut out = String::new();
-    for r in results {
-        let pc = r.predicted_contacts();
-        let head = columns(has_truth, pc);
-        let rows: Vec<Vec<String>> = r
-            .summaries
+    if let Some(groups) = groups {
+        // widen a group's last column when its name is longer than its columns
+        let mut first = 1;
+        for (name, span) in groups {
+            let cols = first..first + span;
+            let have = widths[cols.clone()].iter().sum::<usize>() + 2 * (span - 1);
+            if name.len() > have {
+                widths[cols.end - 1] += name.len() - have;
+            }
+            first += span;
+        }
+        let mut line = " ".repeat(widths[0]);
+        let mut first = 1;
+        for (name, span) in groups {
+            let w = widths[first..first + span].iter().sum::<usize>() + 2 * (span - 1);
+            line += &format!("  {name:<w$}");
+            first += span;
+        }
+        out += line.trim_end();
+        out += "\n";
+    }
+    let line = |cells: &[String]| -> String {
+        cells
             .iter()
-            .map(|s| row(s, has_truth, pc, false))
-            .collect();
-        let widths: Vec<usize> = (0..head.len())
-            .map(|i| {
-                rows.iter()
-                    .map(|r| r[i].len())
-                    .chain([head[i].len()])
-                    .max()
-                    .unwrap_or(0)
+            .enumerate()
+            .map(|(i, c)| {
+                if i == 0 {
+                    format!("{c:<w$}", w = widths[i])
+                } else {
+                    format!("{c:>w$}", w = widths[i])
+                }
+            })
+            .collect::<Vec<_>>()
+            .join("  ")
+            + "\n"
+    };
+    out += &line(head);
+    out += &line(&widths.iter().map(|w| "-".repeat(*w)).collect::<Vec<_>>());
+    for r in rows {
+        out += &line(r);
+    }
+    out
+}
+
+/// The figures of the side-by-side table, per graph and export: header and cell of a row.
+fn compare_columns(has_truth: bool) -> Vec<&'static str> {
+    if has_truth {
+        vec![
+            "found",
+            "CD cm",
+            "CD@root cm",
+            "root err cm",
+            "pen %",
+            "sig IoU",
+        ]
+    } else {
+        vec!["found", "pen %"]
+    }
+}
+
+fn compare_cells(s: Option<&Summary>, has_truth: bool) -> Vec<String> {
+    let n = compare_columns(has_truth).len();
+    let Some(s) = s else {
+        return vec!["-".into(); n];
+    };
+    let c = |v: Option<f64>, d: usize| cell(v, d, false);
+    if has_truth {
+        vec![
+            format!("{}/{}", s.matched, s.truth_people),
+            c(s.chamfer_cm, 2),
+            c(s.chamfer_root_aligned_cm, 2),
+            c(s.root_error_cm, 1),
+            c(s.penetration_pct, 2),
+            s.contacts_geometric
+                .and_then(|x| x.signature)
+                .map_or("-".into(), |x| format!("{:.3}", x.iou)),
+        ]
+    } else {
+        vec![s.predicted_people.to_string(), c(s.penetration_pct, 2)]
+    }
+}
+
+/// The printed tables: one per graph and export stage, a row per category; with more than one
+/// graph or export, then a side-by-side table of the main figures (a column group per graph and
+/// export; a category that one of them lacks shows `-`).
+pub fn tables(report: &Report) -> String {
+    let has_truth = report.has_truth;
+    let several_graphs = report.graphs.len() > 1;
+    let mut out = String::new();
+    for g in &report.graphs {
+        for r in &g.exports {
+            let pc = r.predicted_contacts();
+            let head: Vec<String> = columns(has_truth, pc)
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
+            let rows: Vec<Vec<String>> = r
+                .summaries
+                .iter()
+                .map(|s| row(s, has_truth, pc, false))
+                .collect();
+            if several_graphs {
+                out += &format!("graph `{}`, export `{}`:\n", g.label, r.export);
+            } else {
+                out += &format!("export `{}`:\n", r.export);
+            }
+            out += &layout(&head, &rows, None);
+            out += "\n";
+        }
+    }
+    let groups = report.groups();
+    if groups.len() > 1 {
+        let mut categories: Vec<&str> = Vec::new();
+        for (_, r) in &groups {
+            for s in &r.summaries {
+                if !categories.contains(&s.category.as_str()) {
+                    categories.push(&s.category);
+                }
+            }
+        }
+        // `all` last, as in every table
+        if let Some(i) = categories.iter().position(|c| *c == "all") {
+            let all = categories.remove(i);
+            categories.push(all);
+        }
+        let per = compare_columns(has_truth);
+        let mut head = vec!["category".to_string()];
+        for _ in &groups {
+            head.extend(per.iter().map(|s| s.to_string()));
+        }
+        let rows: Vec<Vec<String>> = categories
+            .iter()
+            .map(|c| {
+                let mut r = vec![c.to_string()];
+                for (_, e) in &groups {
+                    let s = e.summaries.iter().find(|s| s.category == *c);
+                    r.extend(compare_cells(s, has_truth));
+                }
+                r
             })
             .collect();
-        out += &format!("export `{}`:\n", r.export);
-        let line = |cells: Vec<String>| -> String {
-            cells
-                .iter()
-                .enumerate()
-                .map(|(i, c)| {
-                    if i == 0 {
-                        format!("{c:<w$}", w = widths[i])
-                    } else {
-                        format!("{c:>w$}", w = widths[i])
-                    }
-                })
-                .collect::<Vec<_>>()
-                .join("  ")
-                + "\n"
-        };
-        out += &line(head.iter().map(|s| s.to_string()).collect());
-        out += &line(widths.iter().map(|w| "-".repeat(*w)).collect());
-        for r in rows {
-            out += &line(r);
-        }
+        let names: Vec<(String, usize)> = groups
+            .iter()
+            .map(|(name, _)| (name.clone(), per.len()))
+            .collect();
+        out += "side by side (graph / export):\n";
+        out += &layout(&head, &rows, Some(&names));
         out += "\n";
     }
     out
+}
+
+/// The format `eval.json` names (2: the figures grouped per graph, for side-by-side evaluation).
+pub const REPORT_FORMAT: &str = "troupe-eval/2";
+
+/// The results of one graph.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GraphResults {
+    /// How the tables and files name it (`crate::graph_labels`).
+    pub label: String,
+    /// The graph file, as given.
+    pub graph: String,
+    /// The run's folder (exports, `run.log`).
+    pub run: String,
+    pub exports: Vec<ExportResults>,
 }
 
 /// Everything `eval.json` holds.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Report {
     pub format: &'static str,
-    pub graph: String,
     pub dataset: String,
     pub samples: usize,
     pub has_truth: bool,
-    pub exports: Vec<ExportResults>,
+    pub graphs: Vec<GraphResults>,
 }
 
-/// Writes `eval.json` (everything, per scene too) and `eval.csv` (the table rows, one per export
-/// stage and category) into `out`.
+impl Report {
+    /// Every (graph, export) pair in order, named `export` for one graph and `graph / export`
+    /// for several.
+    pub fn groups(&self) -> Vec<(String, &ExportResults)> {
+        let several = self.graphs.len() > 1;
+        self.graphs
+            .iter()
+            .flat_map(|g| {
+                g.exports.iter().map(move |r| {
+                    let name = if several {
+                        format!("{} / {}", g.label, r.export)
+                    } else {
+                        r.export.clone()
+                    };
+                    (name, r)
+                })
+            })
+            .collect()
+    }
+}
+
+/// Writes `eval.json` (everything, per scene too), `eval.csv` (the table rows, one per graph,
+/// export stage and category) and, with ground truth, the comparison picture (`compare.svg`,
+/// `compare.png`: `plot`) into `out`.
 pub fn write_outputs(out: &Path, report: &Report) -> Result<(), EvalError> {
     std::fs::create_dir_all(out).map_err(|e| file_error(out)(e.to_string()))?;
     let json = serde_json::to_string_pretty(report).map_err(|e| file_error(out)(e.to_string()))?;
     let path = out.join("eval.json");
     troupe_geometry::io::write_bytes_atomically(&path, (json + "\n").as_bytes())
         .map_err(|e| file_error(&path)(e.to_string()))?;
-    let pc = report.exports.iter().any(|r| r.predicted_contacts());
-    let mut csv = String::from("export,");
+    let pc = report
+        .graphs
+        .iter()
+        .flat_map(|g| &g.exports)
+        .any(|r| r.predicted_contacts());
+    let mut csv = String::from("graph,export,");
     csv += &columns(report.has_truth, pc).join(",");
     csv += "\n";
-    for r in &report.exports {
-        for s in &r.summaries {
-            csv += &format!(
-                "{},{}\n",
-                r.export,
-                row(s, report.has_truth, pc, true).join(",")
-            );
+    for g in &report.graphs {
+        for r in &g.exports {
+            for s in &r.summaries {
+                csv += &format!(
+                    "{},{},{}\n",
+                    g.label,
+                    r.export,
+                    row(s, report.has_truth, pc, true).join(",")
+                );
+            }
         }
     }
     let path = out.join("eval.csv");
     troupe_geometry::io::write_bytes_atomically(&path, csv.as_bytes())
         .map_err(|e| file_error(&path)(e.to_string()))?;
+    if report.has_truth {
+        crate::plot::write_comparison(out, report)?;
+    }
     Ok(())
 }

@@ -92,7 +92,7 @@ fn failed(o: Output) -> String {
 
 /// The summary of all categories of the first export of `report`.
 fn all_summary(report: &serde_json::Value) -> &serde_json::Value {
-    report["exports"][0]["summaries"]
+    report["graphs"][0]["exports"][0]["summaries"]
         .as_array()
         .and_then(|rows| rows.last())
         .unwrap_or_else(|| panic!("no summaries in {report}"))
@@ -128,7 +128,7 @@ fn ground_truth_fed_back_scores_perfectly() {
         assert!(stdout.contains(c), "{stdout}");
     }
     let r = report(&out);
-    let exports = r["exports"].as_array().unwrap();
+    let exports = r["graphs"][0]["exports"].as_array().unwrap();
     assert_eq!(exports.len(), 1);
     assert_eq!(exports[0]["export"], "export");
     let rows = exports[0]["summaries"].as_array().unwrap();
@@ -190,7 +190,10 @@ fn ground_truth_fed_back_scores_perfectly() {
     // every line has as many fields as the header (no header or cell holds a comma)
     let fields: Vec<usize> = csv.lines().map(|l| l.split(',').count()).collect();
     assert!(fields.iter().all(|&n| n == fields[0]), "{fields:?}\n{csv}");
-    assert!(csv.starts_with("export,category,scenes,people"), "{csv}");
+    assert!(
+        csv.starts_with("graph,export,category,scenes,people"),
+        "{csv}"
+    );
     assert!(
         csv.lines()
             .next()
@@ -198,6 +201,9 @@ fn ground_truth_fed_back_scores_perfectly() {
             .ends_with("MPJPE cm,PA-MPJPE cm,pair dist err %"),
         "{csv}"
     );
+    // One graph gets the picture too, and no side-by-side table (nothing beside it).
+    assert_eq!(picture(&out.join("compare.png")).0, 1400);
+    assert!(!stdout.contains("side by side"), "{stdout}");
     // Every exported person's 17 keypoints come with their projections by the frame's camera.
     let frames = out.join("run/exports/export");
     let mut people = 0;
@@ -247,7 +253,7 @@ fn clothed_meshes_and_pose_noise() {
     assert!(f(all, "chamfer_cm") < 1e-3, "{all}");
     // The keypoints come from the body parameters, which a clothed mesh shares with its body.
     assert!(f(all, "mpjpe_cm") < 1e-3, "{all}");
-    let scenes = r["exports"][0]["scenes"].as_array().unwrap();
+    let scenes = r["graphs"][0]["exports"][0]["scenes"].as_array().unwrap();
     assert!(scenes
         .iter()
         .flat_map(|s| s["matched"].as_array().unwrap())
@@ -262,7 +268,9 @@ fn clothed_meshes_and_pose_noise() {
         "oracle.translation_noise_m=0.05",
     ];
     let r = eval_oracle_ok(&data, &tmp.path().join("noisy"), &noisy);
-    let rows = r["exports"][0]["summaries"].as_array().unwrap();
+    let rows = r["graphs"][0]["exports"][0]["summaries"]
+        .as_array()
+        .unwrap();
     let all = all_summary(&r);
     assert!(f(all, "chamfer_cm") > 1.0, "{all}");
     assert!(f(all, "root_error_cm") > 1.0, "{all}");
@@ -280,6 +288,146 @@ fn clothed_meshes_and_pose_noise() {
     // The same seed gives the same noise.
     let again = eval_oracle_ok(&data, &tmp.path().join("noisy2"), &noisy);
     assert_eq!(f(all_summary(&again), "chamfer_cm"), f(all, "chamfer_cm"));
+}
+
+/// The PNG at `path`: its size and whether it holds more than one colour.
+fn picture(path: &Path) -> (u32, u32, bool) {
+    let img = image::open(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_rgb8();
+    let first = *img.get_pixel(0, 0);
+    (img.width(), img.height(), img.pixels().any(|p| *p != first))
+}
+
+#[test]
+fn graphs_evaluated_side_by_side() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    dataset(&data, 2, 128);
+    // The oracle graph, and a copy of it whose truth is disturbed: the second must score worse.
+    let oracle = std::fs::read_to_string(root().join("graph/graphs/oracle.toml")).unwrap();
+    let noisy = oracle.replace(
+        "exec = \"troupe-oracle\"",
+        "exec = \"troupe-oracle\"\nconfig = { pose_noise_rad = 0.1, translation_noise_m = 0.05 }",
+    );
+    assert_ne!(noisy, oracle, "the oracle stage is configured");
+    // with a second export: graphs with different numbers of exports side by side
+    let noisy = noisy
+        + "\n[[stage]]\nid = \"second\"\nexec = \"troupe-export\"\nconfig = { overlay = false }\n\
+           inputs.frames = \"source.frames\"\ninputs.people = \"oracle.people\"\n\
+           inputs.meshes = \"oracle.meshes\"\n";
+    let noisy_graph = tmp.path().join("noisy.toml");
+    std::fs::write(&noisy_graph, noisy).unwrap();
+    let out = tmp.path().join("eval");
+    // the same file twice gets a second label
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--graph",
+        noisy_graph.to_str().unwrap(),
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--samples",
+        "2000",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    for want in [
+        "graph `oracle`, export `export`:",
+        "graph `noisy`, export `export`:",
+        "graph `noisy`, export `second`:",
+        "graph `oracle-2`, export `export`:",
+        "side by side (graph / export):",
+        "oracle / export",
+        "noisy / export",
+        "noisy / second",
+        "oracle-2 / export",
+    ] {
+        assert!(stdout.contains(want), "no {want:?} in\n{stdout}");
+    }
+    // one row per category in the side-by-side table, `all` last
+    let side = stdout.split("side by side").nth(1).unwrap();
+    let rows: Vec<&str> = side
+        .lines()
+        .skip(4)
+        .take_while(|l| !l.trim().is_empty())
+        .collect();
+    assert_eq!(rows.len(), 6, "{side}");
+    assert!(rows[5].starts_with("all"), "{side}");
+    let r = report(&out);
+    assert_eq!(r["format"], "troupe-eval/2");
+    let graphs = r["graphs"].as_array().unwrap();
+    let labels: Vec<&str> = graphs
+        .iter()
+        .map(|g| g["label"].as_str().unwrap())
+        .collect();
+    assert_eq!(labels, ["oracle", "noisy", "oracle-2"]);
+    let all = |g: &serde_json::Value| {
+        g["exports"][0]["summaries"]
+            .as_array()
+            .unwrap()
+            .last()
+            .unwrap()
+            .clone()
+    };
+    assert!(f(&all(&graphs[0]), "chamfer_cm") < 1e-3);
+    assert!(f(&all(&graphs[2]), "chamfer_cm") < 1e-3);
+    assert!(
+        f(&all(&graphs[1]), "chamfer_cm") > 1.0,
+        "{}",
+        all(&graphs[1])
+    );
+    // each graph ran into its own folder
+    for label in labels {
+        assert!(
+            out.join("runs").join(label).join("run.log").is_file(),
+            "{label}"
+        );
+        assert!(
+            out.join("runs").join(label).join("exports/export").is_dir(),
+            "{label}"
+        );
+    }
+    // one CSV: a row per graph, export and category
+    let csv = std::fs::read_to_string(out.join("eval.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 4 * 6, "{csv}");
+    assert!(
+        csv.lines()
+            .nth(7)
+            .unwrap()
+            .starts_with("noisy,export,single,"),
+        "{csv}"
+    );
+    // the picture, in both forms
+    let (w, h, drawn) = picture(&out.join("compare.png"));
+    assert_eq!((w, h), (1400, 900));
+    assert!(drawn, "compare.png is blank");
+    let svg = std::fs::read_to_string(out.join("compare.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("noisy / export") && svg.contains("CD@root"));
+    // a broken graph among several: named, and nothing runs
+    let again = tmp.path().join("again");
+    let e = failed(eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--graph",
+        "nowhere.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]));
+    assert!(
+        e.contains("nowhere.toml") && e.contains("no such graph file"),
+        "{e}"
+    );
+    assert!(
+        !again.join("runs").exists(),
+        "a graph ran before the broken one was named"
+    );
 }
 
 #[test]

@@ -43,7 +43,7 @@ def main(ev, orc):
     d = json.load(open(f"{ev}/eval.json"))
     frames = sorted(os.listdir(f"{ev}/run/exports/export"))
     dz, lat, dh, ratio, rescaled, extent = [], [], [], [], [], []
-    for i, sc in enumerate(d["exports"][0]["scenes"]):
+    for i, sc in enumerate(d["graphs"][0]["exports"][0]["scenes"]):
         fr = frames[i]
         scene, pred = people(ev, fr)
         _, truth = people(orc, fr)
