@@ -26,6 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     size,
                     min_person_score: 0.0,
                     max_overlap: 1.0,
+                    ..MoveNetOptions::default()
                 },
                 &session,
             )?;

@@ -250,8 +250,15 @@ impl MoveNetSize {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MoveNetOptions {
     pub size: MoveNetSize,
-    /// People below this score are dropped.
+    /// People below this score are dropped, unless the weak-person rule below keeps them.
     pub min_person_score: f32,
+    /// A person scored below `min_person_score` but at least `weak_person_score` is kept when at
+    /// least `weak_person_keypoints` of its 17 keypoints score `weak_keypoint_score` or more (0:
+    /// never). MoveNet scores a person seen from behind or cut by the border low even when most of
+    /// its joints are found; the rows it scores low without people have few confident keypoints.
+    pub weak_person_score: f32,
+    pub weak_person_keypoints: usize,
+    pub weak_keypoint_score: f32,
     /// Of two people whose boxes overlap by more than this IoU, the lower-scored is dropped.
     pub max_overlap: f32,
 }
@@ -261,6 +268,9 @@ impl Default for MoveNetOptions {
         Self {
             size: MoveNetSize::S256,
             min_person_score: 0.15,
+            weak_person_score: 0.05,
+            weak_person_keypoints: 0,
+            weak_keypoint_score: 0.3,
             max_overlap: 0.5,
         }
     }
@@ -347,10 +357,20 @@ impl MoveNet {
         // normalised input coordinates -> image pixels
         let to_x = |v: f32| v * pad_w as f32 * w / new_w as f32;
         let to_y = |v: f32| v * pad_h as f32 * h / new_h as f32;
+        let o = &self.options;
+        let kept_score = |row: &[f32]| {
+            row[55] >= o.min_person_score
+                || (o.weak_person_keypoints > 0
+                    && row[55] >= o.weak_person_score
+                    && (0..17)
+                        .filter(|k| row[3 * k + 2] >= o.weak_keypoint_score)
+                        .count()
+                        >= o.weak_person_keypoints)
+        };
         let mut people: Vec<Person> = raw
             .data
             .chunks_exact(56)
-            .filter(|row| row[55] >= self.options.min_person_score)
+            .filter(|row| kept_score(row))
             .map(|row| {
                 let keypoints = std::array::from_fn(|k| Keypoint {
                     x: to_x(row[3 * k + 1]),

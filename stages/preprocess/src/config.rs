@@ -21,8 +21,14 @@ pub struct PreprocessConfig {
     pub mesh_body: PathBuf,
     /// MoveNet's input size: 256 or 512.
     pub movenet_size: u32,
-    /// People MoveNet scores below this are not detected.
+    /// People MoveNet scores below this are not detected, unless the next two keep them.
     pub min_person_score: f32,
+    /// A person MoveNet scores below `min_person_score` but at least this is kept when at least
+    /// `weak_person_keypoints` of its 17 keypoints score `min_keypoint_score` or more and it is not
+    /// another row of someone kept (0: never): people seen from behind or cut by the border
+    /// (README, "Weakly scored people").
+    pub weak_person_score: f32,
+    pub weak_person_keypoints: usize,
     /// Of two MoveNet people whose boxes overlap by more than this IoU, the less confident is
     /// dropped as a duplicate.
     pub max_overlap: f32,
@@ -121,6 +127,8 @@ impl Default for PreprocessConfig {
             mesh_body: "models/body/anny_notoes.safetensors".into(),
             movenet_size: 256,
             min_person_score: 0.15,
+            weak_person_score: 0.05,
+            weak_person_keypoints: 8,
             max_overlap: 0.5,
             second_pass: false,
             second_pass_min_score: 0.15,
@@ -199,6 +207,12 @@ impl PreprocessConfig {
                     "{name} = {v} must be between 0 and 1 (an Anny phenotype)"
                 ));
             }
+        }
+        if !(0.0..=1.0).contains(&self.weak_person_score) || self.weak_person_keypoints > 17 {
+            return bad(format!(
+                "weak_person_score = {} must be between 0 and 1 and weak_person_keypoints = {} at most 17 (0: off)",
+                self.weak_person_score, self.weak_person_keypoints
+            ));
         }
         if !(0.0..=1.0).contains(&self.max_overlap) {
             return bad(format!(

@@ -274,6 +274,9 @@ impl Preprocessor {
             MoveNetOptions {
                 size,
                 min_person_score: config.min_person_score,
+                weak_person_score: config.weak_person_score,
+                weak_person_keypoints: config.weak_person_keypoints,
+                weak_keypoint_score: config.min_keypoint_score,
                 max_overlap: config.max_overlap,
             },
             &session,
@@ -289,6 +292,9 @@ impl Preprocessor {
                 MoveNetOptions {
                     size: other,
                     min_person_score: config.min_person_score,
+                    weak_person_score: config.weak_person_score,
+                    weak_person_keypoints: config.weak_person_keypoints,
+                    weak_keypoint_score: config.min_keypoint_score,
                     max_overlap: config.max_overlap,
                 },
                 &session,
@@ -357,7 +363,7 @@ impl Preprocessor {
 
         // 1. people
         let t = Instant::now();
-        let mut detected = self.movenet.detect(image)?;
+        let mut detected = drop_weak_duplicates(self.movenet.detect(image)?, &self.config);
         if let Some(second) = self.movenet_second.as_mut() {
             let extra = merge_second_pass(&detected, second.detect(image)?, &self.config);
             detected.extend(extra);
@@ -809,6 +815,26 @@ fn keypoints_coincide(a: &Person, b: &Person, share: f32, min_keypoint_score: f3
     d[d.len() / 2] < share * a.bbox.height().max(b.bbox.height())
 }
 
+/// MoveNet's people without the weakly scored ones ([`PreprocessConfig::weak_person_keypoints`])
+/// that are another row of someone kept ([`same_person`]: MoveNet also returns a person a second
+/// time, scored low, with the same keypoints and a box leaning over a neighbour). `people` is
+/// sorted best first, as MoveNet returns it.
+pub fn drop_weak_duplicates(people: Vec<Person>, config: &PreprocessConfig) -> Vec<Person> {
+    let mut kept: Vec<Person> = Vec::with_capacity(people.len());
+    for p in people {
+        let weak = p.score < config.min_person_score;
+        if weak
+            && kept
+                .iter()
+                .any(|q| same_person(&p, q, config.max_overlap, config.min_keypoint_score))
+        {
+            continue;
+        }
+        kept.push(p);
+    }
+    kept
+}
+
 /// The people of MoveNet's second pass ([`PreprocessConfig::second_pass`]) that the first did not
 /// find ([`same_person`]) and that score at least `second_pass_min_score`.
 pub fn merge_second_pass(
@@ -891,6 +917,27 @@ mod tests {
         let extra = merge_second_pass(&first, vec![again, other.clone(), weak], &config);
         assert_eq!(extra.len(), 1);
         assert_eq!(extra[0].bbox, other.bbox);
+    }
+
+    #[test]
+    fn a_weak_row_repeating_someone_kept_is_dropped() {
+        let config = PreprocessConfig::default();
+        // a person, a low-scored second row of them (the same keypoints, a box leaning aside),
+        // and a low-scored person elsewhere
+        let first = standing(100.0, 0.6);
+        let mut again = standing(100.0, 0.12);
+        again.bbox.x0 -= 120.0;
+        assert!(again.bbox.iou(&first.bbox) < config.max_overlap);
+        let elsewhere = standing(400.0, 0.12);
+        let kept = drop_weak_duplicates(vec![first.clone(), again, elsewhere.clone()], &config);
+        let boxes: Vec<BoundingBox> = kept.iter().map(|p| p.bbox).collect();
+        assert_eq!(boxes, vec![first.bbox, elsewhere.bbox]);
+        // a well-scored row is never dropped by it (MoveNet's own suppression is by box)
+        let strong_again = standing(100.0, 0.5);
+        assert_eq!(
+            drop_weak_duplicates(vec![first, strong_again], &config).len(),
+            2
+        );
     }
 
     #[test]
