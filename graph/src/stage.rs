@@ -510,9 +510,18 @@ impl Stage {
                     names: &self.input_names,
                     samples,
                 };
+                let started = std::time::Instant::now();
                 handler(&mut self.ctx, &joined).with_context(|| {
                     format!("frame {} of stream {}", key.frame_index, key.stream_id)
                 })?;
+                // every stage's time per frame, one curve per stage under `timing/`
+                if self.ctx.recorder.enabled() {
+                    let ms = started.elapsed().as_secs_f64() * 1e3;
+                    let path = format!("timing/{}", self.ctx.stage_id);
+                    self.ctx.recorder.log_frame(key, move |rec| {
+                        rec.log(path.as_str(), &rerun::Scalars::new([ms])).ok();
+                    });
+                }
                 drop(joined);
                 for input in self.inputs.iter() {
                     input.ack(1)?;

@@ -254,6 +254,8 @@ fn the_recording_verifies_and_holds_every_stage_under_one_recording_id() {
         "world/camera/image",
         "source/log",
         "export/log",
+        "timing/preprocess",
+        "timing/export",
     ] {
         assert!(entities.contains(want), "no entity {want} in {entities:?}");
     }
