@@ -75,23 +75,6 @@ fn register_font() {
     });
 }
 
-/// The categories of every group, in the order first met, `all` last.
-fn categories(report: &Report) -> Vec<String> {
-    let mut out: Vec<String> = Vec::new();
-    for (_, r) in report.groups() {
-        for s in &r.summaries {
-            if !out.contains(&s.category) {
-                out.push(s.category.clone());
-            }
-        }
-    }
-    if let Some(i) = out.iter().position(|c| c == "all") {
-        let all = out.remove(i);
-        out.push(all);
-    }
-    out
-}
-
 fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, report: &Report) -> Result<(), String>
 where
     DB::ErrorType: 'static,
@@ -99,7 +82,7 @@ where
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
     let groups = report.groups();
-    let cats = categories(report);
+    let cats = report.categories();
     let n = cats.len().max(1) as f64;
     // the legend under the title, in rows of as many names as fit (about 8 px per character)
     let mut rows: Vec<Vec<usize>> = vec![Vec::new()];
@@ -152,6 +135,8 @@ where
         }
     }
     let bar = 0.8 / groups.len().max(1) as f64;
+    // values written on the bars only while they fit
+    let label_values = groups.len() <= 3;
     for (panel, figure) in rest.split_evenly((2, 2)).iter().zip(&FIGURES) {
         let values: Vec<Vec<Option<f64>>> = groups
             .iter()
@@ -210,7 +195,6 @@ where
                 }))
                 .map_err(e)?;
             // a figure that a category lacks (no pair in contact, one person) is marked, not 0
-            let label_values = groups.len() <= 3;
             chart
                 .draw_series(vals.iter().enumerate().filter_map(|(i, v)| {
                     let x = i as f64 + left + bar * 0.46;

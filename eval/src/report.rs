@@ -256,19 +256,7 @@ pub fn tables(report: &Report) -> String {
     }
     let groups = report.groups();
     if groups.len() > 1 {
-        let mut categories: Vec<&str> = Vec::new();
-        for (_, r) in &groups {
-            for s in &r.summaries {
-                if !categories.contains(&s.category.as_str()) {
-                    categories.push(&s.category);
-                }
-            }
-        }
-        // `all` last, as in every table
-        if let Some(i) = categories.iter().position(|c| *c == "all") {
-            let all = categories.remove(i);
-            categories.push(all);
-        }
+        let categories = report.categories();
         let per = compare_columns(has_truth);
         let mut head = vec!["category".to_string()];
         for _ in &groups {
@@ -279,7 +267,7 @@ pub fn tables(report: &Report) -> String {
             .map(|c| {
                 let mut r = vec![c.to_string()];
                 for (_, e) in &groups {
-                    let s = e.summaries.iter().find(|s| s.category == *c);
+                    let s = e.summaries.iter().find(|s| &s.category == c);
                     r.extend(compare_cells(s, has_truth));
                 }
                 r
@@ -339,6 +327,23 @@ impl Report {
                 })
             })
             .collect()
+    }
+
+    /// The categories of every group, in the order first met, `all` last (as in every table).
+    pub fn categories(&self) -> Vec<String> {
+        let mut out: Vec<String> = Vec::new();
+        for (_, r) in self.groups() {
+            for s in &r.summaries {
+                if !out.contains(&s.category) {
+                    out.push(s.category.clone());
+                }
+            }
+        }
+        if let Some(i) = out.iter().position(|c| c == "all") {
+            let all = out.remove(i);
+            out.push(all);
+        }
+        out
     }
 }
 

@@ -465,6 +465,8 @@ impl Stage {
         }
         let mut pending: BTreeMap<FrameKey, Vec<Option<Received>>> = BTreeMap::new();
         let mut ended = vec![false; n];
+        // every stage's time per frame, one curve per stage under `timing/`
+        let timing_path = format!("timing/{}", self.ctx.stage_id);
         let mut stale = 0u64;
         loop {
             // drain every input
@@ -514,10 +516,9 @@ impl Stage {
                 handler(&mut self.ctx, &joined).with_context(|| {
                     format!("frame {} of stream {}", key.frame_index, key.stream_id)
                 })?;
-                // every stage's time per frame, one curve per stage under `timing/`
                 if self.ctx.recorder.enabled() {
                     let ms = started.elapsed().as_secs_f64() * 1e3;
-                    let path = format!("timing/{}", self.ctx.stage_id);
+                    let path = timing_path.clone();
                     self.ctx.recorder.log_frame(key, move |rec| {
                         rec.log(path.as_str(), &rerun::Scalars::new([ms])).ok();
                     });

@@ -271,14 +271,7 @@ impl Preprocessor {
         };
         let movenet = MoveNet::with_options(
             root.join(&config.movenet),
-            MoveNetOptions {
-                size,
-                min_person_score: config.min_person_score,
-                weak_person_score: config.weak_person_score,
-                weak_person_keypoints: config.weak_person_keypoints,
-                weak_keypoint_score: config.min_keypoint_score,
-                max_overlap: config.max_overlap,
-            },
+            movenet_options(&config, size),
             &session,
         )?;
         let movenet_second = if config.second_pass {
@@ -289,14 +282,7 @@ impl Preprocessor {
             };
             Some(MoveNet::with_options(
                 root.join(&config.movenet),
-                MoveNetOptions {
-                    size: other,
-                    min_person_score: config.min_person_score,
-                    weak_person_score: config.weak_person_score,
-                    weak_person_keypoints: config.weak_person_keypoints,
-                    weak_keypoint_score: config.min_keypoint_score,
-                    max_overlap: config.max_overlap,
-                },
+                movenet_options(&config, other),
                 &session,
             )?)
         } else {
@@ -813,6 +799,18 @@ fn keypoints_coincide(a: &Person, b: &Person, share: f32, min_keypoint_score: f3
     }
     d.sort_by(f32::total_cmp);
     d[d.len() / 2] < share * a.bbox.height().max(b.bbox.height())
+}
+
+/// MoveNet's options at input `size` from the stage's config (both passes).
+fn movenet_options(config: &PreprocessConfig, size: MoveNetSize) -> MoveNetOptions {
+    MoveNetOptions {
+        size,
+        min_person_score: config.min_person_score,
+        weak_person_score: config.weak_person_score,
+        weak_person_keypoints: config.weak_person_keypoints,
+        weak_keypoint_score: config.min_keypoint_score,
+        max_overlap: config.max_overlap,
+    }
 }
 
 /// MoveNet's people without the weakly scored ones ([`PreprocessConfig::weak_person_keypoints`])
