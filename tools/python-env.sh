@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
 # Makes the project's Python environment `.venv` at the repository root (or in the folder given, as
-# tools/install.sh does for an installation's home), with the two runtime pieces Troupe needs from
-# PyPI: the ONNX Runtime library that the stages load (onnxruntime) and the Rerun viewer and CLI
-# (rerun-sdk). Idempotent: does nothing when both are already there at these versions.
+# tools/install.sh does for an installation's home), with the runtime pieces Troupe needs from
+# PyPI: the ONNX Runtime library that the stages load (onnxruntime), the Rerun viewer and CLI
+# (rerun-sdk), and the static ffmpeg executable that the source decodes videos with
+# (imageio-ffmpeg). Idempotent: does nothing when all are already there at these versions.
 set -euo pipefail
 root=$(cd -- "$(dirname -- "${BASH_SOURCE[0]}")/.." && pwd)
 cd "${1:-$root}"
-want="onnxruntime==1.31.1 rerun-sdk==0.36.3"
+want="onnxruntime==1.31.1 rerun-sdk==0.36.3 imageio-ffmpeg==0.8.2"
 if [ -x .venv/bin/python ] && .venv/bin/python - <<'PY' 2>/dev/null
 import importlib.metadata as m
 assert m.version("onnxruntime") == "1.31.1" and m.version("rerun-sdk") == "0.36.3"
+assert m.version("imageio-ffmpeg") == "0.8.2"
 PY
 then
     exit 0

@@ -58,11 +58,12 @@ pub fn set(config: &mut Map<String, Value>, path: &[String], value: Value) {
 }
 
 /// Makes the relative file paths at `keys` (dotted, `"weights.file"`) of `config` absolute against
-/// `base`: a string, or every string of a list; other values (`null`, absent keys) stay.
+/// `base`: a string, or every string of a list; other values (`null`, absent keys) and URLs
+/// (`rtsp://...`, which a source's `paths` may hold) stay.
 pub fn resolve_paths(config: &mut Map<String, Value>, keys: &[String], base: &Path) {
     let absolute = |v: &mut Value| {
         if let Value::String(s) = v {
-            if !s.is_empty() && Path::new(s.as_str()).is_relative() {
+            if !s.is_empty() && !s.contains("://") && Path::new(s.as_str()).is_relative() {
                 *s = base.join(s.as_str()).to_string_lossy().into_owned();
             }
         }
@@ -213,6 +214,7 @@ mod tests {
         let mut config = refine_like();
         config["joint"]["file"] = json!("j.bin");
         config["abs"] = json!("/data/x.png");
+        config["paths"] = json!(["a", "b", "rtsp://cam/1"]);
         let keys: Vec<String> = [
             "prior",
             "translation_body_model",
@@ -229,7 +231,10 @@ mod tests {
             json!("/home/t/models/prior/pose_gmm.safetensors")
         );
         assert_eq!(config["translation_body_model"], Value::Null);
-        assert_eq!(config["paths"], json!(["/home/t/a", "/home/t/b"]));
+        assert_eq!(
+            config["paths"],
+            json!(["/home/t/a", "/home/t/b", "rtsp://cam/1"])
+        );
         assert_eq!(config["joint"]["file"], json!("/home/t/j.bin"));
         assert_eq!(config["abs"], json!("/data/x.png"));
         assert_eq!(config["joint"]["iterations"], json!(60));

@@ -85,6 +85,10 @@ pub struct FrameInfo {
     /// Bits per channel of the file the frame was decoded from (8 or 16), for information.
     pub source_bit_depth: u32,
     pub camera: PinholeCamera,
+    /// Presentation time of the frame within its stream, nanoseconds from the stream's start: a
+    /// video's timestamp, or for a sequence of still images the index over the source's
+    /// `frame_rate`. (The header's `timestamp_ns` is the wall-clock time it was decoded.)
+    pub time_ns: i64,
 }
 
 impl FrameInfo {
@@ -95,6 +99,7 @@ impl FrameInfo {
             channels: 3,
             source_bit_depth: 8,
             camera,
+            time_ns: 0,
         }
     }
 }
@@ -111,7 +116,7 @@ pub struct FrameSchema;
 impl Schema for FrameSchema {
     const NAME: &'static str = "FRAM";
     const TITLE: &'static str = "Frame";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const ARRAY_COUNT: usize = 3;
 }
 

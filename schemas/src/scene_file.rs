@@ -26,8 +26,12 @@ pub struct SceneFile {
     pub format: String,
     pub stream_id: u32,
     pub frame_index: u64,
-    /// The frame's name: its source image path.
+    /// The frame's name: its source image path, or `video#index` for a frame of a video.
     pub source: String,
+    /// The frame's presentation time within its stream, seconds ([`crate::FrameInfo::time_ns`]);
+    /// absent in files written before it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_s: Option<f64>,
     pub camera: PinholeCamera,
     /// The frame of the mesh files ([`MESH_COORDINATE_FRAME`]).
     pub coordinate_frame: String,

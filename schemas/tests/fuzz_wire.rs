@@ -352,17 +352,37 @@ fn arbitrary_samples() -> impl Strategy<Value = Sample> {
         .prop_map(|(payload, table, seed, misaligned)| {
             let mut bits = Bits(seed);
             let schemas = [
-                (FrameSchema::id(), FrameSchema::ARRAY_COUNT),
-                (PeopleSchema::id(), PeopleSchema::ARRAY_COUNT),
-                (MeshesSchema::id(), MeshesSchema::ARRAY_COUNT),
-                (ContactsSchema::id(), ContactsSchema::ARRAY_COUNT),
-                (SceneSchema::id(), SceneSchema::ARRAY_COUNT),
+                (
+                    FrameSchema::id(),
+                    FrameSchema::VERSION,
+                    FrameSchema::ARRAY_COUNT,
+                ),
+                (
+                    PeopleSchema::id(),
+                    PeopleSchema::VERSION,
+                    PeopleSchema::ARRAY_COUNT,
+                ),
+                (
+                    MeshesSchema::id(),
+                    MeshesSchema::VERSION,
+                    MeshesSchema::ARRAY_COUNT,
+                ),
+                (
+                    ContactsSchema::id(),
+                    ContactsSchema::VERSION,
+                    ContactsSchema::ARRAY_COUNT,
+                ),
+                (
+                    SceneSchema::id(),
+                    SceneSchema::VERSION,
+                    SceneSchema::ARRAY_COUNT,
+                ),
             ];
-            let (id, count) = schemas[bits.below(5) as usize];
+            let (id, version, count) = schemas[bits.below(5) as usize];
             let len = payload.len() as u64;
             let mut header = MessageHeader {
                 schema_id: bits.mostly(id),
-                schema_version: bits.mostly(1),
+                schema_version: bits.mostly(version),
                 flags: bits.mostly(0),
                 array_count: bits.mostly(count as u32),
                 payload_len: match bits.below(4) {

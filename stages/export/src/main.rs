@@ -49,6 +49,7 @@ fn main() -> ExitCode {
                 stream_id: joined.key.stream_id,
                 frame_index: joined.key.frame_index,
                 source: frame.name.to_string(),
+                time_s: Some(frame.info.time_ns as f64 * 1e-9),
                 camera: frame.info.camera,
                 coordinate_frame: MESH_COORDINATE_FRAME.into(),
                 body_coordinate_frame: None,

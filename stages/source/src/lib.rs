@@ -1,4 +1,7 @@
-//! The source stage's work: finding image files and decoding them into RGB frames with a camera.
+//! The source stage's work: finding image files and videos, and decoding them into RGB frames with
+//! a camera.
+
+pub mod video;
 
 use std::path::{Path, PathBuf};
 
@@ -9,7 +12,9 @@ use troupe_schemas::{FrameInfo, PinholeCamera};
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SourceConfig {
-    /// Image files or folders of images (PNG, JPEG), read in this order; folders in name order.
+    /// What to read, in this order: image files (PNG, JPEG), folders of images (in name order),
+    /// video files (mp4, mov, mkv, webm, ...), camera devices (`/dev/video0`) and stream URLs
+    /// (`rtsp://`, `udp://`, `http://`, ...). Everything goes out as one stream of frames.
     pub paths: Vec<PathBuf>,
     /// Horizontal field of view across the larger image side, degrees.
     pub fov_deg: f32,
@@ -26,6 +31,15 @@ pub struct SourceConfig {
     /// `troupe synth` writes; `width` and `height`, when given, must match the image) instead of
     /// `fov_deg`. A missing or malformed file is an error naming it.
     pub intrinsics_file: Option<String>,
+    /// Frames per second given to a sequence of still images, for their `time_ns` (videos carry
+    /// their own timestamps).
+    pub frame_rate: f32,
+    /// The ffmpeg executable that decodes videos; by default `TROUPE_FFMPEG`, else the one PyPI
+    /// `imageio-ffmpeg` put into `.venv`, else `ffmpeg` on `PATH`.
+    pub ffmpeg: Option<PathBuf>,
+    /// A video or stream that delivers no frame for this many seconds is reported as stalled and
+    /// its stream ends.
+    pub stall_timeout_s: f32,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -45,6 +59,9 @@ impl Default for SourceConfig {
             on_error: OnError::Fail,
             stream_id: 0,
             intrinsics_file: None,
+            frame_rate: 30.0,
+            ffmpeg: None,
+            stall_timeout_s: 10.0,
         }
     }
 }
@@ -137,12 +154,14 @@ pub fn read_intrinsics(
 
 const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
 
-/// The image files that `paths` name, in order: files as given, folders' images sorted by name.
-/// A missing path is returned as an error entry, so that `skip` can go on past it.
-pub fn list_images(paths: &[PathBuf]) -> Vec<Result<PathBuf, SourceError>> {
+/// The inputs that `paths` name, in order: files, URLs and devices as given, folders' images sorted
+/// by name. A missing path is returned as an error entry, so that `skip` can go on past it.
+pub fn list_inputs(paths: &[PathBuf]) -> Vec<Result<PathBuf, SourceError>> {
     let mut out = Vec::new();
     for p in paths {
-        if p.is_dir() {
+        if video::is_url(p) {
+            out.push(Ok(p.clone()));
+        } else if p.is_dir() {
             match std::fs::read_dir(p) {
                 Ok(entries) => {
                     let mut files: Vec<PathBuf> = entries
@@ -241,10 +260,29 @@ pub fn decode_image(path: &Path, config: &SourceConfig) -> Result<Decoded, Sourc
         rgb = image::imageops::resize(&rgb, nw, nh, FilterType::Triangle);
     }
     let (w, h) = rgb.dimensions();
-    let camera = match &config.intrinsics_file {
+    let camera = frame_camera(path, config, (width, height), (w, h))?;
+    let mut info = FrameInfo::rgb8(w, h, camera);
+    info.source_bit_depth = source_bit_depth;
+    Ok(Decoded {
+        info,
+        pixels: rgb.into_raw(),
+        downscaled_from,
+    })
+}
+
+/// The camera of a frame of `size` pixels decoded from `path`, which stores it at `stored` pixels:
+/// from the config's `intrinsics_file` beside `path` (which describes the stored size; a downscaled
+/// frame scales it), else a pinhole of `fov_deg`.
+pub fn frame_camera(
+    path: &Path,
+    config: &SourceConfig,
+    stored: (u32, u32),
+    size: (u32, u32),
+) -> Result<PinholeCamera, SourceError> {
+    let ((width, height), (w, h)) = (stored, size);
+    Ok(match &config.intrinsics_file {
         None => PinholeCamera::from_fov(w, h, config.fov_deg),
         Some(name) => {
-            // The file describes the stored image; a downscaled frame scales its camera.
             let c = read_intrinsics(path, name, width, height)?;
             let (sx, sy) = (w as f32 / width as f32, h as f32 / height as f32);
             PinholeCamera {
@@ -256,13 +294,6 @@ pub fn decode_image(path: &Path, config: &SourceConfig) -> Result<Decoded, Sourc
                 height: h,
             }
         }
-    };
-    let mut info = FrameInfo::rgb8(w, h, camera);
-    info.source_bit_depth = source_bit_depth;
-    Ok(Decoded {
-        info,
-        pixels: rgb.into_raw(),
-        downscaled_from,
     })
 }
 
@@ -270,8 +301,20 @@ impl SourceConfig {
     pub fn check(&self) -> Result<(), SourceError> {
         if self.paths.is_empty() {
             return Err(SourceError::Config(
-                "`paths` is empty; give image files or folders, e.g. `paths = [\"examples/basketball1.png\"]`".into(),
+                "`paths` is empty; give image files, folders, videos or stream URLs, e.g. `paths = [\"examples/basketball1.png\"]`".into(),
             ));
+        }
+        if !(self.frame_rate > 0.0 && self.frame_rate.is_finite()) {
+            return Err(SourceError::Config(format!(
+                "`frame_rate` = {} must be a positive number of frames per second (default 30)",
+                self.frame_rate
+            )));
+        }
+        if !(self.stall_timeout_s > 0.0 && self.stall_timeout_s.is_finite()) {
+            return Err(SourceError::Config(format!(
+                "`stall_timeout_s` = {} must be a positive number of seconds (default 10)",
+                self.stall_timeout_s
+            )));
         }
         if !(self.fov_deg > 1.0 && self.fov_deg < 179.0) {
             return Err(SourceError::Config(format!(
