@@ -12,6 +12,10 @@
 //!     --data ../shared/data/poses --model models/body/anny_notoes_collapse10pc.safetensors \
 //!     --out target/prior/poses [--limit-files N] [--views 6]
 //! ```
+//! With `--motions assets/motions` it writes instead the motion clips that `troupe synth --video`
+//! plays (`CLIPS` below; `assets/motions/README.md`): per frame at 30 fps the root rotation, the
+//! 23 bone rotations and the root's position, into `cmu_clips.f32` and `cmu_clips.json`.
+//!
 //! Writes `<out>.f32` (frames x 69 little-endian float32, `BodyParams::body_pose` flattened),
 //! `<out>.json` (per sequence: set, split, action, file, first row, frame count, subsampling,
 //! mean direction residual) and, with `--views`, `<out>_views.json` (mocap points and posed body
@@ -883,6 +887,8 @@ struct Args {
     out: PathBuf,
     limit_files: usize,
     views: usize,
+    /// `--motions DIR`: write the shipped motion clips (`CLIPS`) there instead of the prior's poses.
+    motions: Option<PathBuf>,
 }
 
 fn args() -> Result<Args> {
@@ -892,6 +898,7 @@ fn args() -> Result<Args> {
         out: PathBuf::from("target/prior/poses"),
         limit_files: usize::MAX,
         views: 0,
+        motions: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -902,6 +909,7 @@ fn args() -> Result<Args> {
             "--out" => a.out = v()?.into(),
             "--limit-files" => a.limit_files = v()?.parse()?,
             "--views" => a.views = v()?.parse()?,
+            "--motions" => a.motions = Some(v()?.into()),
             _ => bail!("unknown argument {k} (see the example's documentation)"),
         }
     }
@@ -1059,6 +1067,9 @@ fn main() -> Result<()> {
             h.as_slice(),
             b.to_degrees()
         );
+    }
+    if let Some(dir) = &a.motions {
+        return write_motions(&a, &model, &rig, &reg, dir);
     }
     let mut poses: Vec<f32> = Vec::new();
     let mut infos = Vec::new();
@@ -1311,5 +1322,379 @@ fn main() -> Result<()> {
         std::fs::write(with("_views.json"), serde_json::to_string(&views)?)?;
     }
     eprintln!("{rows} poses written to {}", with(".f32").display());
+    Ok(())
+}
+
+// ---------------------------------------------------------------- motion clips (`--motions`)
+
+/// One shipped clip: where it comes from and which part of it is kept.
+struct ClipSpec {
+    name: &'static str,
+    /// `bvh` (`cmu_bvh/All_BVH/subjects/...`) or `expmap` (`cmu_expmap/data/cmu_mocap/...`).
+    set: &'static str,
+    file: &'static str,
+    /// `walk`, `turn`, `gesture` or `pick_up`.
+    kind: &'static str,
+    /// `train` or `test` (the held-out family).
+    split: &'static str,
+    description: &'static str,
+    /// First second kept and the most seconds kept.
+    start_s: f64,
+    max_s: f64,
+}
+
+/// The clips of `assets/motions/cmu_clips.*`: walks, turns, gestures (signals, directing traffic)
+/// and one pick-up; test clips are other trials of the same kinds.
+const CLIPS: &[ClipSpec] = &[
+    ClipSpec {
+        name: "walk_02_01",
+        set: "bvh",
+        file: "002/002_01.bvh.gz",
+        kind: "walk",
+        split: "train",
+        description: "walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_05_01",
+        set: "bvh",
+        file: "005/005_01.bvh.gz",
+        kind: "walk",
+        split: "train",
+        description: "walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_06_01",
+        set: "bvh",
+        file: "006/006_01.bvh.gz",
+        kind: "walk",
+        split: "train",
+        description: "walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_07_01",
+        set: "bvh",
+        file: "007/007_01.bvh.gz",
+        kind: "walk",
+        split: "train",
+        description: "walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_07_04",
+        set: "bvh",
+        file: "007/007_04.bvh.gz",
+        kind: "walk",
+        split: "train",
+        description: "slow walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_07_06",
+        set: "bvh",
+        file: "007/007_06.bvh.gz",
+        kind: "walk",
+        split: "train",
+        description: "walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_07_12",
+        set: "bvh",
+        file: "007/007_12.bvh.gz",
+        kind: "walk",
+        split: "train",
+        description: "brisk walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "turn_06_10",
+        set: "bvh",
+        file: "006/006_10.bvh.gz",
+        kind: "turn",
+        split: "train",
+        description: "basketball - forward dribble, 90-degree left turns",
+        start_s: 1.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "pick_up_02_06",
+        set: "bvh",
+        file: "002/002_06.bvh.gz",
+        kind: "pick_up",
+        split: "train",
+        description: "bend over, scoop up, rise, lift arm",
+        start_s: 2.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "traffic_1",
+        set: "expmap",
+        file: "train/directing_traffic/directing_traffic_1.txt.gz",
+        kind: "gesture",
+        split: "train",
+        description: "directing traffic",
+        start_s: 2.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "signal_1",
+        set: "expmap",
+        file: "train/basketball_signal/basketball_signal_1.txt.gz",
+        kind: "gesture",
+        split: "train",
+        description: "basketball signals",
+        start_s: 2.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "signal_2",
+        set: "expmap",
+        file: "train/basketball_signal/basketball_signal_2.txt.gz",
+        kind: "gesture",
+        split: "train",
+        description: "basketball signals",
+        start_s: 2.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_02_02",
+        set: "bvh",
+        file: "002/002_02.bvh.gz",
+        kind: "walk",
+        split: "test",
+        description: "walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "walk_07_08",
+        set: "bvh",
+        file: "007/007_08.bvh.gz",
+        kind: "walk",
+        split: "test",
+        description: "walk",
+        start_s: 0.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "turn_06_11",
+        set: "bvh",
+        file: "006/006_11.bvh.gz",
+        kind: "turn",
+        split: "test",
+        description: "basketball - forward dribble, 90-degree right turns",
+        start_s: 1.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "traffic_4",
+        set: "expmap",
+        file: "train/directing_traffic/directing_traffic_4.txt.gz",
+        kind: "gesture",
+        split: "test",
+        description: "directing traffic",
+        start_s: 2.0,
+        max_s: 4.0,
+    },
+    ClipSpec {
+        name: "signal_3",
+        set: "expmap",
+        file: "train/basketball_signal/basketball_signal_3.txt.gz",
+        kind: "gesture",
+        split: "test",
+        description: "basketball signals",
+        start_s: 2.0,
+        max_s: 4.0,
+    },
+];
+
+/// CMU ASF length unit in metres ((1 / 0.45) inch): the unit of the expmap set's root translation
+/// (its joint offsets are in millimetres).
+const ASF_UNIT_M: f64 = 0.0254 / 0.45;
+/// Frame rate of the shipped clips.
+const MOTION_FPS: f64 = 30.0;
+
+#[derive(serde::Serialize)]
+struct ClipInfo {
+    name: String,
+    kind: String,
+    split: String,
+    description: String,
+    source: String,
+    source_fps: f64,
+    start_s: f64,
+    first_row: usize,
+    frames: usize,
+    /// Hip to knee to ankle of the mocap subject (metres, first kept frame): for scaling the
+    /// root's path to another body.
+    leg_length_m: f64,
+    mean_direction_error_deg: f64,
+}
+
+fn write_motions(a: &Args, model: &BodyModel, rig: &Rig, reg: &Reg, dir: &Path) -> Result<()> {
+    let mut rows: Vec<f32> = Vec::new();
+    let mut infos = Vec::new();
+    let mut first_row = 0;
+    let sk = expmap_skeleton(&a.data.join("cmu_expmap/skeleton.json"))?;
+    for c in CLIPS {
+        // Per kept frame: mocap points (model axes) for the fit, the root position (metres).
+        let (frames, roots, leg, source_fps): (
+            Vec<Vec<Vector3<f64>>>,
+            Vec<Vector3<f64>>,
+            f64,
+            f64,
+        );
+        let segs;
+        match c.set {
+            "bvh" => {
+                let path = a.data.join("cmu_bvh/All_BVH/subjects").join(c.file);
+                let bvh = parse_bvh(&read_gz(&path)?, &path)?;
+                source_fps = 1.0 / bvh.frame_time;
+                let step = ((source_fps / MOTION_FPS).round() as usize).max(1);
+                let first = 1 + (c.start_s * source_fps).round() as usize;
+                let count = (c.max_s * MOTION_FPS).round() as usize;
+                frames = (first..bvh.frames.len())
+                    .step_by(step)
+                    .take(count)
+                    .map(|i| bvh_points(&bvh, &bvh.frames[i]))
+                    .collect();
+                let hips = bvh.joints.len() + 1;
+                roots = frames.iter().map(|p| p[hips] / 100.0).collect();
+                let idx = |n: &str| {
+                    bvh.joints
+                        .iter()
+                        .position(|j| j.name == n)
+                        .ok_or_else(|| anyhow!("{}: no joint {n}", path.display()))
+                };
+                let (t, k, f) = (
+                    idx("CC_Base_L_Thigh")?,
+                    idx("CC_Base_L_Calf")?,
+                    idx("CC_Base_L_Foot")?,
+                );
+                let p = &frames[0];
+                leg = ((p[t] - p[k]).norm() + (p[k] - p[f]).norm()) / 100.0;
+                segs = bvh_segments(rig, &bvh)?;
+            }
+            _ => {
+                let path = a.data.join("cmu_expmap/data/cmu_mocap").join(c.file);
+                source_fps = 120.0;
+                let step = (source_fps / MOTION_FPS).round() as usize;
+                let first = (c.start_s * source_fps).round() as usize;
+                let count = (c.max_s * MOTION_FPS).round() as usize;
+                let text = read_gz(&path)?;
+                let mut fr = Vec::new();
+                let mut ro = Vec::new();
+                for (i, line) in text
+                    .lines()
+                    .enumerate()
+                    .skip(first)
+                    .step_by(step)
+                    .take(count)
+                {
+                    let row: Vec<f64> = line
+                        .split(',')
+                        .map(|v| v.trim().parse::<f64>())
+                        .collect::<Result<_, _>>()
+                        .with_context(|| format!("{}: line {}", path.display(), i + 1))?;
+                    if row.len() != 3 + 3 * sk.parents.len() {
+                        bail!(
+                            "{}: line {} has {} values",
+                            path.display(),
+                            i + 1,
+                            row.len()
+                        );
+                    }
+                    let p = expmap_fk(&sk, &row);
+                    // The translation is in ASF units, the offsets below it in millimetres.
+                    let t = to_model_axes(Vector3::new(row[0], row[1], row[2]));
+                    ro.push(t * ASF_UNIT_M + (p[38] - p[0]) / 1000.0);
+                    fr.push(p);
+                }
+                let p = &fr[0];
+                leg = ((p[2] - p[3]).norm() + (p[3] - p[4]).norm()) / 1000.0;
+                frames = fr;
+                roots = ro;
+                segs = expmap_segments(rig)?;
+            }
+        }
+        if frames.is_empty() {
+            bail!("{}: no frames kept", c.file);
+        }
+        let (ps, errs) = retarget(rig, &segs, reg, &frames);
+        for (p, r) in ps.iter().zip(&roots) {
+            rows.extend(p.iter().map(|&v| v as f32));
+            rows.extend(r.iter().map(|&v| v as f32));
+        }
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        eprintln!(
+            "{} ({}, {}): {} frames, leg {:.3} m, path {:.2} m, mean direction error {mean:.1} deg",
+            c.name,
+            c.kind,
+            c.split,
+            ps.len(),
+            leg,
+            (roots[roots.len() - 1] - roots[0]).xy().norm()
+        );
+        infos.push(ClipInfo {
+            name: c.name.into(),
+            kind: c.kind.into(),
+            split: c.split.into(),
+            description: c.description.into(),
+            source: format!(
+                "{}/{}",
+                if c.set == "bvh" {
+                    "cmu_bvh/All_BVH/subjects"
+                } else {
+                    "cmu_expmap/data/cmu_mocap"
+                },
+                c.file
+            ),
+            source_fps,
+            start_s: c.start_s,
+            first_row,
+            frames: ps.len(),
+            leg_length_m: leg,
+            mean_direction_error_deg: mean,
+        });
+        first_row += ps.len();
+    }
+    std::fs::create_dir_all(dir)?;
+    std::fs::write(dir.join("cmu_clips.f32"), bytemuck::cast_slice(&rows))?;
+    let bones: Vec<&str> = model
+        .body_bones()
+        .iter()
+        .map(|&b| model.bone_names()[b].as_str())
+        .collect();
+    let meta = serde_json::json!({
+        "format": "troupe-motions",
+        "format_version": 1,
+        "fps": MOTION_FPS,
+        "data": "cmu_clips.f32",
+        "row": "75 little-endian float32: global_rotation (3, axis-angle), body_pose (23 x 3, axis-angle, in the order of `bones`), root position (3, metres); body model axes: Z up, the body's front -Y at rotation 0",
+        "columns": 75,
+        "rows": first_row,
+        "model": a.model.file_name().map(|f| f.to_string_lossy().to_string()),
+        "bones": bones,
+        "clips": infos,
+    });
+    std::fs::write(
+        dir.join("cmu_clips.json"),
+        serde_json::to_string_pretty(&meta)? + "\n",
+    )?;
+    eprintln!(
+        "{first_row} frames of {} clips written to {}",
+        CLIPS.len(),
+        dir.display()
+    );
     Ok(())
 }
