@@ -146,6 +146,10 @@ pub fn write_scene(
         // contact scenes only: how the interaction was composed
         json["interaction"] = serde_json::to_value(i).map_err(|e| io(dir)(e.to_string()))?;
     }
+    if let Some(v) = &scene.video {
+        // video frames only: the frame's place in its sequence
+        json["video"] = v.clone();
+    }
     let text = serde_json::to_string_pretty(&json).map_err(|e| io(dir)(e.to_string()))? + "\n";
     let f = dir.join("scene.json");
     write_bytes(&f, text.as_bytes())

@@ -20,6 +20,7 @@ pub const CONTACT_DISTANCE: f32 = 0.013;
 pub const MAX_PENETRATION: f32 = 0.003;
 
 mod procedural;
+pub mod video;
 
 pub use procedural::{
     ContactKind, Interaction, InteractionPair, PoseSampler, COMPOSE_TRIES, MAX_ENERGY,
@@ -45,6 +46,9 @@ pub enum Category {
     /// side by side, ...), or, in about 28 % of scenes, close but not touching (hard negatives).
     /// Not one of the paper's five: not in [`Category::ALL`] (`--category all`).
     Contact,
+    /// A frame of a synthetic video (`troupe synth --video`, [`video`]): not made by
+    /// [`Generator::generate`] and not parsed from `--category`.
+    Video,
 }
 
 impl Category {
@@ -65,6 +69,7 @@ impl Category {
             Category::Close => "close",
             Category::Three => "three",
             Category::Contact => "contact",
+            Category::Video => "video",
         }
     }
     /// Parses a name (the five of [`Category::ALL`] and `contact`).
@@ -78,6 +83,7 @@ impl Category {
         match self {
             Category::Single | Category::Occluded => 1,
             Category::Interacting | Category::Close | Category::Contact => 2,
+            Category::Video => 0,
             Category::Three => 3,
         }
     }
@@ -129,6 +135,10 @@ pub struct Person {
     /// The clothed mesh: garments plus the body minus the vertices they hide; labels are regions.
     #[serde(skip)]
     pub clothed: TriMesh,
+    /// The actor of a video frame: the same id in every frame of its sequence (None in still
+    /// scenes, whose files do not have the field).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub actor: Option<usize>,
 }
 
 fn serialize_params<S: serde::Serializer>(p: &BodyParams, s: S) -> Result<S::Ok, S::Error> {
@@ -195,6 +205,8 @@ pub struct Scene {
     pub parts: Vec<u8>,
     /// How a `contact` scene was composed (None for the other categories).
     pub interaction: Option<Interaction>,
+    /// A video frame's place in its sequence (`scene.json` `video`; None for still scenes).
+    pub video: Option<serde_json::Value>,
 }
 
 /// A pose: rotations of named bones (axis-angle, world-aligned at the reference pose).
@@ -952,6 +964,11 @@ impl Generator {
                 n = c.placed.len();
                 composed = Some(c);
             }
+            Category::Video => {
+                return Err(SynthError::Usage(
+                    "video frames are made by Generator::video_frame (troupe synth --video)".into(),
+                ))
+            }
         }
         let prof = std::env::var_os("TROUPE_SYNTH_PROFILE").is_some();
         let mut clock = std::time::Instant::now();
@@ -1066,6 +1083,7 @@ impl Generator {
             normal: r.normal,
             parts,
             interaction,
+            video: None,
         })
     }
 
@@ -1151,6 +1169,7 @@ impl Generator {
             colours,
             body,
             clothed,
+            actor: None,
         })
     }
 

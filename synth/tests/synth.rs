@@ -19,6 +19,7 @@ fn ten_scenes_of_every_category() {
             Category::Single | Category::Occluded => 1,
             Category::Interacting | Category::Close | Category::Contact => 2,
             Category::Three => 3,
+            Category::Video => 0,
         };
         for i in 0..10 {
             let scene = g.generate(c, 7, i, &options).unwrap();
