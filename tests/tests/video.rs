@@ -124,6 +124,8 @@ fn a_video_file_is_decoded_frame_by_frame_with_its_times_and_camera() {
         ffmpeg: ffmpeg(),
         max_side: 0,
         stall_timeout: std::time::Duration::from_secs(10),
+        start_s: 0.0,
+        duration_s: 0.0,
     };
     let mut reader = troupe_source::video::VideoReader::open(&video, &options).unwrap();
     let mut frame = None;

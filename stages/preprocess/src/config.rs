@@ -115,6 +115,12 @@ pub struct PreprocessConfig {
     /// Off: on the tuning scenes it ordered no more pairs right and moved close pairs apart
     /// (`README.md`, "One scene").
     pub occlusion_order: bool,
+    /// People tracked across the frames of each stream (`track.rs`): `person_id` becomes a track id,
+    /// stable across frames and kept through short occlusions; a track's stature becomes its stature
+    /// prior; its root translation is smoothed. For video and image sequences; off for unrelated
+    /// images (a data set of scenes), where it would tie strangers together.
+    pub tracking: bool,
+    pub track: crate::track::TrackingOptions,
 }
 
 impl Default for PreprocessConfig {
@@ -163,6 +169,8 @@ impl Default for PreprocessConfig {
             relative_scale_sd: 0.01,
             pitch_sd: 0.1,
             occlusion_order: false,
+            tracking: false,
+            track: crate::track::TrackingOptions::default(),
         }
     }
 }
@@ -195,6 +203,7 @@ impl PreprocessConfig {
                 self.max_people
             ));
         }
+        self.track.check().map_err(crate::PreprocessError::Config)?;
         if self.heatmap_size == 0 || self.crop_size == 0 || self.threads == 0 || self.workers == 0 {
             return bad("heatmap_size, crop_size, threads and workers must be at least 1".into());
         }

@@ -21,6 +21,7 @@ pub mod masks;
 pub mod render;
 pub mod scene;
 pub mod silhouette;
+pub mod track;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -38,6 +39,7 @@ use troupe_schemas::{
 
 pub use config::PreprocessConfig;
 use fit::{BodyFit, FitOptions, Fitter, PersonObservation};
+pub use track::{StreamPosition, Tracker, TrackingOptions};
 
 /// The command that makes the body model files (from the repository root).
 pub const BODY_MODEL_COMMAND: &str = "python3 tools/export_body_model.py";
@@ -185,11 +187,12 @@ impl FrameResult {
             .iter()
             .map(|&r| r as u16)
             .collect();
-        for (i, p) in self.persons.iter().enumerate() {
+        for p in &self.persons {
+            // by id: a tracked person keeps their colour across frames
             m.push(
                 p.person_id,
                 MeshKind::Body,
-                person_color(i),
+                person_color(p.person_id as usize),
                 &p.mesh_vertices,
                 mesh_body.faces(),
                 Some(&labels),
@@ -257,6 +260,8 @@ pub struct Preprocessor {
     pub fit_body: BodyModel,
     pub mesh_body: BodyModel,
     fitter: Fitter,
+    /// With `tracking`: the tracks of each stream.
+    trackers: std::collections::HashMap<u32, Tracker>,
 }
 
 impl Preprocessor {
@@ -314,6 +319,7 @@ impl Preprocessor {
             fit_body,
             mesh_body,
             fitter,
+            trackers: Default::default(),
         })
     }
 
@@ -337,6 +343,19 @@ impl Preprocessor {
     /// Runs the whole pre-processing on one RGB image seen by `camera`.
     pub fn process(
         &mut self,
+        pixels: &[u8],
+        width: usize,
+        height: usize,
+        camera: PinholeCamera,
+    ) -> Result<FrameResult, PreprocessError> {
+        self.process_in_stream(None, pixels, width, height, camera)
+    }
+
+    /// [`Self::process`] for a frame of a stream: with `tracking`, people get the ids of the
+    /// stream's tracks, their tracks' statures and smoothed translations.
+    pub fn process_in_stream(
+        &mut self,
+        position: Option<StreamPosition>,
         pixels: &[u8],
         width: usize,
         height: usize,
@@ -417,6 +436,18 @@ impl Preprocessor {
         };
         timings.masks_ms += ms(t);
 
+        // 2b. track ids (from the boxes and keypoints, before fitting: the fit uses the track)
+        let position = position.filter(|_| self.config.tracking);
+        let mut tracker = position.map(|at| {
+            self.trackers.remove(&at.stream_id).unwrap_or_else(|| {
+                Tracker::new(self.config.track.clone(), self.config.min_keypoint_score)
+            })
+        });
+        let ids: Vec<u32> = match (&mut tracker, position) {
+            (Some(t), Some(at)) => t.assign(at.frame_index, &people),
+            _ => (0..people.len() as u32).collect(),
+        };
+
         // 3. bodies, people in parallel
         let t = Instant::now();
         let options = self.fit_options();
@@ -479,7 +510,8 @@ impl Preprocessor {
                 .zip(posed)
                 .zip(&observations)
                 .zip(&people)
-                .map(|(((f, vertices), obs), p)| {
+                .zip(&ids)
+                .map(|((((f, vertices), obs), p), id)| {
                     // feet seen: an ankle found, and the person not cut by the bottom border
                     let feet = (obs.keypoints_2d[15][2] >= min_score
                         || obs.keypoints_2d[16][2] >= min_score)
@@ -488,6 +520,7 @@ impl Preprocessor {
                         stature_m: f.height_m,
                         depth_m: f.root[2],
                         body_on_ground: feet.then_some(vertices),
+                        track_stature: tracker.as_ref().and_then(|t| t.stature_prior(*id)),
                     }
                 })
                 .collect();
@@ -518,6 +551,23 @@ impl Preprocessor {
                 )?)
             })?;
             scene = Some(solved);
+        }
+        // 3c. the tracks learn their people's statures; translations are smoothed over time
+        if let (Some(t), Some(at)) = (&mut tracker, position) {
+            for (f, &id) in fits.iter_mut().zip(&ids) {
+                if self.config.scene {
+                    t.observe_stature(id, f.height_m);
+                }
+                let smoothed = t.smooth_translation(id, at.time_s, f.root);
+                for (a, s) in smoothed.iter().enumerate() {
+                    let delta = s - f.root[a];
+                    f.root[a] += delta;
+                    f.params.translation[a] += delta;
+                }
+            }
+        }
+        if let (Some(t), Some(at)) = (tracker, position) {
+            self.trackers.insert(at.stream_id, t);
         }
         let fits: Vec<_> = observations
             .iter()
@@ -565,7 +615,7 @@ impl Preprocessor {
             let kp: [[f32; 3]; 17] =
                 std::array::from_fn(|k| [p.keypoints[k].x, p.keypoints[k].y, p.keypoints[k].score]);
             persons.push(PersonResult {
-                person_id: i as u32,
+                person_id: ids[i],
                 score: p.score,
                 bbox: p.bbox,
                 heatmaps: keypoint_heatmaps(

@@ -87,7 +87,7 @@ impl Logged {
                 let root = p.fit.root;
                 LoggedPerson {
                     id: p.person_id,
-                    color: person_color(i),
+                    color: person_color(p.person_id as usize),
                     bbox: [p.bbox.x0, p.bbox.y0, p.bbox.x1, p.bbox.y1],
                     keypoints: p.keypoints_2d,
                     projected: p.fit.projected.map(|q| [q[0] as f32, q[1] as f32]),

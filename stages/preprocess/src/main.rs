@@ -22,7 +22,13 @@ fn main() -> ExitCode {
         stage.for_each_frame(|ctx, joined| {
             let frame: Frame = joined.get(FRAMES)?;
             let (w, h) = (frame.info.width as usize, frame.info.height as usize);
-            let result = pre.process(frame.pixels, w, h, frame.info.camera)?;
+            let position = troupe_preprocess::StreamPosition {
+                stream_id: joined.key.stream_id,
+                frame_index: joined.key.frame_index,
+                time_s: frame.info.time_ns as f64 * 1e-9,
+            };
+            let result =
+                pre.process_in_stream(Some(position), frame.pixels, w, h, frame.info.camera)?;
             for warning in &result.warnings {
                 eprintln!("warning: frame {}: {warning}", joined.key.frame_index);
             }

@@ -78,6 +78,10 @@ pub struct PersonInScene {
     pub body_on_ground: Option<Vec<[f64; 3]>>,
     /// Depth of its root joint, metres.
     pub depth_m: f64,
+    /// In a tracked stream, the stature the person's track has had (metres, and its spread as a
+    /// share): it replaces the adult stature prior, and the person's scale is not tied to the
+    /// group's (their relative sizes are the tracks').
+    pub track_stature: Option<(f64, f64)>,
 }
 
 /// `nearer` occludes `farther` in the image, so it is nearer to the camera.
@@ -183,8 +187,12 @@ pub fn solve(people: &[PersonInScene], occlusions: &[Occlusion], o: &SceneOption
     x[2] = d0.ln();
     for (i, p) in people.iter().enumerate() {
         // start at the stature prior's scale, halfway
-        x[3 + i] = 0.5 * (o.stature_m / p.stature_m.max(0.5)).ln();
+        let prior = p.track_stature.map_or(o.stature_m, |t| t.0);
+        x[3 + i] = 0.5 * (prior / p.stature_m.max(0.5)).ln();
     }
+    let untracked: Vec<usize> = (0..n)
+        .filter(|&i| people[i].track_stature.is_none())
+        .collect();
     let residuals = |x: &DVector<f64>| -> Vec<f64> {
         let up = up_from_pitch_roll(x[0], x[1]);
         let d = x[2].exp();
@@ -193,12 +201,14 @@ pub fn solve(people: &[PersonInScene], occlusions: &[Occlusion], o: &SceneOption
         r.push(x[1] / o.roll_sd);
         for (i, p) in people.iter().enumerate() {
             let lk = x[3 + i];
-            r.push((lk + p.stature_m.max(0.5).ln() - o.stature_m.ln()) / o.stature_sd);
+            let (prior, sd) = p.track_stature.unwrap_or((o.stature_m, o.stature_sd));
+            r.push((lk + p.stature_m.max(0.5).ln() - prior.ln()) / sd);
             r.push(lk / o.fit_scale_sd);
         }
-        if n > 1 {
-            let mean_lk = (0..n).map(|i| x[3 + i]).sum::<f64>() / n as f64;
-            for i in 0..n {
+        if untracked.len() > 1 {
+            let m = untracked.len() as f64;
+            let mean_lk = untracked.iter().map(|&i| x[3 + i]).sum::<f64>() / m;
+            for &i in &untracked {
                 r.push((x[3 + i] - mean_lk) / o.relative_scale_sd);
             }
         }
@@ -325,6 +335,7 @@ mod tests {
                     .map(|p| p.map(|c| c * wrong))
                     .collect();
                 PersonInScene {
+                    track_stature: None,
                     stature_m: 1.70 * wrong,
                     depth_m: depth(&v),
                     body_on_ground: Some(v),
@@ -376,11 +387,13 @@ mod tests {
                 stature_m: 1.70,
                 body_on_ground: None,
                 depth_m: 3.0,
+                track_stature: None,
             },
             PersonInScene {
                 stature_m: 1.70,
                 body_on_ground: None,
                 depth_m: 2.9,
+                track_stature: None,
             },
         ];
         let occ = [Occlusion {

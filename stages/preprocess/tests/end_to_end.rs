@@ -67,3 +67,93 @@ fn an_image_without_people_gives_an_empty_scene_and_a_warning() {
     let s = scene(&out);
     assert_eq!(s["people"].as_array().map(|a| a.len()), Some(0), "{s}");
 }
+
+/// Two seconds of the Sports2D clip (examples/sports2d_demo.mp4, frames 39-98) through
+/// graph/graphs/video.toml: the man walking along the bottom of the frame keeps one track id, one
+/// stature and a smooth path, while the man on the box beside him is another track.
+#[test]
+fn video_graph_tracks_the_walking_man_with_one_id_and_a_smooth_path() {
+    for b in ["troupe-contact", "troupe-refine"] {
+        binary(b);
+    }
+    let out = tempfile::tempdir().unwrap();
+    let finished = run_graph(
+        &repo().join("graph/graphs/video.toml"),
+        out.path(),
+        &[
+            "--rerun",
+            "off",
+            "--set",
+            "source.start_s=1.3",
+            "--set",
+            "source.duration_s=2",
+        ],
+    );
+    assert!(finished.status.success(), "{}", finished.stderr);
+    let mut walker = Vec::new();
+    let mut frames = 0;
+    for i in 0.. {
+        let p = out.path().join(format!("scenes/frame_{i:06}/scene.json"));
+        let Ok(text) = std::fs::read_to_string(&p) else {
+            break;
+        };
+        frames += 1;
+        let s: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let t = s["time_s"].as_f64().unwrap();
+        assert!(
+            (t - (1.3 + i as f64 / 30.0)).abs() < 0.02,
+            "frame {i} at {t} s"
+        );
+        for p in s["people"].as_array().unwrap() {
+            let b = &p["body"];
+            // the walker's box reaches the bottom fifth of the 994-pixel frame
+            if b["bbox_xyxy"][3].as_f64().unwrap() > 800.0 {
+                let tr: Vec<f64> = b["translation_m"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect();
+                walker.push((
+                    p["person_id"].as_u64().unwrap(),
+                    b["height_m"].as_f64().unwrap(),
+                    tr,
+                ));
+            }
+        }
+    }
+    assert_eq!(frames, 60, "{}", finished.stderr);
+    assert!(
+        walker.len() >= 55,
+        "the walker was found in {} of 60 frames",
+        walker.len()
+    );
+    let id = walker[0].0;
+    assert!(
+        walker.iter().all(|w| w.0 == id),
+        "ids {:?}",
+        walker.iter().map(|w| w.0).collect::<Vec<_>>()
+    );
+    let heights: Vec<f64> = walker[5..].iter().map(|w| w.1).collect();
+    let (lo, hi) = heights
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &h| (a.min(h), b.max(h)));
+    assert!(hi - lo < 0.03, "stature {lo:.3}-{hi:.3} m");
+    let mut jumps: Vec<f64> = walker
+        .windows(2)
+        .map(|w| {
+            (0..3)
+                .map(|a| (w[1].2[a] - w[0].2[a]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    jumps.sort_by(f64::total_cmp);
+    let median = jumps[jumps.len() / 2];
+    // he walks about 4 cm a frame; untracked, his pelvis jumped 14 cm a frame (median)
+    assert!(
+        median < 0.08,
+        "pelvis moves {:.1} cm a frame (median)",
+        median * 100.0
+    );
+}

@@ -432,11 +432,12 @@ impl Refiner {
             .map(|&r| r as u16)
             .collect();
         let mut m = MeshesBuf::default();
-        for (i, (p, v)) in persons.iter().zip(vertices).enumerate() {
+        for (p, v) in persons.iter().zip(vertices) {
+            // by id: a tracked person keeps their colour across frames
             m.push(
                 p.person_id,
                 MeshKind::Body,
-                person_color(i),
+                person_color(p.person_id as usize),
                 v,
                 self.model.faces(),
                 Some(&labels),

@@ -63,7 +63,7 @@ impl Logged {
             .map(|(i, p)| {
                 (
                     p.person_id,
-                    person_color(i),
+                    person_color(p.person_id as usize),
                     out.vertices_before[i].clone(),
                     out.vertices_after[i].clone(),
                 )

@@ -37,6 +37,10 @@ pub struct SourceConfig {
     /// The ffmpeg executable that decodes videos; by default `TROUPE_FFMPEG`, else the one PyPI
     /// `imageio-ffmpeg` put into `.venv`, else `ffmpeg` on `PATH`.
     pub ffmpeg: Option<PathBuf>,
+    /// Of each video file: where to start (seconds into it) and how much to read (seconds; 0: to
+    /// the end).
+    pub start_s: f64,
+    pub duration_s: f64,
     /// A video or stream that delivers no frame for this many seconds is reported as stalled and
     /// its stream ends.
     pub stall_timeout_s: f32,
@@ -62,6 +66,8 @@ impl Default for SourceConfig {
             frame_rate: 30.0,
             ffmpeg: None,
             stall_timeout_s: 10.0,
+            start_s: 0.0,
+            duration_s: 0.0,
         }
     }
 }
@@ -314,6 +320,15 @@ impl SourceConfig {
             return Err(SourceError::Config(format!(
                 "`stall_timeout_s` = {} must be a positive number of seconds (default 10)",
                 self.stall_timeout_s
+            )));
+        }
+        if !(self.start_s >= 0.0
+            && self.duration_s >= 0.0
+            && (self.start_s + self.duration_s).is_finite())
+        {
+            return Err(SourceError::Config(format!(
+                "`start_s` = {} and `duration_s` = {} must be 0 or more seconds",
+                self.start_s, self.duration_s
             )));
         }
         if !(self.fov_deg > 1.0 && self.fov_deg < 179.0) {

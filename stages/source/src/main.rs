@@ -203,6 +203,8 @@ fn send_video(
         )?,
         max_side: config.max_side,
         stall_timeout: Duration::from_secs_f32(config.stall_timeout_s),
+        start_s: config.start_s,
+        duration_s: config.duration_s,
     };
     let mut reader = VideoReader::open(path, &options)?;
     let start_ns = stream.next_time_ns;

@@ -136,6 +136,9 @@ pub struct VideoOptions {
     pub max_side: u32,
     /// Longest wait for the next frame before the stream counts as stalled.
     pub stall_timeout: Duration,
+    /// Where to start and how much to read, seconds (0: from the start, to the end).
+    pub start_s: f64,
+    pub duration_s: f64,
 }
 
 /// One decoded frame.
@@ -148,7 +151,7 @@ pub struct VideoFrame {
     /// The size of the frame as stored in the stream, before `max_side`.
     pub stored_width: u32,
     pub stored_height: u32,
-    /// Presentation time within the stream, seconds.
+    /// Presentation time within the stream (the file, whatever `start_s`), seconds.
     pub time_s: f64,
 }
 
@@ -173,6 +176,8 @@ pub struct VideoReader {
     errors: Arc<Mutex<Vec<String>>>,
     log_thread: Option<std::thread::JoinHandle<()>>,
     stall_timeout: Duration,
+    /// ffmpeg's times start at 0 after a seek: this is added back.
+    start_s: f64,
     read: u64,
     last_time: f64,
     done: bool,
@@ -186,6 +191,12 @@ impl VideoReader {
             .args(["-loglevel", "level+info"]);
         if is_camera(input) {
             cmd.args(["-f", "v4l2"]);
+        }
+        if options.start_s > 0.0 {
+            cmd.arg("-ss").arg(format!("{}", options.start_s));
+        }
+        if options.duration_s > 0.0 {
+            cmd.arg("-t").arg(format!("{}", options.duration_s));
         }
         let scale = if options.max_side > 0 {
             let m = options.max_side;
@@ -242,6 +253,7 @@ impl VideoReader {
             errors,
             log_thread: Some(log_thread),
             stall_timeout: options.stall_timeout,
+            start_s: options.start_s,
             read: 0,
             last_time: 0.0,
             done: false,
@@ -312,7 +324,7 @@ impl VideoReader {
         // showinfo prints a frame's line before the frame reaches the encoder, so it is there or
         // about to be
         let facts = self.facts.recv_timeout(Duration::from_secs(2)).ok();
-        let time_s = facts.map(|f| f.time_s).unwrap_or(self.last_time);
+        let time_s = facts.map_or(self.last_time, |f| f.time_s + self.start_s);
         self.last_time = time_s;
         self.read += 1;
         Ok(Some(VideoFrame {

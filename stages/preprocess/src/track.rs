@@ -1,0 +1,481 @@
+//! People tracked across the frames of a stream: each person found in a frame is given the id of
+//! the track it continues, so that `person_id` is a track id; a track keeps its stature, and its
+//! root translation is smoothed over time.
+//!
+//! Matching is on MoveNet's boxes and keypoints, before any fitting (so that the fit can use the
+//! track's stature): a track's box is moved by its velocity to the frame, and each person goes to the
+//! track whose predicted box it overlaps most (greedy over pairs, best first), or whose keypoints lie
+//! close to its own. A track not seen for a while keeps its id for `max_lost_frames` and is matched
+//! again by position and size, so that someone walking behind another person comes back as
+//! themselves.
+//!
+//! Smoothing is a one-euro filter (Casiez et al., CHI 2012) on the root translation: a low-pass
+//! filter whose cutoff rises with speed, so that a still person stops jittering while a moving one
+//! lags by little. It is causal (no look-ahead): live input gets no extra latency. It runs on the
+//! root's direction from the camera (x/z, y/z) and its log depth, each with its own settings: a
+//! single image places a person's direction to a fraction of a pixel but their depth only to a few
+//! per cent (from their stature and apparent size), so depth is smoothed harder.
+
+use troupe_nn::perception::{BoundingBox, Person};
+
+/// How people are tracked (the preprocess config's `tracking` table).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackingOptions {
+    /// Frames a track is kept after it was last seen (about 1.5 s at 30 frames/s).
+    pub max_lost_frames: u64,
+    /// A person continues a track seen in the previous frame when their boxes overlap by at least
+    /// this IoU (after moving the track's box by its velocity).
+    pub min_iou: f32,
+    /// ... or when their keypoints are this close on average, a share of the person's box height.
+    pub max_keypoint_distance: f32,
+    /// A lost track is found again by a person whose box centre is within this share of its height
+    /// of where the track is predicted, and whose box height differs by less than `max_size_change`.
+    pub max_lost_distance: f32,
+    pub max_size_change: f32,
+    /// The track's stature (the median of its last `stature_frames` fitted statures) becomes its
+    /// stature prior once it has been seen `min_stature_frames` times; `stature_sd` is that prior's
+    /// spread, a share of it (the still-image prior's is `stature_sd` of the preprocess config).
+    pub stature_frames: usize,
+    pub min_stature_frames: usize,
+    pub stature_sd: f64,
+    /// One-euro filter of the root's direction (x/z, y/z): cutoff at rest (Hz) and its rise with
+    /// angular speed (Hz per rad/s); `min_cutoff_hz` = 0: no smoothing at all.
+    pub min_cutoff_hz: f64,
+    pub beta: f64,
+    /// ... of the root's log depth: cutoff at rest (Hz) and its rise with the rate of log depth
+    /// (Hz per 1/s: 1.5 m/s towards the camera from 6 m away is 0.25/s).
+    pub depth_min_cutoff_hz: f64,
+    pub depth_beta: f64,
+    /// Cutoff of the speed estimates (Hz).
+    pub speed_cutoff_hz: f64,
+}
+
+impl Default for TrackingOptions {
+    fn default() -> Self {
+        Self {
+            max_lost_frames: 45,
+            min_iou: 0.3,
+            max_keypoint_distance: 0.15,
+            max_lost_distance: 0.6,
+            max_size_change: 0.35,
+            stature_frames: 30,
+            min_stature_frames: 3,
+            stature_sd: 0.01,
+            min_cutoff_hz: 1.5,
+            beta: 4.0,
+            depth_min_cutoff_hz: 0.5,
+            depth_beta: 2.0,
+            speed_cutoff_hz: 1.0,
+        }
+    }
+}
+
+impl TrackingOptions {
+    pub fn check(&self) -> Result<(), String> {
+        let shares = [
+            ("min_iou", self.min_iou as f64),
+            ("max_keypoint_distance", self.max_keypoint_distance as f64),
+            ("max_lost_distance", self.max_lost_distance as f64),
+            ("max_size_change", self.max_size_change as f64),
+            ("stature_sd", self.stature_sd),
+        ];
+        for (name, v) in shares {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("tracking.{name} = {v} must be a positive number"));
+            }
+        }
+        if self.stature_frames == 0 || self.min_stature_frames == 0 {
+            return Err("tracking.stature_frames and min_stature_frames must be at least 1".into());
+        }
+        for (name, v) in [
+            ("min_cutoff_hz", self.min_cutoff_hz),
+            ("beta", self.beta),
+            ("depth_min_cutoff_hz", self.depth_min_cutoff_hz),
+            ("depth_beta", self.depth_beta),
+            ("speed_cutoff_hz", self.speed_cutoff_hz),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("tracking.{name} = {v} must be 0 or more"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Where a frame is in its stream.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamPosition {
+    pub stream_id: u32,
+    pub frame_index: u64,
+    /// The frame's time in the stream, seconds.
+    pub time_s: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Track {
+    id: u32,
+    bbox: BoundingBox,
+    keypoints: [[f32; 3]; 17],
+    /// Box centre motion, pixels per frame.
+    velocity: [f32; 2],
+    last_frame: u64,
+    /// Fitted statures of the last frames, metres (at most `stature_frames`).
+    statures: Vec<f64>,
+    filter: Option<OneEuro3>,
+}
+
+impl Track {
+    fn predicted(&self, frame: u64) -> BoundingBox {
+        let dt = frame.saturating_sub(self.last_frame) as f32;
+        let (dx, dy) = (self.velocity[0] * dt, self.velocity[1] * dt);
+        BoundingBox {
+            x0: self.bbox.x0 + dx,
+            y0: self.bbox.y0 + dy,
+            x1: self.bbox.x1 + dx,
+            y1: self.bbox.y1 + dy,
+        }
+    }
+}
+
+/// The tracks of one stream.
+#[derive(Debug, Clone, Default)]
+pub struct Tracker {
+    options: TrackingOptions,
+    tracks: Vec<Track>,
+    next_id: u32,
+    min_keypoint_score: f32,
+}
+
+fn centre(b: &BoundingBox) -> [f32; 2] {
+    [(b.x0 + b.x1) * 0.5, (b.y0 + b.y1) * 0.5]
+}
+
+impl Tracker {
+    pub fn new(options: TrackingOptions, min_keypoint_score: f32) -> Self {
+        Self {
+            options,
+            tracks: Vec::new(),
+            next_id: 0,
+            min_keypoint_score,
+        }
+    }
+
+    /// Tracks alive (seen within `max_lost_frames`).
+    pub fn len(&self) -> usize {
+        self.tracks.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.tracks.is_empty()
+    }
+
+    /// Mean distance of the keypoints both have confidently, a share of `height`; `None` with
+    /// fewer than 4 in common.
+    fn keypoint_distance(&self, a: &[[f32; 3]; 17], b: &Person, height: f32) -> Option<f32> {
+        let s = self.min_keypoint_score;
+        let (mut sum, mut n) = (0.0f32, 0);
+        for (ka, kb) in a.iter().zip(&b.keypoints) {
+            if ka[2] >= s && kb.score >= s {
+                sum += ((ka[0] - kb.x).powi(2) + (ka[1] - kb.y).powi(2)).sqrt();
+                n += 1;
+            }
+        }
+        (n >= 4).then(|| sum / n as f32 / height.max(1.0))
+    }
+
+    /// The cost of `person` continuing `track` in `frame` (lower is better), `None` when it may not.
+    fn cost(&self, track: &Track, person: &Person, frame: u64) -> Option<f32> {
+        let o = &self.options;
+        let lost = frame.saturating_sub(track.last_frame);
+        let predicted = track.predicted(frame);
+        let iou = predicted.iou(&person.bbox);
+        let h = person.bbox.height().max(1.0);
+        if lost <= 1 {
+            if iou >= o.min_iou {
+                return Some(1.0 - iou);
+            }
+            if let Some(d) = self.keypoint_distance(&track.keypoints, person, h) {
+                if d <= o.max_keypoint_distance {
+                    return Some(1.0 - o.min_iou + d);
+                }
+            }
+        }
+        // found again, or moved fast: near where the track is predicted, at a similar size
+        let (pc, tc) = (centre(&person.bbox), centre(&predicted));
+        let th = track.bbox.height().max(1.0);
+        let distance = ((pc[0] - tc[0]).powi(2) + (pc[1] - tc[1]).powi(2)).sqrt() / th.max(h);
+        let size_change = (h / th).ln().abs();
+        (distance <= o.max_lost_distance && size_change <= o.max_size_change.ln_1p())
+            .then_some(2.0 + distance)
+    }
+
+    /// Gives each of `people` (found in frame `frame`) a track id: the track it continues, or a new
+    /// one. Tracks not seen for more than `max_lost_frames` are forgotten.
+    pub fn assign(&mut self, frame: u64, people: &[Person]) -> Vec<u32> {
+        let max_lost = self.options.max_lost_frames;
+        self.tracks
+            .retain(|t| frame.saturating_sub(t.last_frame) <= max_lost && t.last_frame <= frame);
+        let mut pairs: Vec<(f32, usize, usize)> = Vec::new();
+        for (ti, t) in self.tracks.iter().enumerate() {
+            for (pi, p) in people.iter().enumerate() {
+                if let Some(c) = self.cost(t, p, frame) {
+                    pairs.push((c, ti, pi));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut track_of = vec![None; people.len()];
+        let mut taken = vec![false; self.tracks.len()];
+        for (_, ti, pi) in pairs {
+            if track_of[pi].is_none() && !taken[ti] {
+                track_of[pi] = Some(ti);
+                taken[ti] = true;
+            }
+        }
+        let mut ids = Vec::with_capacity(people.len());
+        for (pi, p) in people.iter().enumerate() {
+            let keypoints = p.keypoints.map(|k| [k.x, k.y, k.score]);
+            match track_of[pi] {
+                Some(ti) => {
+                    let t = &mut self.tracks[ti];
+                    let dt = frame.saturating_sub(t.last_frame).max(1) as f32;
+                    let (c0, c1) = (centre(&t.bbox), centre(&p.bbox));
+                    for a in 0..2 {
+                        let v = (c1[a] - c0[a]) / dt;
+                        t.velocity[a] = 0.5 * t.velocity[a] + 0.5 * v;
+                    }
+                    t.bbox = p.bbox;
+                    t.keypoints = keypoints;
+                    t.last_frame = frame;
+                    ids.push(t.id);
+                }
+                None => {
+                    let id = self.next_id;
+                    self.next_id += 1;
+                    self.tracks.push(Track {
+                        id,
+                        bbox: p.bbox,
+                        keypoints,
+                        velocity: [0.0; 2],
+                        last_frame: frame,
+                        statures: Vec::new(),
+                        filter: None,
+                    });
+                    ids.push(id);
+                }
+            }
+        }
+        ids
+    }
+
+    fn track_mut(&mut self, id: u32) -> Option<&mut Track> {
+        self.tracks.iter_mut().find(|t| t.id == id)
+    }
+
+    /// The stature prior of track `id` (metres, and its spread as a share), once it has been seen
+    /// often enough.
+    pub fn stature_prior(&self, id: u32) -> Option<(f64, f64)> {
+        let t = self.tracks.iter().find(|t| t.id == id)?;
+        if t.statures.len() < self.options.min_stature_frames {
+            return None;
+        }
+        let mut s = t.statures.clone();
+        s.sort_by(f64::total_cmp);
+        Some((s[s.len() / 2], self.options.stature_sd))
+    }
+
+    /// Records the stature track `id` was given in a frame.
+    pub fn observe_stature(&mut self, id: u32, stature_m: f64) {
+        let keep = self.options.stature_frames;
+        if let Some(t) = self.track_mut(id) {
+            if stature_m.is_finite() && stature_m > 0.0 {
+                t.statures.push(stature_m);
+                if t.statures.len() > keep {
+                    t.statures.remove(0);
+                }
+            }
+        }
+    }
+
+    /// Track `id`'s root translation (camera frame, metres) at `time_s`, smoothed; `translation`
+    /// as it is when smoothing is off, the track is new or the root is not in front of the camera.
+    pub fn smooth_translation(&mut self, id: u32, time_s: f64, translation: [f64; 3]) -> [f64; 3] {
+        let o = &self.options;
+        let settings = [
+            (o.min_cutoff_hz, o.beta),
+            (o.min_cutoff_hz, o.beta),
+            (o.depth_min_cutoff_hz, o.depth_beta),
+        ];
+        let speed_cutoff = o.speed_cutoff_hz;
+        let [x, y, z] = translation;
+        if o.min_cutoff_hz <= 0.0 || z <= 0.05 {
+            return translation;
+        }
+        let Some(t) = self.track_mut(id) else {
+            return translation;
+        };
+        let c = [x / z, y / z, z.ln()];
+        let s = match &mut t.filter {
+            None => {
+                t.filter = Some(OneEuro3::new(time_s, c));
+                c
+            }
+            Some(f) => f.filter(time_s, c, &settings, speed_cutoff),
+        };
+        let z = s[2].exp();
+        [s[0] * z, s[1] * z, z]
+    }
+}
+
+/// One-euro filters of three channels, each with its own (cutoff at rest, rise with speed).
+#[derive(Debug, Clone)]
+struct OneEuro3 {
+    time_s: f64,
+    value: [f64; 3],
+    speed: [f64; 3],
+}
+
+impl OneEuro3 {
+    fn new(time_s: f64, value: [f64; 3]) -> Self {
+        Self {
+            time_s,
+            value,
+            speed: [0.0; 3],
+        }
+    }
+
+    fn filter(
+        &mut self,
+        time_s: f64,
+        x: [f64; 3],
+        settings: &[(f64, f64); 3],
+        speed_cutoff_hz: f64,
+    ) -> [f64; 3] {
+        let dt = time_s - self.time_s;
+        if !(dt > 0.0 && dt.is_finite()) {
+            // no time passed (or it went back): take the new value
+            *self = Self::new(time_s, x);
+            return x;
+        }
+        let alpha = |cutoff_hz: f64| {
+            let tau = 1.0 / (2.0 * std::f64::consts::PI * cutoff_hz.max(1e-9));
+            1.0 / (1.0 + tau / dt)
+        };
+        let a_speed = alpha(speed_cutoff_hz);
+        for (i, &xi) in x.iter().enumerate() {
+            let raw_speed = (xi - self.value[i]) / dt;
+            self.speed[i] += a_speed * (raw_speed - self.speed[i]);
+            let (min_cutoff, beta) = settings[i];
+            let a = alpha(min_cutoff + beta * self.speed[i].abs());
+            self.value[i] += a * (xi - self.value[i]);
+        }
+        self.time_s = time_s;
+        self.value
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use troupe_nn::perception::Keypoint;
+
+    fn person(x: f32, y: f32, h: f32) -> Person {
+        let bbox = BoundingBox {
+            x0: x - h * 0.2,
+            y0: y - h * 0.5,
+            x1: x + h * 0.2,
+            y1: y + h * 0.5,
+        };
+        let keypoints = std::array::from_fn(|k| Keypoint {
+            x: x + (k as f32 - 8.0) * h * 0.02,
+            y: y - h * 0.45 + k as f32 * h * 0.05,
+            score: 0.9,
+        });
+        Person {
+            bbox,
+            keypoints,
+            score: 0.8,
+        }
+    }
+
+    #[test]
+    fn two_people_crossing_keep_their_ids_and_one_hidden_comes_back() {
+        let mut t = Tracker::new(TrackingOptions::default(), 0.3);
+        // A walks right, B walks left, 6 px a frame; B is hidden by A for frames 20-29
+        let mut seen_a = Vec::new();
+        let mut seen_b = Vec::new();
+        for f in 0..60u64 {
+            let a = person(100.0 + 6.0 * f as f32, 200.0, 200.0);
+            let b = person(500.0 - 6.0 * f as f32, 205.0, 190.0);
+            let mut people = vec![a];
+            let hidden = (20..30).contains(&f);
+            if !hidden {
+                people.push(b);
+            }
+            let ids = t.assign(f, &people);
+            seen_a.push(ids[0]);
+            if !hidden {
+                seen_b.push(ids[1]);
+            }
+        }
+        assert!(seen_a.iter().all(|&i| i == seen_a[0]), "{seen_a:?}");
+        assert!(seen_b.iter().all(|&i| i == seen_b[0]), "{seen_b:?}");
+        assert_ne!(seen_a[0], seen_b[0]);
+        assert_eq!(t.len(), 2);
+    }
+
+    #[test]
+    fn someone_new_gets_a_new_id_and_old_tracks_are_forgotten() {
+        let mut t = Tracker::new(TrackingOptions::default(), 0.3);
+        assert_eq!(t.assign(0, &[person(100.0, 200.0, 200.0)]), vec![0]);
+        // far away and much smaller: not the same person
+        assert_eq!(
+            t.assign(
+                1,
+                &[person(100.0, 200.0, 200.0), person(600.0, 100.0, 60.0)]
+            ),
+            vec![0, 1]
+        );
+        t.assign(100, &[]);
+        assert!(t.is_empty());
+        assert_eq!(t.assign(101, &[person(100.0, 200.0, 200.0)]), vec![2]);
+    }
+
+    #[test]
+    fn the_stature_prior_is_the_median_of_the_track_s_statures() {
+        let mut t = Tracker::new(TrackingOptions::default(), 0.3);
+        let id = t.assign(0, &[person(100.0, 200.0, 200.0)])[0];
+        t.observe_stature(id, 1.70);
+        t.observe_stature(id, 1.90);
+        assert_eq!(t.stature_prior(id), None);
+        t.observe_stature(id, 1.72);
+        assert_eq!(t.stature_prior(id), Some((1.72, 0.01)));
+    }
+
+    #[test]
+    fn smoothing_calms_a_still_person_and_follows_a_walking_one() {
+        let mut t = Tracker::new(TrackingOptions::default(), 0.3);
+        let id = t.assign(0, &[person(100.0, 200.0, 200.0)])[0];
+        // still at 3 m, with +-10 cm of alternating noise in depth and +-1 cm sideways
+        let mut spread = [0.0f64; 2];
+        for k in 0..90 {
+            let noise = if k % 2 == 0 { 1.0 } else { -1.0 };
+            let raw = [0.5 + 0.01 * noise, 0.2, 3.0 + 0.1 * noise];
+            let v = t.smooth_translation(id, k as f64 / 30.0, raw);
+            if k > 30 {
+                spread[0] = spread[0].max((v[0] - 0.5).abs());
+                spread[1] = spread[1].max((v[2] - 3.0).abs());
+            }
+        }
+        assert!(spread[0] < 0.005 && spread[1] < 0.02, "{spread:?}");
+        // walking across at 1.5 m/s, 3 m away: it lags by less than 10 cm
+        let id = t.assign(200, &[person(300.0, 200.0, 200.0)])[0];
+        let mut lag = 0.0;
+        for k in 0..60 {
+            let x = 1.5 * k as f64 / 30.0;
+            lag = x - t.smooth_translation(id, k as f64 / 30.0, [x, 0.0, 3.0])[0];
+        }
+        assert!(lag > 0.0 && lag < 0.1, "{lag}");
+    }
+}
