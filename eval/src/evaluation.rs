@@ -77,6 +77,44 @@ pub fn run_dir(out: &Path, label: &str, graphs: usize) -> PathBuf {
     }
 }
 
+/// The graph runs of a data set: one over every still scene (into `run_dir`) and one per video
+/// sequence, its frames in order as one stream (into `run_dir/sequences/NAME`); a data set
+/// without sequences is one run, as before.
+fn run_parts(dataset: &Dataset, run_dir: &Path) -> Result<Vec<(Dataset, PathBuf)>, EvalError> {
+    if dataset.sequences.is_empty() {
+        return Ok(vec![(dataset.clone(), run_dir.to_path_buf())]);
+    }
+    let seq_root = run_dir.join("sequences");
+    if seq_root.exists() {
+        std::fs::remove_dir_all(&seq_root).map_err(|x| EvalError::File {
+            path: seq_root.clone(),
+            why: format!("cannot clear the previous run's sequences: {x}"),
+        })?;
+    }
+    let in_sequence = |i: usize| dataset.sequences.iter().any(|s| s.items.contains(&i));
+    let part = |items: Vec<crate::Item>| Dataset {
+        dir: dataset.dir.clone(),
+        items,
+        has_truth: dataset.has_truth,
+        sequences: Vec::new(),
+    };
+    let mut parts = Vec::new();
+    let still: Vec<crate::Item> = (0..dataset.items.len())
+        .filter(|&i| !in_sequence(i))
+        .map(|i| dataset.items[i].clone())
+        .collect();
+    if !still.is_empty() {
+        parts.push((part(still), run_dir.to_path_buf()));
+    }
+    for s in &dataset.sequences {
+        parts.push((
+            part(dataset.items[s.items.clone()].to_vec()),
+            seq_root.join(&s.name),
+        ));
+    }
+    Ok(parts)
+}
+
 /// Runs every graph over the data set (one after the other, each checked before any runs),
 /// scores every export stage and writes `eval.json`, `eval.csv` and, with ground truth, the
 /// comparison picture; returns the report and the seconds spent running and scoring.
@@ -116,16 +154,23 @@ pub fn evaluate(e: &Evaluation, model: &BodyModel) -> Result<(Report, f64, f64),
             plan.exports.join(", ")
         );
         let t0 = std::time::Instant::now();
-        run_graph(plan, &dataset, &run_dir, &e.model, &e.sets, &e.rerun)?;
+        let parts = run_parts(&dataset, &run_dir)?;
+        for (part, dir) in &parts {
+            run_graph(plan, part, dir, &e.model, &e.sets, &e.rerun)?;
+        }
         run_s += t0.elapsed().as_secs_f64();
         let t1 = std::time::Instant::now();
         let mut exports = Vec::new();
         for id in &plan.exports {
-            let frames = read_export(&export_dir(&run_dir, id))?;
+            let mut frames = std::collections::BTreeMap::new();
+            for (_, dir) in &parts {
+                frames.append(&mut read_export(&export_dir(dir, id))?);
+            }
             let scenes = evaluate_export(&dataset, &frames, model, &e.options, e.workers)?;
             exports.push(ExportResults {
                 export: id.clone(),
                 summaries: summarise(&scenes),
+                sequences: crate::sequence::score_sequences(&dataset, &scenes)?,
                 scenes,
             });
         }

@@ -10,6 +10,8 @@
 //!   (`scores`, `contact_scores`, [`joints`]); [`summarise`] aggregates them per category
 //!   (`summary`); [`tables`] prints them (side by side for several graphs); [`write_outputs`]
 //!   writes `eval.json`, `eval.csv` (`report`) and the comparison picture (`plot`).
+//! - [`sequence`]: on `troupe synth --video` data, identity switches, fragmentations, motion,
+//!   acceleration and root errors per sequence from the per-frame matches.
 //! - [`evaluate`] does all of it for the binaries, for one graph or several (`evaluation`).
 
 mod contact_scores;
@@ -23,9 +25,10 @@ mod matching;
 mod plot;
 mod report;
 mod scores;
+pub mod sequence;
 mod summary;
 
-pub use dataset::{Dataset, Item};
+pub use dataset::{Dataset, Item, Sequence};
 pub use error::EvalError;
 pub use evaluation::{evaluate, exit_code, graph_labels, load_model, run_dir, say, Evaluation};
 pub use exported::{read_export, PredictedFrame, PredictedPerson};

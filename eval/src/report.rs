@@ -122,6 +122,8 @@ pub struct ExportResults {
     /// The export stage's id.
     pub export: String,
     pub summaries: Vec<Summary>,
+    /// Per video sequence, then `all` (empty without sequences; `crate::sequence`).
+    pub sequences: Vec<crate::sequence::SequenceScores>,
     pub scenes: Vec<SceneScores>,
 }
 
@@ -252,6 +254,14 @@ pub fn tables(report: &Report) -> String {
             }
             out += &layout(&head, &rows, None);
             out += "\n";
+            if !r.sequences.is_empty() {
+                out += "sequences:\n";
+                let head: Vec<String> = SEQUENCE_COLUMNS.iter().map(|s| s.to_string()).collect();
+                let rows: Vec<Vec<String>> =
+                    r.sequences.iter().map(|s| sequence_row(s, false)).collect();
+                out += &layout(&head, &rows, None);
+                out += "\n";
+            }
         }
     }
     let groups = report.groups();
@@ -284,8 +294,36 @@ pub fn tables(report: &Report) -> String {
     out
 }
 
-/// The format `eval.json` names (2: the figures grouped per graph, for side-by-side evaluation).
-pub const REPORT_FORMAT: &str = "troupe-eval/2";
+/// The columns of the sequence table and `sequences.csv`.
+const SEQUENCE_COLUMNS: [&str; 9] = [
+    "sequence",
+    "frames",
+    "actors",
+    "found",
+    "ID switches",
+    "fragmentations",
+    "motion err cm",
+    "accel err cm/f2",
+    "root err cm",
+];
+
+fn sequence_row(s: &crate::sequence::SequenceScores, csv: bool) -> Vec<String> {
+    vec![
+        s.name.clone(),
+        s.frames.to_string(),
+        s.actors.to_string(),
+        format!("{}/{}", s.matched_observations, s.truth_observations),
+        s.id_switches.to_string(),
+        s.fragmentations.to_string(),
+        cell(s.motion_error_cm, 2, csv),
+        cell(s.acceleration_error_cm, 2, csv),
+        cell(s.root_error_cm, 1, csv),
+    ]
+}
+
+/// The format `eval.json` names (2: the figures grouped per graph, for side-by-side evaluation;
+/// 3: `sequences` per export and the matched people's two roots, for video sequences).
+pub const REPORT_FORMAT: &str = "troupe-eval/3";
 
 /// The results of one graph.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -379,6 +417,39 @@ pub fn write_outputs(out: &Path, report: &Report) -> Result<(), EvalError> {
     let path = out.join("eval.csv");
     troupe_geometry::io::write_bytes_atomically(&path, csv.as_bytes())
         .map_err(|e| file_error(&path)(e.to_string()))?;
+    // Video sequences: their rows in `sequences.csv` (eval.csv keeps its per-category layout;
+    // the frames are in it as category `video`).
+    if report
+        .graphs
+        .iter()
+        .flat_map(|g| &g.exports)
+        .any(|r| !r.sequences.is_empty())
+    {
+        let mut csv = String::from("graph,export,");
+        csv += &SEQUENCE_COLUMNS.join(",");
+        csv += ",found_observations,truth_observations,motion_pairs,acceleration_triples\n";
+        for g in &report.graphs {
+            for r in &g.exports {
+                for s in &r.sequences {
+                    let mut cells = sequence_row(s, true);
+                    cells[3] = s.matched_observations.to_string();
+                    csv += &format!(
+                        "{},{},{},{},{},{},{}\n",
+                        g.label,
+                        r.export,
+                        cells.join(","),
+                        s.matched_observations,
+                        s.truth_observations,
+                        s.motion_pairs,
+                        s.acceleration_triples
+                    );
+                }
+            }
+        }
+        let path = out.join("sequences.csv");
+        troupe_geometry::io::write_bytes_atomically(&path, csv.as_bytes())
+            .map_err(|e| file_error(&path)(e.to_string()))?;
+    }
     if report.has_truth {
         crate::plot::write_comparison(out, report)?;
     }

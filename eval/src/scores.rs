@@ -71,6 +71,9 @@ pub struct PersonScores {
     /// ([`joints::procrustes_aligned`]); `None` when the export has no keypoints for the person.
     pub mpjpe_cm: Option<f64>,
     pub pa_mpjpe_cm: Option<f64>,
+    /// The two roots (metres, camera frame, OpenCV axes): for the sequence metrics.
+    pub truth_root_m: [f32; 3],
+    pub predicted_root_m: [f32; 3],
 }
 
 /// Penetration of one person (share in %, depths in cm).
@@ -371,6 +374,8 @@ impl<'a> Comparison<'a> {
             root_error_cm: root,
             mpjpe_cm,
             pa_mpjpe_cm,
+            truth_root_m: truth_roots[t],
+            predicted_root_m: pred_roots[p],
         })
     }
 

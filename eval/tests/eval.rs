@@ -359,7 +359,7 @@ fn graphs_evaluated_side_by_side() {
     assert_eq!(rows.len(), 6, "{side}");
     assert!(rows[5].starts_with("all"), "{side}");
     let r = report(&out);
-    assert_eq!(r["format"], "troupe-eval/2");
+    assert_eq!(r["format"], "troupe-eval/3");
     let graphs = r["graphs"].as_array().unwrap();
     let labels: Vec<&str> = graphs
         .iter()
