@@ -637,3 +637,78 @@ fn sigterm_stops_the_graph_run_cleanly() {
         "a stopped eval wrote eval.json"
     );
 }
+
+/// A `troupe synth --video` sequence (made through the library, as the binary makes it) and one
+/// still scene, through the oracle: the sequence is one run of its own, its frames are scored as
+/// scenes (category `video`), and the truth fed back moves exactly as the truth (motion and
+/// acceleration error 0, root error 0) with the switches that the oracle's per-frame person ids
+/// give when actors enter or leave.
+#[test]
+fn video_sequences_through_the_oracle() {
+    use troupe_synth::scene::video::{Motions, VideoOptions};
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    dataset_of(&data, &[Category::Single], 1, 96);
+    let g = Generator::load(
+        &root().join("models/body/anny_notoes.safetensors"),
+        &root().join("assets/makehuman"),
+    )
+    .unwrap();
+    let motions = Motions::load(&root().join("assets/motions"), &g.model).unwrap();
+    let options = VideoOptions {
+        width: 128,
+        height: 128,
+        frames: 6,
+        fps: 30.0,
+        split: "train".into(),
+    };
+    let plan = g.video_plan(&motions, 5, 0, &options).unwrap();
+    let seq = data.join("video_00000");
+    let mut in_view = Vec::new();
+    for k in 0..options.frames {
+        let f = g.video_frame(&motions, &plan, k).unwrap();
+        write_scene(&g, &f.scene, &seq.join(format!("frame_{k:05}")), 5, 0).unwrap();
+        in_view.push(f.actors);
+    }
+    std::fs::write(seq.join("sequence.json"), "{}").unwrap();
+    let out = tmp.path().join("out");
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/oracle.toml",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("sequences:"), "{}", text(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    let e = &r["graphs"][0]["exports"][0];
+    assert_eq!(e["scenes"].as_array().unwrap().len(), 1 + options.frames);
+    let s = e["sequences"].as_array().unwrap();
+    assert_eq!(s.len(), 2, "the sequence and `all`");
+    assert_eq!(s[0]["name"], "video_00000");
+    let observations: usize = in_view.iter().map(|v| v.len()).sum();
+    assert_eq!(s[0]["truth_observations"], observations);
+    assert_eq!(s[0]["matched_observations"], observations);
+    for k in ["motion_error_cm", "acceleration_error_cm", "root_error_cm"] {
+        if let Some(v) = s[0][k].as_f64() {
+            assert!(v < 1e-3, "{k} {v}");
+        }
+    }
+    // the oracle's person id is the truth's index in its frame: an actor switches whenever
+    // its index changes between its matched frames
+    let mut expected = 0;
+    for a in 0..plan.actors.len() {
+        let idx: Vec<usize> = in_view
+            .iter()
+            .filter_map(|v| v.iter().position(|&x| x == a))
+            .collect();
+        expected += idx.windows(2).filter(|w| w[0] != w[1]).count();
+    }
+    assert_eq!(s[0]["id_switches"], expected);
+    let csv = std::fs::read_to_string(out.join("sequences.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3, "{csv}");
+    assert!(out.join("run/sequences/video_00000/run.log").is_file());
+}
