@@ -40,7 +40,7 @@ mod traits;
 pub use error::{LoadError, ParamsError};
 pub use keypoints::{BLAZEPOSE_FROM_ANNY, COCO17_FROM_ANNY};
 pub use model::{
-    BodyModel, BodyParams, Jacobian, PointsJacobian, Posed, Region, RestBody, FORMAT_VERSION,
+    BodyModel, BodyParams, Jacobian, PointsJacobian, Posed, Region, RestBody, Rig, FORMAT_VERSION,
     SHAPE_COUNT,
 };
 pub use prior::PosePrior;

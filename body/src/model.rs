@@ -11,7 +11,9 @@ use crate::linalg::Coef8;
 
 mod load;
 mod pose;
+mod rig;
 mod shape;
+pub use rig::Rig;
 /// The body model file format version this build reads.
 pub const FORMAT_VERSION: u32 = 1;
 /// Number of shape parameters (Anny phenotypes: gender, age, muscle, weight, height, proportions).

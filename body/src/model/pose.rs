@@ -13,7 +13,10 @@ use crate::rotation;
 
 impl BodyModel {
     /// Per-bone rotations (axis-angle) of the fitted parameterisation.
-    fn bone_rotations(&self, params: &BodyParams) -> Result<Vec<Vector3<f64>>, ParamsError> {
+    pub(super) fn bone_rotations(
+        &self,
+        params: &BodyParams,
+    ) -> Result<Vec<Vector3<f64>>, ParamsError> {
         if params.body_pose.len() != self.fitted.len() - 1 {
             return Err(ParamsError::Count {
                 what: "body_pose",
