@@ -26,9 +26,11 @@
 
 pub mod home;
 pub mod scene_file;
+pub mod tracks_file;
 mod wire;
 
 pub use scene_file::SceneFile;
+pub use tracks_file::TracksFile;
 pub use wire::*;
 
 use bytemuck::{Pod, Zeroable};
