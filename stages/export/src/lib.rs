@@ -8,6 +8,8 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod stream;
+
 use troupe_body::{BodyModel, BodyParams, ParamsError, COCO17_FROM_ANNY};
 use troupe_geometry::io::{
     gltf_from_opencv, write_bytes_atomically, write_glb, write_obj, write_ply, WriteError,
@@ -27,6 +29,14 @@ pub struct ExportConfig {
     pub glb: bool,
     /// Also write `overlay.png`: the meshes rendered over the input image with the frame's camera.
     pub overlay: bool,
+    /// When the inputs end (or the run is stopped), write per stream `tracks.json` beside the
+    /// frames' folders (`stream<N>_tracks.json` for stream N > 0): every track's parameters frame
+    /// by frame ([`troupe_schemas::TracksFile`]). Only when the graph connects People.
+    pub tracks: bool,
+    /// Likewise, one animated glTF per stream (`animation.glb`, `stream<N>_animation.glb`): a
+    /// skinned body per track at its median shape, keyed at every frame, hidden while out of view
+    /// ([`stream`]). Only when the graph connects People.
+    pub animation: bool,
     /// Body model that turns each person's parameters into the 17 COCO keypoints of `scene.json`
     /// (relative to the working folder, the repository root). `troupe eval` sets it to its own
     /// `--model`, so that ground truth fed back scores MPJPE 0: the two shipped topologies'
@@ -42,6 +52,8 @@ impl Default for ExportConfig {
             ply: true,
             glb: true,
             overlay: true,
+            tracks: true,
+            animation: true,
             body_model: PathBuf::from("models/body/anny_notoes.safetensors"),
         }
     }
@@ -139,6 +151,11 @@ impl Keypointer {
             ));
         }
         Ok(Self { model })
+    }
+
+    /// The body model.
+    pub fn model(&self) -> &BodyModel {
+        &self.model
     }
 
     /// The body parameters of a People record (whose translation is the root joint) and its bone

@@ -1,8 +1,15 @@
 //! `troupe-export`: writes each frame's meshes (OBJ, PLY, GLB per person, one scene GLB) and
-//! `scene.json`, and logs the meshes to Rerun under `world/`.
+//! `scene.json`, and logs the meshes to Rerun under `world/`; when its inputs end (or the run is
+//! stopped), per stream `tracks.json` and an animated glTF of the tracks (`troupe_export::stream`).
 
+use std::collections::BTreeMap;
+use std::path::Path;
 use std::process::ExitCode;
+use std::time::Instant;
 
+use troupe_export::stream::{
+    animation_glb, stream_file_name, LoggedFrame, LoggedPerson, StreamLog,
+};
 use troupe_export::{
     contact_entries, frame_dir_name, mesh_kind_name, render_overlay, to_file_mesh, write_frame,
     ExportConfig, Keypointer,
@@ -32,7 +39,10 @@ fn main() -> ExitCode {
         // Loaded once, before the first frame (the keypoints of every person in scene.json).
         let body_model = stage::files_root().join(&config.body_model);
         let keypointer = Keypointer::load(&body_model).map_err(anyhow::Error::msg)?;
-        stage.for_each_frame(|ctx, joined| {
+        // What the per-stream files need of every frame, by stream.
+        let mut streams: BTreeMap<u32, StreamLog> = BTreeMap::new();
+        let with_people = stage.has_input(PEOPLE);
+        let result = stage.for_each_frame(|ctx, joined| {
             let frame: Frame = joined.get(FRAMES)?;
             let meshes: Option<Meshes> = if joined.has(MESHES) {
                 Some(joined.get(MESHES)?)
@@ -62,6 +72,31 @@ fn main() -> ExitCode {
             if joined.has(CONTACTS) {
                 let contacts: Contacts = joined.get(CONTACTS)?;
                 scene.contacts = Some(contact_entries(&contacts));
+            }
+            if with_people {
+                let records = people.as_ref().map_or(&[][..], |p| p.persons);
+                let logged = records
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| LoggedPerson {
+                        record: *r,
+                        bones: people_bones(&people, i),
+                        color: meshes.as_ref().and_then(|m| {
+                            m.iter()
+                                .find(|m| m.record.person_id == r.person_id)
+                                .map(|m| m.record.color)
+                        }),
+                    })
+                    .collect();
+                streams
+                    .entry(joined.key.stream_id)
+                    .or_default()
+                    .frames
+                    .push(LoggedFrame {
+                        frame_index: joined.key.frame_index,
+                        time_s: frame.info.time_ns as f64 * 1e-9,
+                        people: logged,
+                    });
             }
             let mut file_meshes = Vec::new();
             for m in meshes.iter().flat_map(|m| m.iter()) {
@@ -154,6 +189,79 @@ fn main() -> ExitCode {
                 });
             }
             Ok(())
-        })
+        });
+        // Also after a stop: the frames exported so far.
+        if !with_people {
+            if config.tracks || config.animation {
+                eprintln!("export: the graph connects no People to export, so no tracks.json or animation.glb is written");
+            }
+        } else {
+            for (&stream_id, log) in &streams {
+                write_stream_files(&root, &config, &keypointer, stream_id, log)?;
+            }
+        }
+        result
     })
+}
+
+/// Writes one stream's `tracks.json` and animated glTF (as `config` asks) into `root`.
+fn write_stream_files(
+    root: &Path,
+    config: &ExportConfig,
+    keypointer: &Keypointer,
+    stream_id: u32,
+    log: &StreamLog,
+) -> anyhow::Result<()> {
+    if !(config.tracks || config.animation) {
+        return Ok(());
+    }
+    let started = Instant::now();
+    let model = keypointer.model();
+    let bone_names = model
+        .body_bones()
+        .iter()
+        .map(|&b| model.bone_names()[b].clone())
+        .collect();
+    let tracks = log.tracks_file(stream_id, bone_names, model.phenotype_names().to_vec());
+    std::fs::create_dir_all(root)?;
+    if config.tracks {
+        let path = root.join(stream_file_name(stream_id, "tracks.json"));
+        write_bytes_atomically(&path, &serde_json::to_vec_pretty(&tracks)?)?;
+        eprintln!(
+            "export: stream {stream_id}: {} tracks over {} frames -> {} ({} ms)",
+            tracks.tracks.len(),
+            tracks.frames.len(),
+            path.display(),
+            started.elapsed().as_millis()
+        );
+    }
+    if config.animation {
+        let started = Instant::now();
+        let path = root.join(stream_file_name(stream_id, "animation.glb"));
+        let (glb, skipped) = animation_glb(&tracks, keypointer, &log.colors());
+        for (id, why) in &skipped {
+            eprintln!("warning: stream {stream_id}: track {id} is not in the animation: {why}");
+        }
+        if tracks.tracks.len() > skipped.len() {
+            write_bytes_atomically(&path, &glb)?;
+            eprintln!(
+                "export: stream {stream_id}: {} animated tracks -> {} ({:.1} MB, {} ms)",
+                tracks.tracks.len() - skipped.len(),
+                path.display(),
+                glb.len() as f64 / 1e6,
+                started.elapsed().as_millis()
+            );
+        } else {
+            eprintln!("export: stream {stream_id}: no track to animate; no animation.glb written");
+        }
+    }
+    Ok(())
+}
+
+/// The bone rotations of person `i` of a People message.
+fn people_bones(people: &Option<People>, i: usize) -> Vec<[f32; 3]> {
+    people
+        .as_ref()
+        .map(|p| p.bone_rotations_of(i).to_vec())
+        .unwrap_or_default()
 }
