@@ -468,6 +468,8 @@ impl Stage {
         // every stage's time per frame, one curve per stage under `timing/`
         let timing_path = format!("timing/{}", self.ctx.stage_id);
         let mut stale = 0u64;
+        // time from each frame's capture (its header's wall-clock timestamp) to its handling here
+        let mut latencies_ms: Vec<f64> = Vec::new();
         loop {
             // drain every input
             for (i, input) in self.inputs.iter().enumerate() {
@@ -523,6 +525,13 @@ impl Stage {
                         rec.log(path.as_str(), &rerun::Scalars::new([ms])).ok();
                     });
                 }
+                let captured = joined.timestamp_ns();
+                if captured > 0 {
+                    let now = std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_nanos() as u64);
+                    latencies_ms.push(now.saturating_sub(captured) as f64 * 1e-6);
+                }
                 drop(joined);
                 for input in self.inputs.iter() {
                     input.ack(1)?;
@@ -575,6 +584,17 @@ impl Stage {
         if stale > 0 {
             eprintln!(
                 "info: {stale} older message(s) were skipped under the `latest` queue policy"
+            );
+        }
+        if !latencies_ms.is_empty() {
+            latencies_ms.sort_by(f64::total_cmp);
+            let at = |q: f64| latencies_ms[((latencies_ms.len() - 1) as f64 * q).round() as usize];
+            eprintln!(
+                "info: latency from capture to handled here: median {:.0} ms, p90 {:.0} ms, max {:.0} ms over {} frames",
+                at(0.5),
+                at(0.9),
+                at(1.0),
+                latencies_ms.len()
             );
         }
         Ok(())

@@ -366,39 +366,48 @@ impl Preprocessor {
         let mut timings = Timings::default();
         let mut warnings = Vec::new();
 
-        // 1. people
-        let t = Instant::now();
-        let mut detected = drop_weak_duplicates(self.movenet.detect(image)?, &self.config);
-        if let Some(second) = self.movenet_second.as_mut() {
-            let extra = merge_second_pass(&detected, second.detect(image)?, &self.config);
-            detected.extend(extra);
-            detected.sort_by(|a, b| b.score.total_cmp(&a.score));
-        }
-        timings.movenet_ms = ms(t);
-        let mut people = select_people(detected, &self.config, &mut warnings);
-
-        // 2. BlazePose per person, with the selfie segmentation beside it on a second thread
+        // 1. people (MoveNet), then 2. BlazePose per person; the selfie segmentation, which needs
+        // neither, runs beside both on a second thread
+        let (movenet, movenet_second) = (&mut self.movenet, &mut self.movenet_second);
         let blazepose = &mut self.blazepose;
         let selfie_model = &mut self.selfie;
-        let (poses, selfie) = std::thread::scope(|scope| {
-            let selfie = (!people.is_empty()).then(|| {
-                scope.spawn(move || {
-                    let t = Instant::now();
-                    (selfie_model.segment(image), ms(t))
-                })
+        let config = &self.config;
+        let (detected, poses, selfie) = std::thread::scope(|scope| {
+            let selfie = scope.spawn(move || {
+                let t = Instant::now();
+                (selfie_model.segment(image), ms(t))
             });
             let t = Instant::now();
-            let poses: Result<Vec<_>, _> = people
-                .iter()
-                .map(|p| blazepose.estimate_in_image(image, &p.bbox))
-                .collect();
-            timings.blazepose_ms = ms(t);
-            let selfie = selfie.map(|h| {
-                h.join()
-                    .map_err(|_| PreprocessError::Thread("selfie segmentation"))
-            });
-            (poses, selfie)
+            let people = (|| {
+                let mut detected = drop_weak_duplicates(movenet.detect(image)?, config);
+                if let Some(second) = movenet_second.as_mut() {
+                    let extra = merge_second_pass(&detected, second.detect(image)?, config);
+                    detected.extend(extra);
+                    detected.sort_by(|a, b| b.score.total_cmp(&a.score));
+                }
+                Ok::<_, PreprocessError>(detected)
+            })();
+            timings.movenet_ms = ms(t);
+            let (people, poses) = match people {
+                Ok(detected) => {
+                    let people = select_people(detected, config, &mut warnings);
+                    let t = Instant::now();
+                    let poses: Result<Vec<_>, _> = people
+                        .iter()
+                        .map(|p| blazepose.estimate_in_image(image, &p.bbox))
+                        .collect();
+                    timings.blazepose_ms = ms(t);
+                    (Ok(people), poses)
+                }
+                Err(e) => (Err(e), Ok(Vec::new())),
+            };
+            let selfie = selfie
+                .join()
+                .map_err(|_| PreprocessError::Thread("selfie segmentation"));
+            (people, poses, selfie)
         });
+        let mut people = detected?;
+        let selfie = (!people.is_empty()).then_some(selfie);
         let mut poses = poses?;
         timings.blazepose_per_person_ms = timings.blazepose_ms / people.len().max(1) as f64;
         let t = Instant::now();

@@ -192,6 +192,12 @@ impl VideoReader {
         if is_camera(input) {
             cmd.args(["-f", "v4l2"]);
         }
+        if is_camera(input) || is_url(input) {
+            // live: no input buffering, and 0.5 s of probing instead of ffmpeg's 5 s, which would
+            // all be latency
+            cmd.args(["-fflags", "nobuffer", "-flags", "low_delay"])
+                .args(["-probesize", "1000000", "-analyzeduration", "500000"]);
+        }
         if options.start_s > 0.0 {
             cmd.arg("-ss").arg(format!("{}", options.start_s));
         }
