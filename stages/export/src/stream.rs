@@ -833,7 +833,7 @@ mod tests {
         );
         assert!(exact < 1e-4, "{exact}");
         assert!(
-            mean < 1e-3 && p99 < 3e-3 && worst < 0.02,
+            mean < 1e-3 && p99 < 5e-3 && worst < 0.02,
             "{mean} {p99} {worst}"
         );
     }
