@@ -20,8 +20,8 @@ pub struct TracksFile {
     /// Frames per second of the stream, from the median interval between consecutive frames'
     /// times; `None` with fewer than two frames or no interval above zero.
     pub fps: Option<f64>,
-    /// Frames exported in the stream (with people or not).
-    pub frame_count: usize,
+    /// Every frame exported in the stream (with people or not), by frame index.
+    pub frames: Vec<FrameTime>,
     /// Names of [`TrackFrame::bone_rotations_axis_angle`], in order (the body model's fitted
     /// bones); empty when the body model is not known.
     pub bone_names: Vec<String>,
@@ -29,6 +29,14 @@ pub struct TracksFile {
     pub shape_names: Vec<String>,
     /// By person id, ascending.
     pub tracks: Vec<Track>,
+}
+
+/// A frame of the stream and its time.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FrameTime {
+    pub frame_index: u64,
+    /// The frame's presentation time within its stream, seconds.
+    pub time_s: f64,
 }
 
 /// One person across a stream.
@@ -80,7 +88,12 @@ mod tests {
             stream_id: 2,
             coordinate_frame: crate::scene_file::BODY_COORDINATE_FRAME.into(),
             fps: Some(25.0),
-            frame_count: 4,
+            frames: (0..4)
+                .map(|i| FrameTime {
+                    frame_index: i,
+                    time_s: i as f64 / 25.0,
+                })
+                .collect(),
             bone_names: vec!["a".into(), "b".into(), "c".into()],
             shape_names: (0..6).map(|i| format!("p{i}")).collect(),
             tracks: vec![

@@ -193,7 +193,7 @@ fn main() -> ExitCode {
         // Also after a stop: the frames exported so far.
         if !with_people {
             if config.tracks || config.animation {
-                eprintln!("export: the graph connects no People to export, so no tracks.json or animation.glb is written");
+                eprintln!("info: the graph connects no People to export, so no tracks.json or animation.glb is written");
             }
         } else {
             for (&stream_id, log) in &streams {
@@ -228,7 +228,7 @@ fn write_stream_files(
         let path = root.join(stream_file_name(stream_id, "tracks.json"));
         write_bytes_atomically(&path, &serde_json::to_vec_pretty(&tracks)?)?;
         eprintln!(
-            "export: stream {stream_id}: {} tracks over {} frames -> {} ({} ms)",
+            "info: stream {stream_id}: {} tracks over {} frames -> {} ({} ms)",
             tracks.tracks.len(),
             tracks.frames.len(),
             path.display(),
@@ -245,14 +245,14 @@ fn write_stream_files(
         if tracks.tracks.len() > skipped.len() {
             write_bytes_atomically(&path, &glb)?;
             eprintln!(
-                "export: stream {stream_id}: {} animated tracks -> {} ({:.1} MB, {} ms)",
+                "info: stream {stream_id}: {} animated tracks -> {} ({:.1} MB, {} ms)",
                 tracks.tracks.len() - skipped.len(),
                 path.display(),
                 glb.len() as f64 / 1e6,
                 started.elapsed().as_millis()
             );
         } else {
-            eprintln!("export: stream {stream_id}: no track to animate; no animation.glb written");
+            eprintln!("info: stream {stream_id}: no track to animate; no animation.glb written");
         }
     }
     Ok(())

@@ -434,7 +434,7 @@ pub fn animation_glb(
         g.push(
             "nodes",
             json!({"name": format!("person_{id}"), "rotation": [1.0, 0.0, 0.0, 0.0],
-                   "children": [bone_node(0), mesh_node]}),
+                   "children": [bone_node(0)]}),
         );
         for (b, first_rotation) in rotations[0].iter().enumerate() {
             let children: Vec<usize> = (0..bones)
@@ -466,7 +466,9 @@ pub fn animation_glb(
             json!({"name": format!("person_{id}_body"), "mesh": mesh, "skin": skin}),
         );
         let scene_nodes = g.json["scenes"][0]["nodes"].as_array_mut().expect("a list");
+        // the skinned mesh node is a root (its own transform is not used: the joints place it)
         scene_nodes.push(json!(first_node));
+        scene_nodes.push(json!(mesh_node));
         // the animation: the track's frames
         let t: Vec<f32> = track
             .frames
