@@ -85,6 +85,8 @@ pub struct Timings {
     /// Heatmaps and crops.
     pub heatmaps_ms: f64,
     pub total_ms: f64,
+    /// The people were followed from the frame before without MoveNet (`tracking.detect_every`).
+    pub followed: bool,
 }
 
 /// One person of a frame, with everything the stage computed.
@@ -366,17 +368,64 @@ impl Preprocessor {
         let mut timings = Timings::default();
         let mut warnings = Vec::new();
 
-        // 1. people (MoveNet), then 2. BlazePose per person; the selfie segmentation, which needs
-        // neither, runs beside both on a second thread
+        // the stream's tracks, and whom to follow without MoveNet in this frame
+        let position = position.filter(|_| self.config.tracking);
+        let mut tracker = position.map(|at| {
+            self.trackers.remove(&at.stream_id).unwrap_or_else(|| {
+                Tracker::new(self.config.track.clone(), self.config.min_keypoint_score)
+            })
+        });
+        let follow = match (&tracker, position) {
+            (Some(t), Some(at)) => t.follow(at.frame_index),
+            _ => None,
+        };
+        let min_presence = self.config.track.min_presence;
+
+        // 1. people (MoveNet, or the tracks followed), then 2. BlazePose per person; the selfie
+        // segmentation, which needs neither, runs beside both on a second thread
         let (movenet, movenet_second) = (&mut self.movenet, &mut self.movenet_second);
         let blazepose = &mut self.blazepose;
         let selfie_model = &mut self.selfie;
         let config = &self.config;
-        let (detected, poses, selfie) = std::thread::scope(|scope| {
+        let (detected, poses, selfie, followed) = std::thread::scope(|scope| {
             let selfie = scope.spawn(move || {
                 let t = Instant::now();
                 (selfie_model.segment(image), ms(t))
             });
+            if let Some(follow) = follow {
+                // BlazePose in a box around each person's last landmarks; their keypoints and box
+                // become this frame's landmarks
+                let t = Instant::now();
+                let mut kept = (Vec::new(), Vec::new(), Vec::new());
+                let mut lost = false;
+                for (id, p) in follow {
+                    let bbox = clamp_box(&p.bbox, width, height);
+                    let (crop, pose) = match blazepose.estimate_in_image(image, &bbox) {
+                        Ok(x) => x,
+                        Err(e) => {
+                            return (Err(e.into()), Ok(Vec::new()), selfie_join(selfie), None)
+                        }
+                    };
+                    let landmarks = pose.to_image(&crop).map(|l| [l.x, l.y, l.visibility]);
+                    match track::landmark_person(&landmarks, p.score) {
+                        Some(mut now) if pose.presence >= min_presence => {
+                            now.bbox = clamp_box(&now.bbox, width, height);
+                            kept.0.push(id);
+                            kept.1.push(now);
+                            kept.2.push((crop, pose));
+                        }
+                        _ => lost = true,
+                    }
+                }
+                timings.blazepose_ms = ms(t);
+                let (ids, people, poses) = kept;
+                return (
+                    Ok(people),
+                    Ok(poses),
+                    selfie_join(selfie),
+                    Some((ids, lost)),
+                );
+            }
             let t = Instant::now();
             let people = (|| {
                 let mut detected = drop_weak_duplicates(movenet.detect(image)?, config);
@@ -401,10 +450,7 @@ impl Preprocessor {
                 }
                 Err(e) => (Err(e), Ok(Vec::new())),
             };
-            let selfie = selfie
-                .join()
-                .map_err(|_| PreprocessError::Thread("selfie segmentation"));
-            (people, poses, selfie)
+            (people, poses, selfie_join(selfie), None)
         });
         let mut people = detected?;
         let selfie = (!people.is_empty()).then_some(selfie);
@@ -446,16 +492,16 @@ impl Preprocessor {
         timings.masks_ms += ms(t);
 
         // 2b. track ids (from the boxes and keypoints, before fitting: the fit uses the track)
-        let position = position.filter(|_| self.config.tracking);
-        let mut tracker = position.map(|at| {
-            self.trackers.remove(&at.stream_id).unwrap_or_else(|| {
-                Tracker::new(self.config.track.clone(), self.config.min_keypoint_score)
-            })
-        });
-        let ids: Vec<u32> = match (&mut tracker, position) {
-            (Some(t), Some(at)) => t.assign(at.frame_index, &people),
+        let followed_frame = followed.is_some();
+        let ids: Vec<u32> = match (&mut tracker, position, followed) {
+            (Some(t), Some(at), Some((ids, lost))) => {
+                t.followed(at.frame_index, &ids, &people, lost);
+                ids
+            }
+            (Some(t), Some(at), None) => t.assign(at.frame_index, &people),
             _ => (0..people.len() as u32).collect(),
         };
+        timings.followed = followed_frame;
 
         // 3. bodies, people in parallel
         let t = Instant::now();
@@ -575,9 +621,6 @@ impl Preprocessor {
                 }
             }
         }
-        if let (Some(t), Some(at)) = (tracker, position) {
-            self.trackers.insert(at.stream_id, t);
-        }
         let fits: Vec<_> = observations
             .iter()
             .map(|o| o.landmarks_3d)
@@ -647,6 +690,13 @@ impl Preprocessor {
             });
         }
         timings.heatmaps_ms = ms(t);
+        if let (Some(mut t), Some(at)) = (tracker, position) {
+            for p in &persons {
+                let landmarks = p.landmarks.map(|l| [l.x, l.y, l.visibility]);
+                t.observe_pose(p.person_id, landmarks, p.score);
+            }
+            self.trackers.insert(at.stream_id, t);
+        }
         timings.total_ms = ms(start);
         if persons.is_empty() {
             warnings.push("no person found in the frame: People and Meshes are empty".into());
@@ -708,6 +758,29 @@ const HIDDEN_MIN_SHARE: f32 = 0.3;
 /// Adds the people MoveNet missed behind others ([`hidden`]): for each large enough region of
 /// person pixels (selfie segmentation) that no found person's mask explains, BlazePose on a
 /// person-sized crop around it; kept when BlazePose is confident (`hidden_min_presence`), its mask
+/// `b` within the image.
+fn clamp_box(b: &BoundingBox, width: usize, height: usize) -> BoundingBox {
+    let (w, h) = (width as f32, height as f32);
+    BoundingBox {
+        x0: b.x0.clamp(0.0, w),
+        y0: b.y0.clamp(0.0, h),
+        x1: b.x1.clamp(0.0, w),
+        y1: b.y1.clamp(0.0, h),
+    }
+}
+
+type SelfieResult = (
+    Result<troupe_nn::perception::Mask, troupe_nn::RunError>,
+    f64,
+);
+
+fn selfie_join(
+    h: std::thread::ScopedJoinHandle<'_, SelfieResult>,
+) -> Result<SelfieResult, PreprocessError> {
+    h.join()
+        .map_err(|_| PreprocessError::Thread("selfie segmentation"))
+}
+
 /// explains at least [`HIDDEN_MIN_SHARE`] of the region, the person is at least `min_person_height_px` tall and not
 /// one already found, within `max_people`. Needs someone found (their height sizes the search).
 fn find_hidden(

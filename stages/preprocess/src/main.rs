@@ -34,8 +34,9 @@ fn main() -> ExitCode {
             }
             let t = &result.timings;
             eprintln!(
-                "info: frame {}: {} people in {:.0} ms (MoveNet {:.0}, BlazePose {:.0}, masks {:.0}, fitting {:.0}, rendering {:.0}, heatmaps {:.0})",
-                joined.key.frame_index, result.persons.len(), t.total_ms, t.movenet_ms,
+                "info: frame {}: {} people in {:.0} ms ({} {:.0}, BlazePose {:.0}, masks {:.0}, fitting {:.0}, rendering {:.0}, heatmaps {:.0})",
+                joined.key.frame_index, result.persons.len(), t.total_ms,
+                if t.followed { "followed, no MoveNet" } else { "MoveNet" }, t.movenet_ms,
                 t.blazepose_ms, t.masks_ms, t.fitting_ms, t.rendering_ms, t.heatmaps_ms
             );
             let people = result.people(bone_count);

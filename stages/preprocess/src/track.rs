@@ -24,6 +24,13 @@ use troupe_nn::perception::{BoundingBox, Person};
 pub struct TrackingOptions {
     /// Frames a track is kept after it was last seen (about 1.5 s at 30 frames/s).
     pub max_lost_frames: u64,
+    /// MoveNet looks for people on every `detect_every`-th frame only; in between, each person seen
+    /// in the frame before is followed by BlazePose alone, in a box around their previous landmarks
+    /// (BlazePose's own tracking mode), and their 17 keypoints are BlazePose's. A person BlazePose
+    /// loses (presence below `min_presence`) makes the next frame a detection frame. 1: MoveNet on
+    /// every frame. New people are found on detection frames only.
+    pub detect_every: u64,
+    pub min_presence: f32,
     /// A person continues a track seen in the previous frame when their boxes overlap by at least
     /// this IoU (after moving the track's box by its velocity).
     pub min_iou: f32,
@@ -55,6 +62,8 @@ impl Default for TrackingOptions {
     fn default() -> Self {
         Self {
             max_lost_frames: 45,
+            detect_every: 1,
+            min_presence: 0.5,
             min_iou: 0.3,
             max_keypoint_distance: 0.15,
             max_lost_distance: 0.6,
@@ -84,6 +93,11 @@ impl TrackingOptions {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("tracking.{name} = {v} must be a positive number"));
             }
+        }
+        if self.detect_every == 0 {
+            return Err(
+                "tracking.detect_every must be at least 1 (1: MoveNet on every frame)".into(),
+            );
         }
         if self.stature_frames == 0 || self.min_stature_frames == 0 {
             return Err("tracking.stature_frames and min_stature_frames must be at least 1".into());
@@ -123,6 +137,10 @@ struct Track {
     /// Fitted statures of the last frames, metres (at most `stature_frames`).
     statures: Vec<f64>,
     filter: Option<OneEuro3>,
+    /// BlazePose's landmarks (image pixels: x, y, visibility) and the person's score when last
+    /// seen, for following them without MoveNet.
+    landmarks: Option<[[f32; 3]; 33]>,
+    score: f32,
 }
 
 impl Track {
@@ -145,6 +163,47 @@ pub struct Tracker {
     tracks: Vec<Track>,
     next_id: u32,
     min_keypoint_score: f32,
+    /// The last frame MoveNet ran on, the last frame processed, and whether the next one must be
+    /// a detection frame.
+    last_detection: Option<u64>,
+    last_frame: Option<u64>,
+    detect_next: bool,
+}
+
+/// BlazePose's landmark for each COCO-17 keypoint (nose, eyes, ears, shoulders, elbows, wrists,
+/// hips, knees, ankles).
+pub const COCO_FROM_BLAZEPOSE: [usize; 17] = [
+    0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28,
+];
+
+/// A person made of BlazePose landmarks (image pixels: x, y, visibility): their COCO-17 keypoints,
+/// and the box of the visible landmarks grown by a tenth of its height on every side (about
+/// MoveNet's box). `None` with fewer than 4 visible landmarks.
+pub fn landmark_person(landmarks: &[[f32; 3]; 33], score: f32) -> Option<Person> {
+    let visible: Vec<&[f32; 3]> = landmarks.iter().filter(|l| l[2] >= 0.5).collect();
+    if visible.len() < 4 {
+        return None;
+    }
+    let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+    for l in visible {
+        (x0, y0, x1, y1) = (x0.min(l[0]), y0.min(l[1]), x1.max(l[0]), y1.max(l[1]));
+    }
+    let pad = 0.1 * (y1 - y0).max(x1 - x0);
+    let keypoints = COCO_FROM_BLAZEPOSE.map(|i| troupe_nn::perception::Keypoint {
+        x: landmarks[i][0],
+        y: landmarks[i][1],
+        score: landmarks[i][2],
+    });
+    Some(Person {
+        bbox: BoundingBox {
+            x0: x0 - pad,
+            y0: y0 - pad,
+            x1: x1 + pad,
+            y1: y1 + pad,
+        },
+        keypoints,
+        score,
+    })
 }
 
 fn centre(b: &BoundingBox) -> [f32; 2] {
@@ -158,7 +217,66 @@ impl Tracker {
             tracks: Vec::new(),
             next_id: 0,
             min_keypoint_score,
+            last_detection: None,
+            last_frame: None,
+            detect_next: true,
         }
+    }
+
+    /// The people to follow in `frame` without MoveNet (track id, and a person in a box around
+    /// their last landmarks with those landmarks as keypoints), or `None` when `frame` is a
+    /// detection frame.
+    pub fn follow(&self, frame: u64) -> Option<Vec<(u32, Person)>> {
+        let (last_detection, last_frame) = (self.last_detection?, self.last_frame?);
+        if self.detect_next || frame.saturating_sub(last_detection) >= self.options.detect_every {
+            return None;
+        }
+        let seen: Vec<&Track> = self
+            .tracks
+            .iter()
+            .filter(|t| t.last_frame == last_frame)
+            .collect();
+        if seen.is_empty() {
+            return None;
+        }
+        let mut people = Vec::with_capacity(seen.len());
+        for t in seen {
+            people.push((t.id, landmark_person(t.landmarks.as_ref()?, t.score)?));
+        }
+        Some(people)
+    }
+
+    /// Records a frame followed without MoveNet: `people[i]` (with keypoints and box from this
+    /// frame's landmarks) continues track `ids[i]`; `lost` people were not found again.
+    pub fn followed(&mut self, frame: u64, ids: &[u32], people: &[Person], lost: bool) {
+        for (&id, p) in ids.iter().zip(people) {
+            self.update(id, frame, p);
+        }
+        self.last_frame = Some(frame);
+        self.detect_next |= lost;
+    }
+
+    /// Records the landmarks (image pixels: x, y, visibility) and score track `id` had in the frame.
+    pub fn observe_pose(&mut self, id: u32, landmarks: [[f32; 3]; 33], score: f32) {
+        if let Some(t) = self.track_mut(id) {
+            t.landmarks = Some(landmarks);
+            t.score = score;
+        }
+    }
+
+    fn update(&mut self, id: u32, frame: u64, p: &Person) {
+        let Some(t) = self.tracks.iter_mut().find(|t| t.id == id) else {
+            return;
+        };
+        let dt = frame.saturating_sub(t.last_frame).max(1) as f32;
+        let (c0, c1) = (centre(&t.bbox), centre(&p.bbox));
+        for a in 0..2 {
+            let v = (c1[a] - c0[a]) / dt;
+            t.velocity[a] = 0.5 * t.velocity[a] + 0.5 * v;
+        }
+        t.bbox = p.bbox;
+        t.keypoints = p.keypoints.map(|k| [k.x, k.y, k.score]);
+        t.last_frame = frame;
     }
 
     /// Tracks alive (seen within `max_lost_frames`).
@@ -235,20 +353,11 @@ impl Tracker {
         }
         let mut ids = Vec::with_capacity(people.len());
         for (pi, p) in people.iter().enumerate() {
-            let keypoints = p.keypoints.map(|k| [k.x, k.y, k.score]);
             match track_of[pi] {
                 Some(ti) => {
-                    let t = &mut self.tracks[ti];
-                    let dt = frame.saturating_sub(t.last_frame).max(1) as f32;
-                    let (c0, c1) = (centre(&t.bbox), centre(&p.bbox));
-                    for a in 0..2 {
-                        let v = (c1[a] - c0[a]) / dt;
-                        t.velocity[a] = 0.5 * t.velocity[a] + 0.5 * v;
-                    }
-                    t.bbox = p.bbox;
-                    t.keypoints = keypoints;
-                    t.last_frame = frame;
-                    ids.push(t.id);
+                    let id = self.tracks[ti].id;
+                    self.update(id, frame, p);
+                    ids.push(id);
                 }
                 None => {
                     let id = self.next_id;
@@ -256,16 +365,21 @@ impl Tracker {
                     self.tracks.push(Track {
                         id,
                         bbox: p.bbox,
-                        keypoints,
+                        keypoints: p.keypoints.map(|k| [k.x, k.y, k.score]),
                         velocity: [0.0; 2],
                         last_frame: frame,
                         statures: Vec::new(),
                         filter: None,
+                        landmarks: None,
+                        score: p.score,
                     });
                     ids.push(id);
                 }
             }
         }
+        self.last_detection = Some(frame);
+        self.last_frame = Some(frame);
+        self.detect_next = false;
         ids
     }
 
@@ -440,6 +554,38 @@ mod tests {
         t.assign(100, &[]);
         assert!(t.is_empty());
         assert_eq!(t.assign(101, &[person(100.0, 200.0, 200.0)]), vec![2]);
+    }
+
+    #[test]
+    fn between_detection_frames_people_are_followed_by_their_landmarks() {
+        let options = TrackingOptions {
+            detect_every: 3,
+            ..Default::default()
+        };
+        let mut t = Tracker::new(options, 0.3);
+        let p = person(100.0, 200.0, 200.0);
+        // nothing to follow before a detection frame
+        assert!(t.follow(0).is_none());
+        let id = t.assign(0, std::slice::from_ref(&p))[0];
+        // landmarks: the keypoints' positions, visible
+        let mut landmarks = [[0.0f32; 3]; 33];
+        for (k, &i) in COCO_FROM_BLAZEPOSE.iter().enumerate() {
+            landmarks[i] = [p.keypoints[k].x, p.keypoints[k].y, 0.9];
+        }
+        t.observe_pose(id, landmarks, 0.8);
+        let follow = t.follow(1).expect("frame 1 is followed");
+        assert_eq!(follow.len(), 1);
+        assert_eq!(follow[0].0, id);
+        assert_eq!(follow[0].1.keypoints[5].x, p.keypoints[5].x);
+        t.followed(1, &[id], &[follow[0].1.clone()], false);
+        assert!(t.follow(2).is_some());
+        t.followed(2, &[id], &[follow[0].1.clone()], false);
+        // every third frame is a detection frame
+        assert!(t.follow(3).is_none());
+        assert_eq!(t.assign(3, std::slice::from_ref(&p)), vec![id]);
+        // someone lost while followed: the next frame detects
+        t.followed(4, &[], &[], true);
+        assert!(t.follow(5).is_none());
     }
 
     #[test]
