@@ -470,6 +470,9 @@ impl Stage {
         let mut stale = 0u64;
         // time from each frame's capture (its header's wall-clock timestamp) to its handling here
         let mut latencies_ms: Vec<f64> = Vec::new();
+        // and the time the handler took per frame
+        let mut handled_ms: Vec<f64> = Vec::new();
+        let loop_started = std::time::Instant::now();
         loop {
             // drain every input
             for (i, input) in self.inputs.iter().enumerate() {
@@ -525,6 +528,7 @@ impl Stage {
                         rec.log(path.as_str(), &rerun::Scalars::new([ms])).ok();
                     });
                 }
+                handled_ms.push(started.elapsed().as_secs_f64() * 1e3);
                 let captured = joined.timestamp_ns();
                 if captured > 0 {
                     let now = std::time::SystemTime::now()
@@ -584,6 +588,17 @@ impl Stage {
         if stale > 0 {
             eprintln!(
                 "info: {stale} older message(s) were skipped under the `latest` queue policy"
+            );
+        }
+        if !handled_ms.is_empty() {
+            let busy =
+                handled_ms.iter().sum::<f64>() / (loop_started.elapsed().as_secs_f64() * 1e3);
+            handled_ms.sort_by(f64::total_cmp);
+            eprintln!(
+                "info: {} frames handled in {:.1} ms each (median), busy {:.0} % of the time",
+                handled_ms.len(),
+                handled_ms[handled_ms.len() / 2],
+                100.0 * busy
             );
         }
         if !latencies_ms.is_empty() {
