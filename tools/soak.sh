@@ -42,7 +42,7 @@ passes=$(( (minutes * 60 + pass_s - 1) / (pass_s > 0 ? pass_s : 1) ))
 [ "$passes" -ge 1 ] || passes=1
 rm -rf "$out/probe"
 echo "soak: one pass takes ${pass_s} s; $passes passes for about $minutes minutes"
-list=$(printf "\"$root/$clip\"," $(seq "$passes") | sed 's/,$//')
+list=$(for _ in $(seq "$passes"); do printf '"%s",' "$root/$clip"; done | sed 's/,$//')
 
 "$troupe" run graph/graphs/video.toml --out "$out/run" --rerun off --set "source.paths=[$list]" \
     --set export.obj=false --set export.ply=false --set export.overlay=false \

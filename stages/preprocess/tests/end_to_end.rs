@@ -104,10 +104,11 @@ fn video_graph_tracks_the_walking_man_with_one_id_and_a_smooth_path() {
             (t - (1.3 + i as f64 / 30.0)).abs() < 0.02,
             "frame {i} at {t} s"
         );
+        let frame_height = s["camera"]["height"].as_f64().unwrap();
         for p in s["people"].as_array().unwrap() {
             let b = &p["body"];
-            // the walker's box reaches the bottom fifth of the 994-pixel frame
-            if b["bbox_xyxy"][3].as_f64().unwrap() > 800.0 {
+            // the walker's box reaches the bottom fifth of the frame
+            if b["bbox_xyxy"][3].as_f64().unwrap() > 0.8 * frame_height {
                 let tr: Vec<f64> = b["translation_m"]
                     .as_array()
                     .unwrap()
