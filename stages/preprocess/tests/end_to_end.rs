@@ -158,3 +158,89 @@ fn video_graph_tracks_the_walking_man_with_one_id_and_a_smooth_path() {
         median * 100.0
     );
 }
+
+/// Ctrl-C in the middle of the Sports2D clip through graph/graphs/video.toml, recording on: status
+/// 130, every scene written complete, tracks.json and animation.glb of the frames done, a recording
+/// that `rerun rrd verify` accepts, and no shared memory of the run left.
+#[test]
+fn ctrl_c_in_the_middle_of_a_video_leaves_complete_files_and_a_valid_recording() {
+    use troupe_tests::process::{leftovers, run_id_in, spawn_troupe, wait_with_watchdog};
+    for b in [
+        "troupe-source",
+        "troupe-preprocess",
+        "troupe-contact",
+        "troupe-refine",
+        "troupe-export",
+    ] {
+        binary(b);
+    }
+    let out = tempfile::tempdir().unwrap();
+    let graph = repo().join("graph/graphs/video.toml");
+    let child = spawn_troupe(&[
+        "run",
+        graph.to_str().unwrap(),
+        "--out",
+        out.path().to_str().unwrap(),
+        "--rerun",
+        "save",
+    ]);
+    // interrupted once ten frames are exported
+    let tenth = out.path().join("scenes/frame_000010/scene.json");
+    let start = std::time::Instant::now();
+    while !tenth.exists() {
+        assert!(
+            start.elapsed().as_secs() < 120,
+            "no tenth frame within 2 minutes"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let finished = wait_with_watchdog(child, std::time::Duration::from_secs(60));
+    assert_eq!(finished.status.code(), Some(130), "{}", finished.stderr);
+    let scenes = out.path().join("scenes");
+    let mut frames = 0;
+    for e in std::fs::read_dir(&scenes).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        assert!(
+            !name.contains(".tmp") && !name.starts_with('.'),
+            "left behind: {name}"
+        );
+        if name.starts_with("frame_") {
+            frames += 1;
+            let json = std::fs::read_to_string(e.path().join("scene.json")).unwrap();
+            let s: serde_json::Value = serde_json::from_str(&json).unwrap();
+            assert!(e.path().join("scene.glb").exists(), "{name}");
+            assert!(s["people"].is_array());
+        }
+    }
+    let tracks: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(scenes.join("tracks.json")).unwrap())
+            .unwrap();
+    let in_tracks = tracks["frames"].as_array().map_or(0, Vec::len);
+    assert_eq!(
+        in_tracks, frames,
+        "tracks.json lists {in_tracks} frames, {frames} were exported"
+    );
+    gltf::import(scenes.join("animation.glb")).expect("animation.glb loads");
+    let rrds: Vec<_> = std::fs::read_dir(out.path().join("rerun"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert!(!rrds.is_empty());
+    let xdg = tempfile::tempdir().unwrap();
+    let verify = std::process::Command::new(repo().join(".venv/bin/rerun"))
+        .env("XDG_CONFIG_HOME", xdg.path().join("config"))
+        .env("XDG_DATA_HOME", xdg.path().join("data"))
+        .args(["rrd", "verify"])
+        .args(&rrds)
+        .output()
+        .expect("the Rerun CLI of .venv (set-up installs it)");
+    assert!(
+        verify.status.success(),
+        "{}",
+        String::from_utf8_lossy(&verify.stderr)
+    );
+    let run_id = run_id_in(&finished.stderr).expect("run id");
+    assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
+}
