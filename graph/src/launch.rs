@@ -44,6 +44,8 @@ struct Running {
     status: Option<ExitStatus>,
     tail: Arc<Mutex<VecDeque<String>>>,
     frames: Arc<Mutex<u64>>,
+    /// Frames a source expects to send in all (`@troupe expect N`), when it knows.
+    expected: Arc<Mutex<Option<u64>>>,
     readers: Vec<std::thread::JoinHandle<()>>,
 }
 
@@ -297,7 +299,26 @@ fn progress_line(running: &[Running], elapsed: Duration) -> String {
             format!("{} {n} ({:.1}/s)", r.id, n as f64 / secs)
         })
         .collect();
-    format!("progress [{:.1}s] frames: {}", secs, parts.join(" | "))
+    let mut line = format!("progress [{:.1}s] frames: {}", secs, parts.join(" | "));
+    // an ETA when the sources know how many frames they send: at the slowest stage's pace
+    let expected: Vec<u64> = running
+        .iter()
+        .filter_map(|r| r.expected.lock().ok().and_then(|e| *e))
+        .collect();
+    let slowest = running
+        .iter()
+        .map(|r| r.frames.lock().map(|f| *f).unwrap_or(0))
+        .min()
+        .unwrap_or(0);
+    if !expected.is_empty() && slowest > 0 {
+        let total: u64 = expected.iter().sum();
+        let left = total.saturating_sub(slowest) as f64;
+        line += &format!(
+            " | ETA {:.0} s ({slowest} of {total} frames)",
+            left / (slowest as f64 / secs)
+        );
+    }
+    line
 }
 
 fn spawn_stage(id: &str, exec: &PathBuf, launch: &Launch) -> anyhow::Result<Running> {
@@ -312,9 +333,11 @@ fn spawn_stage(id: &str, exec: &PathBuf, launch: &Launch) -> anyhow::Result<Runn
     let mut child = cmd.spawn()?;
     let tail = Arc::new(Mutex::new(VecDeque::new()));
     let frames = Arc::new(Mutex::new(0u64));
+    let expected = Arc::new(Mutex::new(None));
     let mut readers = Vec::new();
     if let Some(out) = child.stdout.take() {
         let (frames, tail, id) = (frames.clone(), tail.clone(), id.to_string());
+        let expected = expected.clone();
         readers.push(
             std::thread::Builder::new()
                 .name(format!("{id}-stdout"))
@@ -323,6 +346,10 @@ fn spawn_stage(id: &str, exec: &PathBuf, launch: &Launch) -> anyhow::Result<Runn
                         if let Some(n) = line.strip_prefix("@troupe progress ") {
                             if let (Ok(n), Ok(mut f)) = (n.trim().parse::<u64>(), frames.lock()) {
                                 *f = n;
+                            }
+                        } else if let Some(n) = line.strip_prefix("@troupe expect ") {
+                            if let (Ok(n), Ok(mut e)) = (n.trim().parse::<u64>(), expected.lock()) {
+                                *e = Some(n);
                             }
                         } else {
                             forward(&id, &line, &tail);
@@ -349,6 +376,7 @@ fn spawn_stage(id: &str, exec: &PathBuf, launch: &Launch) -> anyhow::Result<Runn
         status: None,
         tail,
         frames,
+        expected,
         readers,
     })
 }

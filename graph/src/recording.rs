@@ -42,6 +42,9 @@ pub struct Recorder {
     thread: Option<JoinHandle<()>>,
     dropped: Arc<AtomicU64>,
     stage: String,
+    /// The capture time of the frame being handled (its header's timestamp), for the
+    /// `capture_time` timeline of what is logged about it.
+    capture_ns: AtomicU64,
 }
 
 impl Recorder {
@@ -72,6 +75,7 @@ impl Recorder {
                 thread: None,
                 dropped,
                 stage: stage.into(),
+                capture_ns: AtomicU64::new(0),
             });
         };
         let (tx, rx) = bounded::<Job>(QUEUE_LEN);
@@ -89,6 +93,7 @@ impl Recorder {
             thread: Some(thread),
             dropped,
             stage: stage.into(),
+            capture_ns: AtomicU64::new(0),
         })
     }
 
@@ -109,14 +114,27 @@ impl Recorder {
         }
     }
 
-    /// Like [`Self::log`], on the `frame` timeline at `key`'s frame index.
+    /// Sets the capture time (nanoseconds since the Unix epoch, 0: unknown) of what
+    /// [`Self::log_frame`] logs next; the stage runtime sets it from each frame's header.
+    pub fn set_capture_time(&self, ns: u64) {
+        self.capture_ns.store(ns, Ordering::Relaxed);
+    }
+
+    /// Like [`Self::log`], on the `frame` timeline at `key`'s frame index and on the
+    /// `capture_time` timeline at the frame's capture time (when known).
     pub fn log_frame(
         &self,
         key: FrameKey,
         log: impl FnOnce(&rerun::RecordingStream) + Send + 'static,
     ) {
+        let captured = self.capture_ns.load(Ordering::Relaxed);
         self.log(move |rec| {
             rec.set_time_sequence("frame", key.frame_index as i64);
+            if captured > 0 {
+                rec.set_timestamp_nanos_since_epoch("capture_time", captured as i64);
+            } else {
+                rec.disable_timeline("capture_time");
+            }
             log(rec);
         });
     }

@@ -518,6 +518,7 @@ impl Stage {
                     samples,
                 };
                 let started = std::time::Instant::now();
+                self.ctx.recorder.set_capture_time(joined.timestamp_ns());
                 handler(&mut self.ctx, &joined).with_context(|| {
                     format!("frame {} of stream {}", key.frame_index, key.stream_id)
                 })?;
@@ -766,6 +767,12 @@ impl Context {
         self.frames_done += 1;
         // progress for the launcher, on stdout (logs go to stderr)
         println!("@troupe progress {}", self.frames_done);
+    }
+
+    /// Tells the launcher how many frames this source will send in all (an estimate is fine), so
+    /// that its progress line gives an ETA; call it again when the estimate changes.
+    pub fn expect_frames(&self, total: u64) {
+        println!("@troupe expect {total}");
     }
 
     /// Whether `output` feeds any input in this graph.

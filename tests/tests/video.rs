@@ -241,3 +241,32 @@ fn a_live_stream_that_stalls_is_reported_and_ends_not_waited_on() {
     writer.join().unwrap();
     assert_cleaned_up(&r, &out);
 }
+
+#[test]
+fn a_video_s_camera_comes_from_the_file_beside_it() {
+    let dir = temp();
+    let video = make_video(dir.path(), 3);
+    std::fs::write(
+        dir.path().join("camera.json"),
+        r#"{"fx": 80, "fy": 81, "cx": 47.5, "cy": 31.5, "width": 96, "height": 64}"#,
+    )
+    .unwrap();
+    // downscaled to 48 pixels wide: the camera scales with the frames
+    let g = graph(
+        dir.path(),
+        &[video.to_str().unwrap()],
+        ", intrinsics_file = \"camera.json\", max_side = 48",
+    );
+    let out = dir.path().join("out");
+    let r = run_graph_file(&g, &out, &[]);
+    assert!(r.status.success(), "{}", r.stderr);
+    let s = scenes(&out);
+    assert_eq!(s.len(), 3);
+    let cam = &s[2]["camera"];
+    assert_eq!(
+        (cam["width"].as_u64(), cam["height"].as_u64()),
+        (Some(48), Some(32))
+    );
+    assert!((cam["fx"].as_f64().unwrap() - 40.0).abs() < 1e-4, "{cam}");
+    assert!((cam["cy"].as_f64().unwrap() - 15.75).abs() < 1e-4, "{cam}");
+}

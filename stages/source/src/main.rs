@@ -62,9 +62,9 @@ impl Stream {
         };
         ctx.send(FRAMES, key, timestamp_ns, &frame)?;
         if ctx.recorder.enabled() {
+            ctx.recorder.set_capture_time(timestamp_ns);
             ctx.recorder.log_frame(key, move |rec| {
                 let cam = info.camera;
-                rec.set_duration_secs("time", info.time_ns as f64 * 1e-9);
                 rec.log_static("world", &rerun::ViewCoordinates::RDF()).ok();
                 rec.log(
                     "world/camera",
@@ -122,11 +122,23 @@ fn main() -> ExitCode {
             frame_period_ns: (1e9 / config.frame_rate as f64).round() as i64,
         };
         let mut skipped = 0usize;
+        let inputs = list_inputs(&config.paths);
+        // frames expected in all, for the launcher's ETA: one per image, a video's once it is open
+        let mut expected = inputs
+            .iter()
+            .filter(|e| e.as_ref().is_ok_and(|p| !video::is_video(p)))
+            .count() as u64;
+        let unknown_length = inputs
+            .iter()
+            .any(|e| e.as_ref().is_ok_and(|p| video::is_video(p)));
+        if !unknown_length {
+            ctx.expect_frames(expected);
+        }
         let skip = |e: &dyn std::fmt::Display, skipped: &mut usize| {
             eprintln!("warning: skipping: {e}");
             *skipped += 1;
         };
-        for entry in list_inputs(&config.paths) {
+        for entry in inputs {
             if ctx.stopping() {
                 break;
             }
@@ -139,7 +151,7 @@ fn main() -> ExitCode {
                 Err(e) => return Err(anyhow!(e).context(SKIP_HINT)),
             };
             if video::is_video(&path) {
-                let Err(e) = send_video(ctx, &config, &path, &mut stream) else {
+                let Err(e) = send_video(ctx, &config, &path, &mut stream, &mut expected) else {
                     continue;
                 };
                 match e.downcast_ref::<VideoError>() {
@@ -190,6 +202,7 @@ fn send_video(
     config: &SourceConfig,
     path: &Path,
     stream: &mut Stream,
+    expected: &mut u64,
 ) -> anyhow::Result<()> {
     let roots: Vec<PathBuf> = [std::env::current_exe().ok(), std::env::current_dir().ok()]
         .into_iter()
@@ -216,6 +229,12 @@ fn send_video(
         let Some(f) = reader.next_frame()? else {
             break;
         };
+        if reader.frames_read() == 1 {
+            if let Some(n) = reader.expected_frames() {
+                *expected += n;
+                ctx.expect_frames(*expected);
+            }
+        }
         let size = (f.width, f.height);
         let stored = (f.stored_width, f.stored_height);
         let cam = match camera {

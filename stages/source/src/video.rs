@@ -174,7 +174,10 @@ pub struct VideoReader {
     frames: Receiver<Result<RawFrame, String>>,
     facts: Receiver<FrameFacts>,
     errors: Arc<Mutex<Vec<String>>>,
+    /// The input's duration (seconds) and frame rate, from ffmpeg's description of it.
+    length: Arc<Mutex<(Option<f64>, Option<f64>)>>,
     log_thread: Option<std::thread::JoinHandle<()>>,
+    duration_s: f64,
     stall_timeout: Duration,
     /// ffmpeg's times start at 0 after a seek: this is added back.
     start_s: f64,
@@ -249,15 +252,18 @@ impl VideoReader {
         std::thread::spawn(move || read_frames(stdout, |f| frame_tx.send(f).is_ok()));
         let (facts_tx, facts) = unbounded();
         let errors = Arc::new(Mutex::new(Vec::new()));
-        let errors_w = errors.clone();
-        let log_thread = std::thread::spawn(move || read_log(stderr, facts_tx, errors_w));
+        let length = Arc::new(Mutex::new((None, None)));
+        let (errors_w, length_w) = (errors.clone(), length.clone());
+        let log_thread = std::thread::spawn(move || read_log(stderr, facts_tx, errors_w, length_w));
         Ok(Self {
             input: input_text,
             child,
             frames,
             facts,
             errors,
+            length,
             log_thread: Some(log_thread),
+            duration_s: options.duration_s,
             stall_timeout: options.stall_timeout,
             start_s: options.start_s,
             read: 0,
@@ -269,6 +275,17 @@ impl VideoReader {
     /// Frames read so far.
     pub fn frames_read(&self) -> u64 {
         self.read
+    }
+
+    /// How many frames this input will give, estimated from its duration and frame rate as ffmpeg
+    /// describes them (known once the first frame is read; `None` for a live stream).
+    pub fn expected_frames(&self) -> Option<u64> {
+        let (duration, fps) = *self.length.lock().ok()?;
+        let mut seconds = duration? - self.start_s;
+        if self.duration_s > 0.0 {
+            seconds = seconds.min(self.duration_s);
+        }
+        Some((seconds.max(0.0) * fps?).round() as u64)
     }
 
     /// The next frame; `Ok(None)` at the end of the stream. A stream that cannot be opened, stalls,
@@ -460,12 +477,22 @@ fn read_log(
     stderr: ChildStderr,
     facts: crossbeam_channel::Sender<FrameFacts>,
     errors: Arc<Mutex<Vec<String>>>,
+    length: Arc<Mutex<(Option<f64>, Option<f64>)>>,
 ) {
     let r = BufReader::new(stderr);
     for line in r.split(b'\n').map_while(Result::ok) {
         let line = String::from_utf8_lossy(&line);
         if let Some(f) = parse_showinfo(&line) {
             facts.send(f).ok();
+        } else if let Some(d) = parse_duration(&line) {
+            if let Ok(mut l) = length.lock() {
+                l.0 = l.0.or(Some(d));
+            }
+        } else if let Some(fps) = parse_video_fps(&line) {
+            // the first video stream described is the input's (the output's come after)
+            if let Ok(mut l) = length.lock() {
+                l.1 = l.1.or(Some(fps));
+            }
         } else if let Some(at) = line.find("[error] ").or_else(|| line.find("[fatal] ")) {
             if let Ok(mut e) = errors.lock() {
                 if e.len() < 64 {
@@ -474,6 +501,25 @@ fn read_log(
             }
         }
     }
+}
+
+/// `  Duration: 00:00:07.73, start: 0.000000, ...` -> 7.73 s (`None` for `N/A`, a live stream).
+fn parse_duration(line: &str) -> Option<f64> {
+    let at = line.find("Duration: ")? + "Duration: ".len();
+    let hms = line[at..].split(',').next()?.trim();
+    let mut parts = hms.split(':');
+    let (h, m, s) = (parts.next()?, parts.next()?, parts.next()?);
+    Some(h.parse::<f64>().ok()? * 3600.0 + m.parse::<f64>().ok()? * 60.0 + s.parse::<f64>().ok()?)
+}
+
+/// `  Stream #0:0...: Video: vp9 ..., 1768x994, 4007 kb/s, 30 fps, 30 tbr, ...` -> 30.
+fn parse_video_fps(line: &str) -> Option<f64> {
+    if !line.contains("Stream #") || !line.contains(": Video: ") {
+        return None;
+    }
+    line.split(", ")
+        .find_map(|part| part.strip_suffix(" fps"))
+        .and_then(|v| v.trim().parse().ok())
 }
 
 /// `[Parsed_showinfo_0 @ 0x..] [info] n:   0 pts:      0 pts_time:0.0333 ... s:1768x994 ...`
@@ -508,6 +554,22 @@ mod tests {
                 .is_none()
         );
         assert!(parse_showinfo("[info] Stream #0:0 -> #0:0").is_none());
+    }
+
+    #[test]
+    fn duration_and_frame_rate_come_from_ffmpeg_s_description() {
+        let d = "[info]   Duration: 00:01:07.50, start: 0.000000, bitrate: 4105 kb/s";
+        assert_eq!(parse_duration(d), Some(67.5));
+        assert_eq!(
+            parse_duration("[info]   Duration: N/A, start: 1.4, bitrate: N/A"),
+            None
+        );
+        let v = "[info]   Stream #0:0[0x1](und): Video: vp9 (Profile 0) (vp09 / 0x39307076), yuv420p(tv, bt709), 1768x994, 4007 kb/s, 29.97 fps, 30 tbr, 15360 tbn (default)";
+        assert_eq!(parse_video_fps(v), Some(29.97));
+        assert_eq!(
+            parse_video_fps("[info]   Stream #0:1: Audio: aac, 44100 Hz"),
+            None
+        );
     }
 
     #[test]
