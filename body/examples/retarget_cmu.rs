@@ -1548,12 +1548,9 @@ fn write_motions(a: &Args, model: &BodyModel, rig: &Rig, reg: &Reg, dir: &Path) 
     let sk = expmap_skeleton(&a.data.join("cmu_expmap/skeleton.json"))?;
     for c in CLIPS {
         // Per kept frame: mocap points (model axes) for the fit, the root position (metres).
-        let (frames, roots, leg, source_fps): (
-            Vec<Vec<Vector3<f64>>>,
-            Vec<Vector3<f64>>,
-            f64,
-            f64,
-        );
+        let frames: Vec<Vec<Vector3<f64>>>;
+        let roots: Vec<Vector3<f64>>;
+        let (leg, source_fps): (f64, f64);
         let segs;
         match c.set {
             "bvh" => {

@@ -109,12 +109,12 @@ mod tests {
         let rotations = model.joint_rotations(&params).expect("rotations");
         let root = model.root_from_translation() * Vector3::from(params.translation);
         let mut joints: Vec<Matrix4<f64>> = Vec::new();
-        for b in 0..rig.parents.len() {
+        for (b, (rotation, parent)) in rotations.iter().zip(&rig.parents).enumerate() {
             let mut local = Matrix4::identity();
-            local.fixed_view_mut::<3, 3>(0, 0).copy_from(&rotations[b]);
+            local.fixed_view_mut::<3, 3>(0, 0).copy_from(rotation);
             let t = if b == 0 { root } else { rig.offsets[b] };
             local.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
-            let world = match rig.parents[b] {
+            let world = match *parent {
                 None => local,
                 Some(p) => joints[p] * local,
             };
