@@ -207,8 +207,13 @@ fn ground_truth_fed_back_scores_perfectly() {
     // Every exported person's 17 keypoints come with their projections by the frame's camera.
     let frames = out.join("run/exports/export");
     let mut people = 0;
+    // the frames' folders (tracks.json and animation.glb of the stream lie beside them)
     for d in std::fs::read_dir(&frames).unwrap() {
-        let file = d.unwrap().path().join("scene.json");
+        let dir = d.unwrap().path();
+        if !dir.is_dir() {
+            continue;
+        }
+        let file = dir.join("scene.json");
         let scene: troupe_schemas::SceneFile =
             serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
         assert_eq!(scene.keypoint_names.len(), 17, "{}", file.display());

@@ -836,7 +836,8 @@ mod tests {
         let mut h2 = h;
         h2.schema_version = 9;
         let e = Frame::decode(&h2, buf.as_slice()).unwrap_err();
-        assert!(e.to_string().contains("expected version 1, got 9"), "{e}");
+        let want = format!("expected version {}, got 9", FrameSchema::VERSION);
+        assert!(e.to_string().contains(&want), "{e}");
 
         let short = &buf.as_slice()[..buf.as_slice().len() - 10];
         let e = Frame::decode(&h, short).unwrap_err();
