@@ -31,7 +31,9 @@ pub struct ExportConfig {
     pub overlay: bool,
     /// When the inputs end (or the run is stopped), write per stream `tracks.json` beside the
     /// frames' folders (`stream<N>_tracks.json` for stream N > 0): every track's parameters frame
-    /// by frame ([`troupe_schemas::TracksFile`]). Only when the graph connects People.
+    /// by frame ([`troupe_schemas::TracksFile`]). Only when the graph connects People. Off by
+    /// default: over unrelated photos `person_id` is a per-frame index, not a track, and these
+    /// files would tie strangers together; the video graphs, whose preprocess tracks, turn it on.
     pub tracks: bool,
     /// Likewise, one animated glTF per stream (`animation.glb`, `stream<N>_animation.glb`): a
     /// skinned body per track at its median shape, keyed at every frame, hidden while out of view
@@ -52,8 +54,8 @@ impl Default for ExportConfig {
             ply: true,
             glb: true,
             overlay: true,
-            tracks: true,
-            animation: true,
+            tracks: false,
+            animation: false,
             body_model: PathBuf::from("models/body/anny_notoes.safetensors"),
         }
     }

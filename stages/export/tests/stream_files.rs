@@ -50,7 +50,7 @@ fn a_run_writes_tracks_json_and_an_animated_gltf_that_load() {
         .replace("paths = []", &format!("paths = [{}]", frames.join(", ")))
         .replace(
             "exec = \"troupe-export\"\n",
-            "exec = \"troupe-export\"\nconfig = { obj = false, ply = false, overlay = false }\n",
+            "exec = \"troupe-export\"\nconfig = { obj = false, ply = false, overlay = false, tracks = true, animation = true }\n",
         );
     let out = dir.path().join("out");
     let run = run_graph_text(
