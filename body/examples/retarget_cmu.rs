@@ -1122,20 +1122,7 @@ fn main() -> Result<()> {
             if i % step != 0 || line.trim().is_empty() {
                 continue;
             }
-            let row: Vec<f64> = line
-                .split(',')
-                .map(|v| v.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
-                .with_context(|| format!("{}: line {}", f.display(), i + 1))?;
-            if row.len() != 3 + 3 * sk.parents.len() {
-                bail!(
-                    "{}: line {} has {} values, expected {}",
-                    f.display(),
-                    i + 1,
-                    row.len(),
-                    3 + 3 * sk.parents.len()
-                );
-            }
+            let row = expmap_row(line, f, i, &sk)?;
             frames.push(expmap_fk(&sk, &row));
         }
         let (ps, errs) = retarget(&rig, &exp_segs, &reg, &frames);
@@ -1541,6 +1528,25 @@ struct ClipInfo {
     mean_direction_error_deg: f64,
 }
 
+/// Line `i` (0-based) of an expmap file: root translation and one rotation per joint of `sk`.
+fn expmap_row(line: &str, path: &Path, i: usize, sk: &ExpmapSkeleton) -> Result<Vec<f64>> {
+    let row: Vec<f64> = line
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{}: line {}", path.display(), i + 1))?;
+    let want = 3 + 3 * sk.parents.len();
+    if row.len() != want {
+        bail!(
+            "{}: line {} has {} values, expected {want}",
+            path.display(),
+            i + 1,
+            row.len()
+        );
+    }
+    Ok(row)
+}
+
 fn write_motions(a: &Args, model: &BodyModel, rig: &Rig, reg: &Reg, dir: &Path) -> Result<()> {
     let mut rows: Vec<f32> = Vec::new();
     let mut infos = Vec::new();
@@ -1598,19 +1604,7 @@ fn write_motions(a: &Args, model: &BodyModel, rig: &Rig, reg: &Reg, dir: &Path) 
                     .step_by(step)
                     .take(count)
                 {
-                    let row: Vec<f64> = line
-                        .split(',')
-                        .map(|v| v.trim().parse::<f64>())
-                        .collect::<Result<_, _>>()
-                        .with_context(|| format!("{}: line {}", path.display(), i + 1))?;
-                    if row.len() != 3 + 3 * sk.parents.len() {
-                        bail!(
-                            "{}: line {} has {} values",
-                            path.display(),
-                            i + 1,
-                            row.len()
-                        );
-                    }
+                    let row = expmap_row(line, &path, i, &sk)?;
                     let p = expmap_fk(&sk, &row);
                     // The translation is in ASF units, the offsets below it in millimetres.
                     let t = to_model_axes(Vector3::new(row[0], row[1], row[2]));

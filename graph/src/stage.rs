@@ -469,9 +469,9 @@ impl Stage {
         let timing_path = format!("timing/{}", self.ctx.stage_id);
         let mut stale = 0u64;
         // time from each frame's capture (its header's wall-clock timestamp) to its handling here
-        let mut latencies_ms: Vec<f64> = Vec::new();
+        let mut latencies_ms = Samples::default();
         // and the time the handler took per frame
-        let mut handled_ms: Vec<f64> = Vec::new();
+        let mut handled_ms = Samples::default();
         let loop_started = std::time::Instant::now();
         loop {
             // drain every input
@@ -591,26 +591,22 @@ impl Stage {
                 "info: {stale} older message(s) were skipped under the `latest` queue policy"
             );
         }
-        if !handled_ms.is_empty() {
-            let busy =
-                handled_ms.iter().sum::<f64>() / (loop_started.elapsed().as_secs_f64() * 1e3);
-            handled_ms.sort_by(f64::total_cmp);
+        if handled_ms.count > 0 {
+            let busy = handled_ms.sum / (loop_started.elapsed().as_secs_f64() * 1e3);
             eprintln!(
                 "info: {} frames handled in {:.1} ms each (median), busy {:.0} % of the time",
-                handled_ms.len(),
-                handled_ms[handled_ms.len() / 2],
+                handled_ms.count,
+                handled_ms.quantile(0.5),
                 100.0 * busy
             );
         }
-        if !latencies_ms.is_empty() {
-            latencies_ms.sort_by(f64::total_cmp);
-            let at = |q: f64| latencies_ms[((latencies_ms.len() - 1) as f64 * q).round() as usize];
+        if latencies_ms.count > 0 {
             eprintln!(
                 "info: latency from capture to handled here: median {:.0} ms, p90 {:.0} ms, max {:.0} ms over {} frames",
-                at(0.5),
-                at(0.9),
-                at(1.0),
-                latencies_ms.len()
+                latencies_ms.quantile(0.5),
+                latencies_ms.quantile(0.9),
+                latencies_ms.quantile(1.0),
+                latencies_ms.count
             );
         }
         Ok(())
@@ -817,6 +813,37 @@ fn run_id_number(run_id: &str) -> u64 {
 
 /// Drops (releases) the oldest waiting messages of input `i` beyond the newest `keep`; returns
 /// how many.
+/// Per-frame figures of a run for its end-of-run summary: the count and sum of all, and the last
+/// [`Samples::KEPT`] for quantiles, so that a stream that runs for days does not grow the stage.
+#[derive(Default)]
+struct Samples {
+    recent: std::collections::VecDeque<f64>,
+    count: u64,
+    sum: f64,
+}
+
+impl Samples {
+    const KEPT: usize = 10_000;
+
+    fn push(&mut self, v: f64) {
+        self.count += 1;
+        self.sum += v;
+        if self.recent.len() == Self::KEPT {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(v);
+    }
+
+    /// The `q` quantile (0: min, 1: max) of the recent samples.
+    fn quantile(&self, q: f64) -> f64 {
+        let mut v: Vec<f64> = self.recent.iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        v.get(((v.len().saturating_sub(1)) as f64 * q).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    }
+}
+
 fn drop_oldest(
     pending: &mut BTreeMap<FrameKey, Vec<Option<Received>>>,
     i: usize,
