@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use troupe_eval::{evaluate, exit_code, load_model, say, tables, EvalError, Evaluation};
 
 const USAGE: &str = "usage: troupe eval --graph FILE [--graph FILE ...] --dataset DIR [--out DIR (out/eval)] [--samples N (10000)]
+       [--truth by-kind|clothed (by-kind)]
        [--seed S (0)] [--workers N (all cores)] [--rerun off|save (off)] [--set stage.key=value ...]
        [--model models/body/anny_notoes.safetensors]
 Runs each graph once over every scene of DIR (`troupe synth` folders; or plain images: then only
@@ -35,6 +36,17 @@ fn parse() -> Result<Option<Evaluation>, EvalError> {
             "--out" => e.out = PathBuf::from(value()?),
             "--samples" => e.options.samples = number(value()?, "--samples")?.max(1) as usize,
             "--seed" => e.options.seed = number(value()?, "--seed")?,
+            "--truth" => {
+                e.options.clothed_truth = match value()?.as_str() {
+                    "clothed" => true,
+                    "by-kind" => false,
+                    other => {
+                        return Err(usage(format!(
+                            "--truth {other:?}: give `clothed` (every export against the clothed truth) or `by-kind` (bodies against the body truth, clothed meshes against the clothed truth)"
+                        )))
+                    }
+                }
+            }
             "--workers" => e.workers = number(value()?, "--workers")?.clamp(1, 64) as usize,
             "--rerun" => e.rerun = value()?,
             "--set" => e.sets.push(value()?),

@@ -343,6 +343,9 @@ pub struct Report {
     pub format: &'static str,
     pub dataset: String,
     pub samples: usize,
+    /// `"clothed"`: every export scored against the clothed truth; `"by_kind"`: bodies against
+    /// the body truth, clothed meshes against the clothed truth.
+    pub truth: &'static str,
     pub has_truth: bool,
     pub graphs: Vec<GraphResults>,
 }

@@ -131,6 +131,9 @@ pub struct SceneScores {
 pub struct EvalOptions {
     pub samples: usize,
     pub seed: u64,
+    /// Score every prediction, body or clothed, against the clothed truth (`--truth clothed`);
+    /// false: a body against the body truth, a clothed mesh against the clothed truth.
+    pub clothed_truth: bool,
 }
 
 impl Default for EvalOptions {
@@ -138,6 +141,7 @@ impl Default for EvalOptions {
         Self {
             samples: metrics::DEFAULT_SAMPLES,
             seed: 0,
+            clothed_truth: false,
         }
     }
 }
@@ -206,7 +210,7 @@ pub fn evaluate_item(
     };
     let mut matched = Vec::new();
     for &m in &c.matches {
-        matched.push(c.person_scores(m, model, &sampling)?);
+        matched.push(c.person_scores(m, model, &sampling, options.clothed_truth)?);
     }
     let (missed, extra) = c.unmatched();
     let (correct, pairs, pair_distance_errors_pct) = c.pairwise();
@@ -341,13 +345,14 @@ impl<'a> Comparison<'a> {
         (t, p, match_similarity): (usize, usize, f64),
         model: &BodyModel,
         sampling: &SamplingOptions,
+        clothed_truth: bool,
     ) -> Result<PersonScores, EvalError> {
         let (truth_roots, pred_roots) = (&self.truth_roots, &self.pred_roots);
         let project = |q: &[f32; 3]| self.truth.camera.project([q[0], q[1], q[2].max(1e-3)]);
         let [a, b] = [project(&truth_roots[t]), project(&pred_roots[p])];
         let px = ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64);
         let kind = self.predicted[p].kind.clone();
-        let gt = if kind == "clothed" {
+        let gt = if kind == "clothed" || clothed_truth {
             self.truth.clothed_mesh_camera(t)?
         } else {
             self.truth_bodies[t].clone()

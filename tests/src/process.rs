@@ -244,7 +244,9 @@ impl Stage {
 ///   (the oracle contacts too);
 /// - `troupe-contact`: frames from the source, people and meshes; it makes contacts;
 /// - `troupe-refine`: people and contacts; it makes people and meshes;
-/// - `troupe-export`: frames from the source, people and meshes.
+/// - `troupe-generate`: frames from the source, people and meshes; it makes (clothed) meshes;
+/// - `troupe-export`: frames from the source, people and meshes (the clothed ones when a
+///   generate stage came before).
 ///
 /// Asserts first that `troupe` and every stage's binary are built (naming the fix when not).
 pub fn pipeline(name: &str, source_config: &str, stages: &[Stage]) -> String {
@@ -253,6 +255,7 @@ pub fn pipeline(name: &str, source_config: &str, stages: &[Stage]) -> String {
     let mut text = format!("name = {name:?}\n");
     text += &stage_text("source", "troupe-source", &[], source_config);
     let (mut bodies, mut contacts): (Option<&str>, Option<&str>) = (None, None);
+    let mut clothed: Option<&str> = None;
     for s in stages {
         binary(&s.exec);
         let made_by = |what: &str, by: Option<&str>| {
@@ -262,10 +265,15 @@ pub fn pipeline(name: &str, source_config: &str, stages: &[Stage]) -> String {
         };
         let inputs: Vec<(&str, String)> = match s.exec.as_str() {
             "troupe-preprocess" | "troupe-oracle" => vec![("frames", "source.frames".into())],
-            "troupe-contact" | "troupe-export" => vec![
+            "troupe-contact" | "troupe-generate" => vec![
                 ("frames", "source.frames".into()),
                 ("people", made_by("people", bodies)),
                 ("meshes", made_by("meshes", bodies)),
+            ],
+            "troupe-export" => vec![
+                ("frames", "source.frames".into()),
+                ("people", made_by("people", bodies)),
+                ("meshes", made_by("meshes", clothed.or(bodies))),
             ],
             "troupe-refine" => vec![
                 ("people", made_by("people", bodies)),
@@ -278,6 +286,7 @@ pub fn pipeline(name: &str, source_config: &str, stages: &[Stage]) -> String {
             "troupe-preprocess" | "troupe-refine" => bodies = Some(s.id.as_str()),
             "troupe-oracle" => (bodies, contacts) = (Some(s.id.as_str()), Some(s.id.as_str())),
             "troupe-contact" => contacts = Some(s.id.as_str()),
+            "troupe-generate" => clothed = Some(s.id.as_str()),
             _ => {}
         }
     }

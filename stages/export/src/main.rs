@@ -175,15 +175,22 @@ fn main() -> ExitCode {
                     rec.log_static("world", &rerun::ViewCoordinates::RDF()).ok();
                     for m in logged.view().iter() {
                         let (id, color) = (m.record.person_id, m.record.color);
-                        rec.log(
-                            format!("world/people/{id}/mesh"),
-                            &rerun::Mesh3D::new(m.positions.iter().copied())
-                                .with_triangle_indices(m.triangles.iter().copied())
-                                .with_albedo_factor(rerun::Rgba32::from_unmultiplied_rgba(
-                                    color[0], color[1], color[2], color[3],
-                                )),
-                        )
-                        .ok();
+                        // bodies under `mesh`, clothed surfaces beside them under `clothed`
+                        let entity = match mesh_kind_name(m.record.kind) {
+                            "body" => "mesh",
+                            other => other,
+                        };
+                        let mut mesh = rerun::Mesh3D::new(m.positions.iter().copied())
+                            .with_triangle_indices(m.triangles.iter().copied());
+                        mesh = match m.vertex_colors {
+                            Some(c) => mesh.with_vertex_colors(c.iter().map(|c| {
+                                rerun::Rgba32::from_unmultiplied_rgba(c[0], c[1], c[2], c[3])
+                            })),
+                            None => mesh.with_albedo_factor(rerun::Rgba32::from_unmultiplied_rgba(
+                                color[0], color[1], color[2], color[3],
+                            )),
+                        };
+                        rec.log(format!("world/people/{id}/{entity}"), &mesh).ok();
                     }
                     rec.log("export/log", &rerun::TextLog::new(summary)).ok();
                 });
