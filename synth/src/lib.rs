@@ -1,6 +1,8 @@
 //! Synthetic interacting, dressed people with exact ground truth (`troupe synth`).
 //!
 //! - [`garment`]: MakeHuman `.mhclo` clothing and hair bound to Anny's `notoes` body.
+//! - [`loose`]: loose procedural garments (skirts, dresses, coats, wide trousers, hoodies, long
+//!   hair) draped on the posed body by an XPBD cloth solver.
 //! - [`scene`]: the deterministic scene generator (the paper's five categories, and `contact`:
 //!   interactions composed procedurally from the pose prior, with hard negatives), its
 //!   rendering and its ground truth.
@@ -12,6 +14,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod garment;
+pub mod loose;
 pub mod output;
 pub mod rng;
 pub mod scene;

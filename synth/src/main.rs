@@ -11,6 +11,7 @@ use troupe_synth::scene::{Category, Generator, SynthOptions};
 const USAGE: &str = "usage: troupe-synth --category single|occluded|interacting|close|three|all|contact --count N --seed S --out DIR
        [--size PIXELS (512)] [--model models/body/anny_notoes.safetensors] [--assets assets/makehuman]
        [--prior models/prior/pose_gmm.safetensors (the poses of the contact category)]
+       [--split train|test (train): which loose garment designs people wear (test: the held-out family)]
        [--threads N (all cores): scenes generated at once; the output does not depend on it]
        troupe-synth --video --count N --seed S --out DIR [--frames F (90)] [--fps 30] [--size PIXELS (512)]
        [--split train|test (train): which motion clips play] [--motions assets/motions] [--threads N]
@@ -93,8 +94,11 @@ fn main() -> Result<()> {
     if size < 16 {
         bail!("--size must be at least 16");
     }
+    let garment_split = troupe_synth::loose::Split::parse(&split)
+        .with_context(|| format!("--split must be train or test, not {split:?}"))?;
     let t0 = Instant::now();
     let mut generator = Generator::load(&model, &assets)?;
+    generator.set_garment_split(garment_split);
     if cats.contains(&Category::Contact) {
         generator.load_pose_prior(&prior)?;
     }

@@ -146,6 +146,10 @@ pub fn write_scene(
         // contact scenes only: how the interaction was composed
         json["interaction"] = serde_json::to_value(i).map_err(|e| io(dir)(e.to_string()))?;
     }
+    if scene.category != crate::scene::Category::Video {
+        // still scenes: the family of loose garments drawn (people[k].loose[].split)
+        json["garment_split"] = generator.garment_split().name().into();
+    }
     if let Some(v) = &scene.video {
         // video frames only: the frame's place in its sequence
         json["video"] = v.clone();

@@ -10,6 +10,7 @@ use troupe_geometry::sdf::MeshSdf;
 use troupe_geometry::TriMesh;
 
 use crate::garment::{Dresser, Garment, GarmentKind, Wardrobe};
+use crate::loose::{self, Design, DrapeSettings, LooseKind, LooseRecord, Split};
 use crate::rng::Rng;
 use crate::SynthError;
 
@@ -117,7 +118,15 @@ pub struct Generator {
     bone_index: std::collections::HashMap<String, usize>,
     /// Poses of the `contact` category ([`Generator::load_pose_prior`]).
     sampler: Option<PoseSampler>,
+    /// Which loose garment designs still scenes draw ([`Generator::set_garment_split`]).
+    garment_split: Split,
+    /// The cloth solver's settings.
+    pub drape: DrapeSettings,
 }
+
+/// Share of the people of still scenes who wear a loose garment (skirt, dress, coat, wide
+/// trousers or hoodie) over their suit.
+pub const LOOSE_SHARE: f64 = 0.7;
 
 /// One generated person.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -139,6 +148,16 @@ pub struct Person {
     /// scenes, whose files do not have the field).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub actor: Option<usize>,
+    /// The loose procedural garments worn (still scenes: a list, maybe empty; video frames have
+    /// none and no field).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub loose: Option<Vec<LooseRecord>>,
+    /// Loose designs drawn but not yet draped (ease, flare, colour).
+    #[serde(skip)]
+    pending: Vec<(Design, f32, f32, [u8; 3])>,
+    /// Per MakeHuman garment vertex of `clothed` (after the body's), the body vertex carrying it.
+    #[serde(skip)]
+    carriers: Vec<u32>,
 }
 
 fn serialize_params<S: serde::Serializer>(p: &BodyParams, s: S) -> Result<S::Ok, S::Error> {
@@ -591,7 +610,20 @@ impl Generator {
             faces,
             bone_index,
             sampler: None,
+            garment_split: Split::Train,
+            drape: DrapeSettings::default(),
         })
+    }
+
+    /// Which family of loose garments still scenes draw: the training designs (the default) or
+    /// the held-out test family (`troupe synth --split test`).
+    pub fn set_garment_split(&mut self, split: Split) {
+        self.garment_split = split;
+    }
+
+    /// The family of loose garments still scenes draw.
+    pub fn garment_split(&self) -> Split {
+        self.garment_split
     }
 
     /// Loads the pose prior (`models/prior/pose_gmm.safetensors`) that the `contact` category
@@ -1015,8 +1047,10 @@ impl Generator {
         // Dress.
         let mut people = Vec::with_capacity(n);
         for p in &placed {
-            people.push(self.dress(&mut rng, p)?);
+            people.push(self.dress(&mut rng, p, Some(self.garment_split))?);
         }
+        lap("dress suits");
+        self.drape_loose(&mut people, &placed, &sdfs)?;
         let occluder =
             (category == Category::Occluded).then(|| make_occluder(&mut rng, &people[0].body));
 
@@ -1087,7 +1121,12 @@ impl Generator {
         })
     }
 
-    fn dress(&self, rng: &mut Rng, p: &Placed) -> Result<Person, SynthError> {
+    fn dress(
+        &self,
+        rng: &mut Rng,
+        p: &Placed,
+        loose_split: Option<Split>,
+    ) -> Result<Person, SynthError> {
         let w = &self.wardrobe;
         let mut params = p.params.clone();
         params.translation = [
@@ -1118,7 +1157,12 @@ impl Generator {
             suits[rng.below(suits.len())],
             &w.shoes[rng.below(w.shoes.len())],
         ];
-        if !w.hair.is_empty() && rng.chance(0.8) {
+        let designs = match loose_split {
+            Some(split) => loose::draw(rng, female, split, LOOSE_SHARE),
+            None => Vec::new(),
+        };
+        let long_hair = designs.iter().any(|d| d.0.kind == LooseKind::LongHair);
+        if !w.hair.is_empty() && rng.chance(0.8) && !long_hair {
             worn.push(&w.hair[rng.below(w.hair.len())]);
         }
         let skin = skin_colour(rng);
@@ -1146,15 +1190,19 @@ impl Generator {
             .filter(|t| !t.iter().any(|&v| hidden[v as usize]))
             .copied()
             .collect();
+        let mut carriers: Vec<u32> = Vec::new();
         for (g, c) in worn.iter().zip(&colours[1..]) {
             let v = dresser.place(g, &rest, &p.local, Path::new(&g.name))?;
             let first = positions.len() as u32;
             let o = p.offset;
             positions.extend(v.iter().map(|x| [x[0] + o[0], x[1] + o[1], x[2] + o[2]]));
             // Regions from the carrier body vertex of each garment vertex's first base vertex.
+            let first_carrier = carriers.len();
+            carriers.extend(g.base_of_vertices().map(|b| w.base.carrier(b, &self.faces)));
             labels.extend(
-                g.base_of_vertices()
-                    .map(|b| regions[w.base.carrier(b, &self.faces) as usize] as u16),
+                carriers[first_carrier..]
+                    .iter()
+                    .map(|&c| regions[c as usize] as u16),
             );
             // A little shading variation per garment vertex keeps folds visible.
             cols.extend((0..v.len()).map(|_| [c[0], c[1], c[2], 255]));
@@ -1163,14 +1211,227 @@ impl Generator {
         let clothed = TriMesh::new(positions, triangles)
             .with_colors(cols)
             .with_labels(labels);
+        let mut garments: Vec<String> = worn.iter().map(|g| g.name.clone()).collect();
+        let mut pending = Vec::new();
+        for (d, ease, flare) in designs {
+            let c = if d.kind == LooseKind::LongHair {
+                hair_colour(rng)
+            } else {
+                random_colour(rng)
+            };
+            garments.push(d.name.to_string());
+            colours.push(c);
+            pending.push((d, ease, flare, c));
+        }
         Ok(Person {
             params,
-            garments: worn.iter().map(|g| g.name.clone()).collect(),
+            garments,
             colours,
             body,
             clothed,
             actor: None,
+            loose: loose_split.map(|_| Vec::new()),
+            pending,
+            carriers,
         })
+    }
+
+    /// Drapes every person's pending loose garments, in person order: against all bodies of the
+    /// scene within reach and the loose garments draped before; then each person's clothed mesh
+    /// loses the faces its loose garments cover and gains the garments' closed shells.
+    fn drape_loose(
+        &self,
+        people: &mut [Person],
+        placed: &[Placed],
+        solids: &[Solid],
+    ) -> Result<(), SynthError> {
+        if people.iter().all(|p| p.pending.is_empty()) {
+            return Ok(());
+        }
+        let faces = &self.faces;
+        let normals: Vec<Vec<[f32; 3]>> = people
+            .iter()
+            .map(|p| {
+                crate::garment::vertex_normals(&p.body, faces)
+                    .into_iter()
+                    .map(|n| {
+                        let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-12);
+                        [n[0] / l, n[1] / l, n[2] / l]
+                    })
+                    .collect()
+            })
+            .collect();
+        let boxes: Vec<([f32; 3], [f32; 3])> = people.iter().map(|p| bounds(&p.body)).collect();
+        let mut owned: Vec<Option<MeshSdf>> = (0..people.len()).map(|_| None).collect();
+        let mut suits: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>)> =
+            vec![(Vec::new(), Vec::new()); people.len()];
+        let mut draped: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>)> = Vec::new();
+        let vreg = self.model.vertex_regions();
+        let freg = self.model.face_regions();
+        let names: Vec<String> = self
+            .model
+            .regions()
+            .iter()
+            .map(|r| r.name.clone())
+            .collect();
+        for k in 0..people.len() {
+            if people[k].pending.is_empty() {
+                continue;
+            }
+            // Bodies within reach (boxes grown by 0.6 m), this person's first.
+            let near = |j: usize| {
+                let (la, ha) = boxes[k];
+                let (lb, hb) = boxes[j];
+                (0..3).all(|a| la[a] <= hb[a] + 0.6 && lb[a] <= ha[a] + 0.6)
+            };
+            let order: Vec<usize> = std::iter::once(k)
+                .chain((0..people.len()).filter(|&j| j != k && near(j)))
+                .collect();
+            let ts = std::time::Instant::now();
+            for &j in &order {
+                if suits[j].0.is_empty() && owned[j].is_none() {
+                    // The placement's signed distance of the body (local frame) when there is
+                    // one, else a new one in the world frame.
+                    if solids.len() != people.len() {
+                        owned[j] = Some(
+                            MeshSdf::new(&TriMesh::new(people[j].body.clone(), faces.clone()))
+                                .map_err(|e| SynthError::Body(e.to_string()))?,
+                        );
+                    }
+                    let carriers = &people[j].carriers;
+                    // The person's MakeHuman garments (the clothed mesh past the body's
+                    // vertices, those still drawn), with the normal of the body under them.
+                    let c = &people[j].clothed;
+                    let nb = people[j].body.len();
+                    let mut used = vec![false; c.positions.len()];
+                    for t in &c.triangles {
+                        for &v in t {
+                            used[v as usize] = true;
+                        }
+                    }
+                    let keep: Vec<usize> = (nb..nb + carriers.len()).filter(|&v| used[v]).collect();
+                    let pts: Vec<[f32; 3]> = keep.iter().map(|&v| c.positions[v]).collect();
+                    let ns: Vec<[f32; 3]> = keep
+                        .iter()
+                        .map(|&v| normals[j][carriers[v - nb] as usize])
+                        .collect();
+                    suits[j] = (pts, ns);
+                }
+            }
+            if std::env::var_os("TROUPE_SYNTH_PROFILE").is_some() {
+                eprintln!(
+                    "    bodies and suits: {:.1} ms",
+                    ts.elapsed().as_secs_f64() * 1e3
+                );
+            }
+            let sdf_of = |j: usize| -> (&MeshSdf, [f32; 3]) {
+                match &owned[j] {
+                    Some(s) => (s, [0.0; 3]),
+                    None => (solids[j].sdf(), placed[j].offset),
+                }
+            };
+            let o = placed[k].offset;
+            let keypoints: Vec<[f32; 3]> = placed[k]
+                .keypoints
+                .iter()
+                .map(|q| [q[0] as f32 + o[0], q[1] as f32 + o[1], q[2] as f32 + o[2]])
+                .collect();
+            let body = loose::Body {
+                vertices: &people[k].body,
+                normals: &normals[k],
+                faces,
+                vertex_regions: vreg,
+                face_regions: freg,
+                region_names: &names,
+                keypoints: &keypoints,
+            };
+            let mut built = Vec::new();
+            for (d, ease, flare, colour) in people[k].pending.clone() {
+                let obstacles = loose::Obstacles {
+                    bodies: order
+                        .iter()
+                        .map(|&j| (people[j].body.as_slice(), normals[j].as_slice()))
+                        .collect(),
+                    sdfs: order.iter().map(|&j| sdf_of(j)).collect(),
+                    garments: draped.clone(),
+                    suits: order
+                        .iter()
+                        .map(|&j| (suits[j].0.as_slice(), suits[j].1.as_slice()))
+                        .collect(),
+                };
+                let g = loose::make(&d, ease, flare, &body, &obstacles, &self.drape);
+                let outer: Vec<[f32; 3]> = g
+                    .outer
+                    .iter()
+                    .map(|(i, _)| g.mesh.positions[*i as usize])
+                    .collect();
+                let on: Vec<[f32; 3]> = g.outer.iter().map(|(_, n)| *n).collect();
+                draped.push((outer, on));
+                built.push((g, colour));
+            }
+            // The garments' shells merged, and what they cover.
+            let mut sp = Vec::new();
+            let mut st = Vec::new();
+            let mut inner = Vec::new();
+            for (g, _) in &built {
+                let b = sp.len() as u32;
+                sp.extend_from_slice(&g.mesh.positions);
+                st.extend(g.mesh.triangles.iter().map(|t| t.map(|i| i + b)));
+                inner.extend_from_slice(&g.inner);
+            }
+            let shell = TriMesh::new(sp, st);
+            let shell_sdf = MeshSdf::new(&shell).map_err(|e| SynthError::Render(e.to_string()))?;
+            let person = &mut people[k];
+            let tc = std::time::Instant::now();
+            let cov = loose::covered(&shell_sdf, &shell, &inner, &person.clothed.positions);
+            if std::env::var_os("TROUPE_SYNTH_PROFILE").is_some() {
+                eprintln!("    covered: {:.1} ms", tc.elapsed().as_secs_f64() * 1e3);
+            }
+            let c = &person.clothed;
+            let mut positions = c.positions.clone();
+            let mut triangles: Vec<[u32; 3]> = c
+                .triangles
+                .iter()
+                .filter(|t| !t.iter().any(|&v| cov[v as usize]))
+                .copied()
+                .collect();
+            let mut labels = c.labels.clone().unwrap_or_default();
+            let mut cols = c.colors.clone().unwrap_or_default();
+            let (own, own_offset) = sdf_of(k);
+            let mut records = Vec::new();
+            for (g, colour) in built {
+                let b = positions.len() as u32;
+                let local: Vec<[f32; 3]> = g
+                    .mesh
+                    .positions
+                    .iter()
+                    .map(|p| {
+                        [
+                            p[0] - own_offset[0],
+                            p[1] - own_offset[1],
+                            p[2] - own_offset[2],
+                        ]
+                    })
+                    .collect();
+                labels.extend(
+                    own.closest_points(&local)
+                        .iter()
+                        .map(|cp| freg[cp.triangle as usize] as u16),
+                );
+                cols.extend(
+                    (0..g.mesh.positions.len()).map(|_| [colour[0], colour[1], colour[2], 255]),
+                );
+                positions.extend_from_slice(&g.mesh.positions);
+                triangles.extend(g.mesh.triangles.iter().map(|t| t.map(|i| i + b)));
+                records.push(g.record);
+            }
+            person.clothed = TriMesh::new(positions, triangles)
+                .with_colors(cols)
+                .with_labels(labels);
+            person.loose = Some(records);
+            person.pending.clear();
+        }
+        Ok(())
     }
 
     /// Contact signatures per pair, regions and vertices in contact per person.

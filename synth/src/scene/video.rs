@@ -452,7 +452,7 @@ impl Generator {
             let mut p = self.pose_with_rest(a.rest.clone(), params)?;
             p.offset = [xy[0] as f32, xy[1] as f32, 0.0];
             let mut rng = Rng::derive(plan.seed, DRESS_STREAM, plan.index * 16 + a.id as u64);
-            people.push(self.dress(&mut rng, &p)?);
+            people.push(self.dress(&mut rng, &p, None)?);
             placed.push(p);
         }
         // The camera along its path.
