@@ -254,7 +254,10 @@ fn the_recording_verifies_and_holds_every_stage_under_one_recording_id() {
         "world/camera/image",
         "source/log",
         "export/log",
+        "generate/log",
+        "world/people/0/clothed",
         "timing/preprocess",
+        "timing/generate",
         "timing/export",
     ] {
         assert!(entities.contains(want), "no entity {want} in {entities:?}");

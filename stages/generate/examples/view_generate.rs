@@ -6,7 +6,8 @@
 //! `BODY_DIR` and `CLOTHED_DIR` are frame folders written by export (e.g. `body/frame_000000` and
 //! `scenes/frame_000000` of a `graph/graphs/image_clothing_ablation.toml` run). Columns: the photo,
 //! the refined bodies over it (flat colour per person, outline in white), the clothed meshes over it
-//! (the same colours), the clothed meshes with their own (image) colours, and the clothed meshes seen
+//! (the same colours), the clothed meshes with their own (image) colours, the clothed meshes coloured
+//! by displacement (blue 0, red 10 cm or more), and the clothed meshes seen
 //! from the side (turned 90 degrees about the group's vertical axis).
 
 use std::path::Path;
@@ -105,6 +106,28 @@ fn overlay(
     Ok(out)
 }
 
+/// The clothed meshes coloured by how far each vertex moved from the body (same topology): blue 0,
+/// red 10 cm or more.
+fn by_displacement(bodies: &[TriMesh], clothed: &[TriMesh]) -> Vec<TriMesh> {
+    clothed
+        .iter()
+        .zip(bodies)
+        .map(|(c, b)| {
+            let colors = c
+                .positions
+                .iter()
+                .zip(&b.positions)
+                .map(|(p, q)| {
+                    let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+                    let t = (d / 0.1).clamp(0.0, 1.0);
+                    [(60.0 + 195.0 * t) as u8, 80, (255.0 - 195.0 * t) as u8, 255]
+                })
+                .collect();
+            c.clone().with_colors(colors)
+        })
+        .collect()
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let [image, body_dir, clothed_dir, out] = &args[..] else {
@@ -135,6 +158,7 @@ fn main() -> anyhow::Result<()> {
         overlay(&photo, &camera, &id, &flat(&bodies), 0.6)?,
         overlay(&photo, &camera, &id, &flat(&clothed), 0.6)?,
         overlay(&grey, &camera, &id, &clothed, 1.0)?,
+        overlay(&grey, &camera, &id, &by_displacement(&bodies, &clothed), 1.0)?,
         overlay(&grey, &camera, &Isometry3::from_parts(side.translation, side.rotation), &flat(&clothed), 1.0)?,
     ];
     let (w, h) = (camera.width, camera.height);

@@ -290,7 +290,9 @@ impl Generator {
                     self.config.base_offset_m * 100.0
                 )),
             };
-            let displacement = self.solve_displacement(&targets);
+            let targets = self.median_filtered(&targets);
+            let mut displacement = self.solve_displacement(&targets);
+            self.unfold(p.vertices, &normals[i], &mut displacement);
             out.push(Clothed {
                 person_id: p.person_id,
                 positions: displaced(p.vertices, &normals[i], &displacement),
@@ -317,6 +319,73 @@ impl Generator {
         };
         render(camera, &nalgebra_identity(), &refs, &options)
             .map_err(|e| GenerateError::Render(e.to_string()))
+    }
+
+    /// Each target replaced by the median of the targets on its vertex and on the vertices up to
+    /// two edges away: a single ray that ran along a shadow or a stray mask blob does not make a
+    /// bump.
+    fn median_filtered(&self, targets: &[(u32, f32)]) -> Vec<(u32, f32)> {
+        let mut at = vec![f32::NAN; self.bare.len()];
+        for &(v, t) in targets {
+            at[v as usize] = t;
+        }
+        let mut ring = Vec::new();
+        targets
+            .iter()
+            .map(|&(v, _)| {
+                ring.clear();
+                ring.push(at[v as usize]);
+                for &j in self.neighbours_of(v as usize) {
+                    for &k in std::iter::once(&j).chain(self.neighbours_of(j as usize)) {
+                        if k != v && !at[k as usize].is_nan() {
+                            ring.push(at[k as usize]);
+                        }
+                    }
+                }
+                ring.sort_by(f32::total_cmp);
+                (v, ring[ring.len() / 2])
+            })
+            .collect()
+    }
+
+    /// Lowers the displacement where the surface would fold over (a triangle turned more than
+    /// about 70 degrees from the body's, as around a small concave part pushed far out), so that
+    /// the clothed surface stays free of inverted triangles and inside/outside stays meaningful.
+    fn unfold(&self, vertices: &[[f32; 3]], normals: &[[f32; 3]], d: &mut [f32]) {
+        let normal = |p: &[[f32; 3]], t: &[u32; 3]| {
+            let [a, b, c] = t.map(|i| p[i as usize]);
+            let (u, v) = (sub(b, a), sub(c, a));
+            [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ]
+        };
+        let body: Vec<[f32; 3]> = self.faces.iter().map(|t| normal(vertices, t)).collect();
+        let mut shrink = vec![false; d.len()];
+        for _ in 0..30 {
+            let p = displaced(vertices, normals, d);
+            shrink.iter_mut().for_each(|s| *s = false);
+            let mut any = false;
+            for (t, nb) in self.faces.iter().zip(&body) {
+                let nc = normal(&p, t);
+                let (lb, lc) = (dot(*nb, *nb).sqrt(), dot(nc, nc).sqrt());
+                if dot(*nb, nc) < 0.35 * lb * lc {
+                    for &v in t {
+                        shrink[v as usize] = true;
+                    }
+                    any = true;
+                }
+            }
+            if !any {
+                return;
+            }
+            for (x, &s) in d.iter_mut().zip(&shrink) {
+                if s {
+                    *x *= 0.7;
+                }
+            }
+        }
     }
 
     /// Gauss-Seidel on the displacement field's normal equations.
@@ -388,6 +457,7 @@ impl Generator {
                         }
                     }
                     if changed {
+                        self.unfold(people[i].vertices, &normals[i], &mut out[i].displacement);
                         out[i].positions =
                             displaced(people[i].vertices, &normals[i], &out[i].displacement);
                     }
@@ -518,6 +588,14 @@ fn check(c: &GenerateConfig) -> Result<(), GenerateError> {
 
 fn nalgebra_identity() -> nalgebra::Isometry3<f32> {
     nalgebra::Isometry3::identity()
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 fn displaced(vertices: &[[f32; 3]], normals: &[[f32; 3]], d: &[f32]) -> Vec<[f32; 3]> {
