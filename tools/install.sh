@@ -23,7 +23,7 @@ for exe in target/release/troupe target/release/troupe-*; do
     [ -f "$exe" ] && [ -x "$exe" ] && install -m 755 "$exe" "$prefix/bin/"
 done
 # the files, copied whole (a re-install replaces them)
-for dir in models assets examples graph/graphs; do
+for dir in models assets examples graph/graphs python; do
     rm -rf "${share:?}/$dir"
     cp -R "$dir" "$share/$dir"
 done

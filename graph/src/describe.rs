@@ -30,9 +30,58 @@ pub struct Describe {
     pub paths: Vec<String>,
 }
 
+/// Whether `exec` names a Python stage (a `.py` file written with the `troupe-stage` SDK,
+/// `python/`), which runs under [`python_interpreter`] rather than as a program of its own.
+pub fn is_python_stage(exec: impl AsRef<Path>) -> bool {
+    exec.as_ref().extension().is_some_and(|e| e == "py")
+}
+
+/// The Python that runs Python stages: `$TROUPE_PYTHON`, else the Troupe home's `.venv/bin/python`
+/// (set-up installs `troupe-stage`, iceoryx2 and numpy there: `tools/python-env.sh`), else
+/// `python3` on `PATH`.
+pub fn python_interpreter() -> PathBuf {
+    if let Some(p) = std::env::var_os("TROUPE_PYTHON") {
+        return PathBuf::from(p);
+    }
+    if let Ok(home) = troupe_schemas::home::home() {
+        let venv = home.join(".venv/bin/python");
+        if venv.is_file() {
+            return venv;
+        }
+    }
+    PathBuf::from("python3")
+}
+
+/// The command that starts the stage found at `exec` (see [`find_executable`]): the program
+/// itself, or for a `.py` file the [`python_interpreter`] with the file as its script.
+pub fn stage_command(exec: &Path) -> Command {
+    if is_python_stage(exec) {
+        let mut cmd = Command::new(python_interpreter());
+        cmd.arg(exec);
+        cmd
+    } else {
+        Command::new(exec)
+    }
+}
+
 /// Finds `exec`: a path (relative to the graph file's folder or the current folder) when it holds a
-/// `/`, else a binary beside the running `troupe` executable, else on `PATH`.
+/// `/`, else a binary beside the running `troupe` executable, else on `PATH`. A `.py` file is a
+/// Python stage: it must exist (as a file relative to the graph file's folder or the current
+/// folder, or absolute), not be executable.
 pub fn find_executable(exec: &str, graph_dir: &Path) -> Result<PathBuf, String> {
+    if is_python_stage(exec) {
+        let candidates = [graph_dir.join(exec), PathBuf::from(exec)];
+        return candidates
+            .iter()
+            .find(|p| p.is_file())
+            .map(|p| std::fs::canonicalize(p).unwrap_or_else(|_| p.clone()))
+            .ok_or_else(|| {
+                format!(
+                    "Python stage `{exec}` not found: no such file relative to the graph file's folder ({}) or the current folder; write the path of a `.py` file that defines a stage with `troupe_stage` (python/README.md)",
+                    graph_dir.display()
+                )
+            });
+    }
     let candidates: Vec<PathBuf> = if exec.contains('/') {
         vec![graph_dir.join(exec), PathBuf::from(exec)]
     } else {
@@ -75,7 +124,7 @@ fn is_executable(p: &Path) -> bool {
 /// Runs `exec --describe` (at most 10 s) and parses its answer.
 pub fn describe_executable(exec: &str, graph_dir: &Path) -> Result<(PathBuf, Describe), String> {
     let path = find_executable(exec, graph_dir)?;
-    let mut child = Command::new(&path)
+    let mut child = stage_command(&path)
         .arg("--describe")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

@@ -5,7 +5,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, IsTerminal, Write};
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -322,7 +322,8 @@ fn progress_line(running: &[Running], elapsed: Duration) -> String {
 }
 
 fn spawn_stage(id: &str, exec: &PathBuf, launch: &Launch) -> anyhow::Result<Running> {
-    let mut cmd = Command::new(exec);
+    // a `.py` stage runs under the home's Python (`describe::stage_command`)
+    let mut cmd = crate::describe::stage_command(exec);
     cmd.env(LAUNCH_ENV, serde_json::to_string(launch)?)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

@@ -154,6 +154,19 @@ pub fn create_node(stage: &str, config: &Config) -> Result<Node<Ipc>, TransportE
         .map_err(|e| fail(format!("{e:?}")))
 }
 
+/// The type names iceoryx2 compares when a process opens an edge's message service (with each
+/// type's size and alignment): the payload's element type (`u8` of `[u8]`) and the user header.
+/// Stages written in another language (the Python SDK, `python/`) must declare the same names.
+pub fn edge_type_names() -> (&'static str, &'static str) {
+    // SAFETY: `type_name` only returns the name iceoryx2 records for the type.
+    unsafe {
+        (
+            <u8 as ZeroCopySend>::type_name(),
+            <MessageHeader as ZeroCopySend>::type_name(),
+        )
+    }
+}
+
 /// Settings both ends of an edge agree on.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct EdgeSpec {
