@@ -182,8 +182,9 @@ pub struct LooseRecord {
 pub struct LooseGarment {
     /// Closed, outward-wound shell (world).
     pub mesh: TriMesh,
-    /// Per triangle: on the inner surface (facing the body).
-    pub inner: Vec<bool>,
+    /// Per triangle: how far in front of it a point is covered (metres): 0 for the outer
+    /// surface and the rims, the panel's reach for the inner (body-facing) surface.
+    pub reach: Vec<f32>,
     /// Outer-surface vertices (indices into `mesh`) and their outward normals.
     pub outer: Vec<(u32, [f32; 3])>,
     /// The record.
@@ -209,6 +210,11 @@ const R_ANKLE: usize = 16;
 pub const THICKNESS: f32 = 0.004;
 /// Smallest distance of the outer surface from any body while draping (metres).
 pub const MARGIN: f32 = 0.012;
+/// How far under a tube's inner surface a point is covered (metres).
+const TUBE_REACH: f32 = 0.4;
+/// How far under a hood's or hair's inner surface a point is covered (metres): the scalp, not
+/// the face.
+const DOME_REACH: f32 = 0.045;
 /// Cell of the collision grid (metres): collider points within one cell are found.
 const COLLIDER_CELL: f32 = 0.02;
 /// Smallest distance of any garment vertex from a body after the exact check (metres).
@@ -306,6 +312,9 @@ struct Panel {
     pinned: Vec<bool>,
     /// A point inside the garment per row (for the outward direction).
     centre: Vec<V3>,
+    /// How far under its inner surface the panel covers the body (metres): the whole width of
+    /// a tube; a few centimetres for a hood or hair, whose inner surface also faces the face.
+    reach: f32,
 }
 
 /// Convex hull (counter-clockwise) of 2-D points (monotone chain).
@@ -528,6 +537,7 @@ fn tube(
         pos,
         pinned,
         centre: centres,
+        reach: TUBE_REACH,
     }
 }
 
@@ -575,6 +585,7 @@ fn dome(
         pos,
         pinned,
         centre: centres,
+        reach: DOME_REACH,
     }
 }
 
@@ -1014,6 +1025,7 @@ pub fn make(
             pos: surf.to_vec(),
             pinned: vec![],
             centre: pl.centre.clone(),
+            reach: pl.reach,
         });
         let (mut pos, t, inn, normals) = thicken(surf, &tris);
         // The inner surface must stay clear of the bodies too.
@@ -1030,7 +1042,7 @@ pub fn make(
         );
         positions.extend(pos);
         triangles.extend(t.iter().map(|t| t.map(|i| i + base)));
-        inner.extend(inn);
+        inner.extend(inn.iter().map(|&i| if i { pl.reach } else { 0.0 }));
     }
     let mesh = TriMesh::new(positions, triangles);
     let record = LooseRecord {
@@ -1045,7 +1057,7 @@ pub fn make(
     };
     LooseGarment {
         mesh,
-        inner,
+        reach: inner,
         outer,
         record,
     }
@@ -1370,9 +1382,10 @@ fn head_sphere(body: &Body) -> (V3, f32) {
 }
 
 /// Per point: whether a loose garment covers it, i.e. its closest point on the garments' closed
-/// shells lies on an inner (body-facing) triangle, straight in front of that triangle. `shell`
-/// is the merge of the garments and `inner` its per-triangle flags.
-pub fn covered(shell: &MeshSdf, shell_mesh: &TriMesh, inner: &[bool], points: &[V3]) -> Vec<bool> {
+/// shells lies on an inner (body-facing) triangle, straight in front of that triangle and within
+/// its reach. `shell` is the merge of the garments and `reach` its per-triangle reach
+/// ([`LooseGarment::reach`]).
+pub fn covered(shell: &MeshSdf, shell_mesh: &TriMesh, reach: &[f32], points: &[V3]) -> Vec<bool> {
     let Some((lo, hi)) = shell_mesh.bounds() else {
         return vec![false; points.len()];
     };
@@ -1383,7 +1396,7 @@ pub fn covered(shell: &MeshSdf, shell_mesh: &TriMesh, inner: &[bool], points: &[
     let mut out = vec![false; points.len()];
     for (&i, c) in idx.iter().zip(shell.closest_points(&pts)) {
         let t = c.triangle as usize;
-        if !inner[t] {
+        if reach[t] <= 0.0 {
             continue;
         }
         let [a, b, cc] = shell_mesh.triangles[t].map(|k| shell_mesh.positions[k as usize]);
@@ -1393,7 +1406,7 @@ pub fn covered(shell: &MeshSdf, shell_mesh: &TriMesh, inner: &[bool], points: &[
         // Inner triangles face the body: the point lies in front of the triangle (its foot on
         // the plane inside it), or, when its closest point is on an edge or corner, straight
         // along the normal (smooth surface), not off a hem.
-        if len >= 0.4 || dot(dvec, n) <= 0.0 {
+        if len >= reach[t] || dot(dvec, n) <= 0.0 {
             continue;
         }
         if inside_triangle(points[i], [a, b, cc]) || dot(dvec, n) > 0.95 * len {

@@ -128,6 +128,9 @@ pub struct Generator {
 /// trousers or hoodie) over their suit.
 pub const LOOSE_SHARE: f64 = 0.7;
 
+/// Bodies whose boxes are farther apart than this (metres) are not draped against.
+const REACH_M: f32 = 0.45;
+
 /// One generated person.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Person {
@@ -1278,11 +1281,12 @@ impl Generator {
             if people[k].pending.is_empty() {
                 continue;
             }
-            // Bodies within reach (boxes grown by 0.6 m), this person's first.
+            // Bodies within reach (boxes at most REACH_M apart: the widest hem, a long dress, reaches
+            // about 0.45 m out of its body's box), this person's first.
             let near = |j: usize| {
                 let (la, ha) = boxes[k];
                 let (lb, hb) = boxes[j];
-                (0..3).all(|a| la[a] <= hb[a] + 0.6 && lb[a] <= ha[a] + 0.6)
+                (0..3).all(|a| la[a] <= hb[a] + REACH_M && lb[a] <= ha[a] + REACH_M)
             };
             let order: Vec<usize> = std::iter::once(k)
                 .chain((0..people.len()).filter(|&j| j != k && near(j)))
@@ -1377,7 +1381,7 @@ impl Generator {
                 let b = sp.len() as u32;
                 sp.extend_from_slice(&g.mesh.positions);
                 st.extend(g.mesh.triangles.iter().map(|t| t.map(|i| i + b)));
-                inner.extend_from_slice(&g.inner);
+                inner.extend_from_slice(&g.reach);
             }
             let shell = TriMesh::new(sp, st);
             let shell_sdf = MeshSdf::new(&shell).map_err(|e| SynthError::Render(e.to_string()))?;
