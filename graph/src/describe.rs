@@ -78,7 +78,11 @@ pub fn find_executable(exec: &str, graph_dir: &Path) -> Result<PathBuf, String> 
             .ok_or_else(|| {
                 format!(
                     "Python stage `{exec}` not found: no such file relative to the graph file's folder ({}) or the current folder; write the path of a `.py` file that defines a stage with `troupe_stage` (python/README.md)",
-                    graph_dir.display()
+                    if graph_dir.as_os_str().is_empty() {
+                        Path::new(".").display()
+                    } else {
+                        graph_dir.display()
+                    }
                 )
             });
     }
