@@ -71,6 +71,8 @@ pub struct PersonScores {
     /// ([`joints::procrustes_aligned`]); `None` when the export has no keypoints for the person.
     pub mpjpe_cm: Option<f64>,
     pub pa_mpjpe_cm: Option<f64>,
+    /// Whether the ground-truth person wears a loose garment (the `loose` row of the tables).
+    pub loose: bool,
     /// The two roots (metres, camera frame, OpenCV axes): for the sequence metrics.
     pub truth_root_m: [f32; 3],
     pub predicted_root_m: [f32; 3],
@@ -379,6 +381,7 @@ impl<'a> Comparison<'a> {
             root_error_cm: root,
             mpjpe_cm,
             pa_mpjpe_cm,
+            loose: self.truth.people[t].loose,
             truth_root_m: truth_roots[t],
             predicted_root_m: pred_roots[p],
         })

@@ -206,6 +206,32 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
     }
 }
 
+/// The row `loose`: the per-person figures of the matched people who wear a loose garment, over
+/// the scenes that have one (penetration, contact and pair figures are left out: they are of
+/// scenes and pairs, not of one person).
+fn loose_row(scenes: &[SceneScores]) -> Summary {
+    let kept: Vec<SceneScores> = scenes
+        .iter()
+        .filter(|s| s.matched.iter().any(|p| p.loose))
+        .map(|s| SceneScores {
+            matched: s.matched.iter().filter(|p| p.loose).cloned().collect(),
+            truth_people: s.matched.iter().filter(|p| p.loose).count(),
+            predicted_people: s.matched.iter().filter(|p| p.loose).count(),
+            missed: Vec::new(),
+            extra: Vec::new(),
+            penetration: Vec::new(),
+            truth_penetration: Vec::new(),
+            depth_order_correct: 0,
+            depth_order_pairs: 0,
+            pair_distance_errors_pct: Vec::new(),
+            contacts_geometric: Vec::new(),
+            contacts_predicted: None,
+            ..s.clone()
+        })
+        .collect();
+    summary_of("loose", &kept.iter().collect::<Vec<_>>())
+}
+
 /// The paper's category order.
 const CATEGORY_ORDER: [&str; 6] = [
     "single",
@@ -238,6 +264,9 @@ pub fn summarise(scenes: &[SceneScores]) -> Vec<Summary> {
         .collect();
     if cats.len() > 1 {
         rows.push(summary_of("all", &scenes.iter().collect::<Vec<_>>()));
+    }
+    if scenes.iter().any(|s| s.matched.iter().any(|p| p.loose)) {
+        rows.push(loose_row(scenes));
     }
     rows
 }

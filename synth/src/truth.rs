@@ -57,6 +57,8 @@ pub struct PersonTruth {
     pub body_ply: PathBuf,
     /// Clothed mesh (world frame).
     pub clothed_ply: PathBuf,
+    /// Whether the person wears a loose garment (`scene.json` `people[k].loose` not empty).
+    pub loose: bool,
 }
 
 /// Region pairs in contact between two people.
@@ -98,6 +100,9 @@ struct JsonCamera {
 #[derive(serde::Deserialize)]
 struct JsonPerson {
     params: JsonParams,
+    /// The loose garments worn (absent in scenes made before they existed, and in video frames).
+    #[serde(default)]
+    loose: Vec<serde_json::Value>,
 }
 
 #[derive(serde::Deserialize)]
@@ -196,6 +201,7 @@ impl SceneTruth {
                 params_camera,
                 body_ply,
                 clothed_ply,
+                loose: !p.loose.is_empty(),
             });
         }
         let n = people.len();

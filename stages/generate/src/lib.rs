@@ -29,6 +29,7 @@
 
 use std::path::PathBuf;
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use troupe_body::BodyModel;
 use troupe_geometry::raster::{render, PinholeCamera, RenderOptions, Rendering};
@@ -271,8 +272,10 @@ impl Generator {
             .map(|p| p.mask.filter(|m| m.iter().any(|&v| v != 0)))
             .collect();
 
-        let mut out: Vec<Clothed> = Vec::with_capacity(people.len());
-        for (i, p) in people.iter().enumerate() {
+        let out: Vec<Clothed> = people
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| {
             let targets = contour_targets(
                 i,
                 p.vertices,
@@ -293,7 +296,7 @@ impl Generator {
             let targets = self.median_filtered(&targets);
             let mut displacement = self.solve_displacement(&targets);
             self.unfold(p.vertices, &normals[i], &mut displacement);
-            out.push(Clothed {
+            Clothed {
                 person_id: p.person_id,
                 positions: displaced(p.vertices, &normals[i], &displacement),
                 colors: Vec::new(),
@@ -302,8 +305,10 @@ impl Generator {
                 seen_share: 0.0,
                 depenetrated: 0,
                 warning,
-            });
-        }
+            }
+            })
+            .collect();
+        let mut out = out;
         if self.config.depenetrate && people.len() > 1 {
             self.depenetrate(people, &normals, &mut out)?;
         }
@@ -489,7 +494,7 @@ impl Generator {
             Some(_) => Some(self.render(camera, &meshes)?),
             None => None,
         };
-        for (i, c) in out.iter_mut().enumerate() {
+        out.par_iter_mut().enumerate().for_each(|(i, c)| {
             let n = c.positions.len();
             let mut known: Vec<Option<[f32; 3]>> = vec![None; n];
             if let (Some(im), Some(r)) = (image, rendering.as_ref()) {
@@ -514,31 +519,34 @@ impl Generator {
                 .iter()
                 .map(|x| [x[0].round() as u8, x[1].round() as u8, x[2].round() as u8, 255])
                 .collect();
-        }
+        });
         Ok(())
     }
 
-    /// Fills the unknown entries of a per-vertex field by repeated neighbour averaging, the known
-    /// ones fixed (all `fallback` when none is known).
+    /// Fills the unknown entries of a per-vertex field: each takes the value of the nearest known
+    /// vertex (breadth first over the mesh edges), then a few rounds of neighbour averaging (the
+    /// known ones fixed) soften the seams. All `fallback` when none is known.
     fn spread(&self, known: &[Option<[f32; 3]>], fallback: [f32; 3]) -> Vec<[f32; 3]> {
-        let count = known.iter().filter(|k| k.is_some()).count();
-        if count == 0 {
+        let mut f: Vec<Option<[f32; 3]>> = known.to_vec();
+        let mut queue: std::collections::VecDeque<usize> =
+            (0..f.len()).filter(|&v| f[v].is_some()).collect();
+        if queue.is_empty() {
             return vec![fallback; known.len()];
         }
-        let mut mean = [0.0f32; 3];
-        for k in known.iter().flatten() {
-            for c in 0..3 {
-                mean[c] += k[c] / count as f32;
+        while let Some(v) = queue.pop_front() {
+            let value = f[v];
+            for &j in self.neighbours_of(v) {
+                if f[j as usize].is_none() {
+                    f[j as usize] = value;
+                    queue.push_back(j as usize);
+                }
             }
         }
-        let mut f: Vec<[f32; 3]> = known.iter().map(|k| k.unwrap_or(mean)).collect();
-        for _ in 0..self.config.iterations {
+        let mut f: Vec<[f32; 3]> = f.into_iter().map(|x| x.unwrap_or(fallback)).collect();
+        for _ in 0..COLOUR_SMOOTHING_SWEEPS {
             for v in 0..f.len() {
-                if known[v].is_some() {
-                    continue;
-                }
                 let nb = self.neighbours_of(v);
-                if nb.is_empty() {
+                if known[v].is_some() || nb.is_empty() {
                     continue;
                 }
                 let mut s = [0.0f32; 3];
@@ -553,6 +561,9 @@ impl Generator {
         f
     }
 }
+
+/// Neighbour-averaging rounds after the nearest-seen fill of the hidden colours.
+const COLOUR_SMOOTHING_SWEEPS: usize = 20;
 
 fn check(c: &GenerateConfig) -> Result<(), GenerateError> {
     let bad = |m: String| Err(GenerateError::Config(m));
