@@ -368,6 +368,7 @@ impl Generator {
         };
         let body: Vec<[f32; 3]> = self.faces.iter().map(|t| normal(vertices, t)).collect();
         let mut shrink = vec![false; d.len()];
+        let mut changed = false;
         for _ in 0..30 {
             let p = displaced(vertices, normals, d);
             shrink.iter_mut().for_each(|s| *s = false);
@@ -383,11 +384,26 @@ impl Generator {
                 }
             }
             if !any {
-                return;
+                break;
             }
+            changed = true;
             for (x, &s) in d.iter_mut().zip(&shrink) {
                 if s {
                     *x *= 0.7;
+                }
+            }
+        }
+        if changed {
+            // The lowered vertices leave steps; smoothing that only ever lowers takes them out
+            // without undoing the unfolding.
+            for _ in 0..10 {
+                for v in 0..d.len() {
+                    let nb = self.neighbours_of(v);
+                    if nb.is_empty() {
+                        continue;
+                    }
+                    let mean = nb.iter().map(|&j| d[j as usize]).sum::<f32>() / nb.len() as f32;
+                    d[v] = d[v].min(0.5 * (d[v] + mean));
                 }
             }
         }
