@@ -1,0 +1,303 @@
+//! Python stages (the `troupe-stage` SDK in `python/`) among Rust stages, over real shared memory:
+//! every schema in both directions byte for byte, the Python contact stage against the Rust one,
+//! and the failures a user meets (a raising stage, a wrong schema version, a missing `.py` file).
+//! The Python is the repository's `.venv`, which set-up makes (`tools/python-env.sh`).
+
+mod common;
+
+use std::path::PathBuf;
+
+use common::*;
+
+fn python_dir() -> PathBuf {
+    repo_root().join("python")
+}
+
+/// A test stage of `python/tests/stages/`, as a graph's `exec`.
+fn py_stage(name: &str) -> String {
+    python_dir()
+        .join("tests/stages")
+        .join(name)
+        .to_string_lossy()
+        .into_owned()
+}
+
+const ALL: [(&str, &str); 5] = [
+    ("frames", "FRAM"),
+    ("people", "PEOP"),
+    ("meshes", "MESH"),
+    ("contacts", "CONT"),
+    ("scene", "SCEN"),
+];
+
+fn inputs_from(stage: &str) -> String {
+    let list: Vec<String> = ALL
+        .iter()
+        .map(|(port, _)| format!("{port} = \"{stage}.{port}\""))
+        .collect();
+    format!("inputs = {{ {} }}", list.join(", "))
+}
+
+fn assert_all_intact(report: &troupe_tests::CheckReport, count: u64) {
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    for (_, schema) in ALL {
+        assert_eq!(
+            report.intact.get(schema),
+            Some(&count),
+            "{schema}: {:?}",
+            report.intact
+        );
+    }
+}
+
+#[test]
+fn schemas_json_is_what_the_rust_definitions_print() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_troupe-schemas-json"))
+        .output()
+        .expect("run troupe-schemas-json");
+    assert!(out.status.success());
+    let printed: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let path = python_dir().join("troupe_stage/schemas.json");
+    let text = std::fs::read_to_string(&path).expect("schemas.json");
+    let copy: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    assert!(
+        printed == copy,
+        "{} is stale: a message's wire form changed in Rust and not for Python; refresh it with \
+         `cargo run -p troupe-tests --bin troupe-schemas-json > python/troupe_stage/schemas.json` \
+         and check the Python readers' shapes (python/troupe_stage/messages.py)",
+        path.display()
+    );
+}
+
+#[test]
+fn a_python_relay_passes_every_schema_between_rust_stages_byte_for_byte() {
+    // Rust emit -> Python relay (each message decoded into numpy views, written into a new loan)
+    // -> Rust check, which compares every array with the known content
+    let graph = format!(
+        "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = {{ count = 20 }}\n\n\
+         [[stage]]\nid = \"relay\"\nexec = {:?}\n{}\n\n\
+         [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\n{}\n",
+        py_stage("relay.py"),
+        inputs_from("emit"),
+        inputs_from("relay"),
+    );
+    let run = run_graph_ok(&graph, &[]);
+    assert_all_intact(&read_report(&run.out, "check"), 20);
+    assert_logged(&run.result, &["relay 20"]);
+    assert_cleaned_up(&run.result, &run.out);
+}
+
+#[test]
+fn python_stages_emit_to_and_check_what_rust_stages_send() {
+    // Python emit -> Rust check, and Rust emit -> Python check, in one run
+    let graph = format!(
+        "[[stage]]\nid = \"emit_py\"\nexec = {:?}\n\n\
+         [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\n{}\n\n\
+         [[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = {{ count = 20 }}\n\n\
+         [[stage]]\nid = \"check_py\"\nexec = {:?}\n{}\n",
+        py_stage("emit.py"),
+        inputs_from("emit_py"),
+        py_stage("check.py"),
+        inputs_from("emit"),
+    );
+    let run = run_graph_ok(&graph, &[]);
+    assert_all_intact(&read_report(&run.out, "check"), 20);
+    assert_all_intact(&read_report(&run.out, "check_py"), 20);
+    assert_cleaned_up(&run.result, &run.out);
+}
+
+#[test]
+fn large_frames_cross_a_python_relay() {
+    // 2048 x 2048 RGB, 12 MiB a message: the shared memory grows from 64 KiB on both sides
+    let graph = format!(
+        "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = {{ count = 3, width = 2048, height = 2048 }}\n\n\
+         [[stage]]\nid = \"relay\"\nexec = {:?}\ninputs.frames = \"emit.frames\"\n\n\
+         [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"relay.frames\"\n",
+        py_stage("relay.py"),
+    );
+    let run = run_graph_ok(&graph, &[]);
+    let report = read_report(&run.out, "check");
+    assert_eq!(report.intact.get("FRAM"), Some(&3), "{report:?}");
+}
+
+#[test]
+fn a_python_stage_under_latest_keeps_up_with_a_fast_producer_and_still_ends() {
+    let graph = emit_and(
+        "count = 200",
+        "check",
+        &py_stage("check.py"),
+        "config = { delay_ms = 20 }\ninputs.frames = { from = \"emit.frames\", policy = \"latest\", depth = 1 }",
+    );
+    let run = run_graph_ok(&graph, &[]);
+    let report = read_report(&run.out, "check");
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    let n = report.frames.len();
+    assert!(
+        (1..200).contains(&n),
+        "latest should skip frames of a fast producer, got {n}"
+    );
+    assert!(
+        report.frames.windows(2).all(|w| w[0] < w[1]),
+        "frames out of order: {:?}",
+        report.frames
+    );
+    assert_logged(
+        &run.result,
+        &["older message(s) were skipped under the `latest` queue policy"],
+    );
+}
+
+#[test]
+fn a_python_stage_that_raises_is_named_with_its_traceback() {
+    let graph = format!(
+        "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = {{ count = 50 }}\n\n\
+         [[stage]]\nid = \"relay\"\nexec = {:?}\nconfig = {{ fail_at = 3 }}\ninputs.frames = \"emit.frames\"\n\n\
+         [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"relay.frames\"\n",
+        py_stage("relay.py"),
+    );
+    let run = run_graph(&graph, &[]);
+    assert_failed(
+        &run.result,
+        &[
+            "stage `relay` failed: exit status 1",
+            "Traceback (most recent call last)",
+            "relay.py\", line",
+            "ValueError: failing on purpose at frame 3",
+            "error: frame 3 of stream 0: failing on purpose at frame 3",
+        ],
+    );
+    assert_cleaned_up(&run.result, &run.out);
+}
+
+#[test]
+fn a_wrong_schema_version_from_python_is_refused_by_the_rust_reader() {
+    let graph = format!(
+        "[[stage]]\nid = \"emit\"\nexec = {:?}\n\n\
+         [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"emit.frames\"\n",
+        py_stage("bad_version.py"),
+    );
+    let run = run_graph(&graph, &[]);
+    assert_failed(
+        &run.result,
+        &[
+            "stage `check` failed: exit status 1",
+            "wrong version of FRAM: expected version 2, got 9",
+        ],
+    );
+}
+
+#[test]
+fn a_wrong_schema_version_from_rust_is_refused_by_the_python_reader() {
+    // the same bad emitter, read by a Python stage: the Python reader's error, in the same words
+    let graph = format!(
+        "[[stage]]\nid = \"emit\"\nexec = {:?}\n\n\
+         [[stage]]\nid = \"check\"\nexec = {:?}\ninputs.frames = \"emit.frames\"\n",
+        py_stage("bad_version.py"),
+        py_stage("check.py"),
+    );
+    let run = run_graph(&graph, &[]);
+    assert_failed(
+        &run.result,
+        &[
+            "stage `check` failed: exit status 1",
+            "input `frames`: wrong version of FRAM: expected version 2, got 9",
+        ],
+    );
+}
+
+#[test]
+fn troupe_check_names_a_missing_python_file_with_its_line() {
+    let dir = temp();
+    let graph = write_graph(
+        dir.path(),
+        "g.toml",
+        "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\n\n\
+         [[stage]]\nid = \"contact\"\nexec = \"stages/no_such_stage.py\"\ninputs.frames = \"emit.frames\"\n",
+    );
+    let r = run_troupe(&["check", graph.to_str().unwrap()]);
+    assert!(!r.status.success(), "{}", r.stdout);
+    let want = format!(
+        "{}:7: stage `contact`: Python stage `stages/no_such_stage.py` not found",
+        graph.display()
+    );
+    assert!(r.stderr.contains(&want), "no {want:?} in:\n{}", r.stderr);
+}
+
+/// Runs `source` (configured with `source_config`) -> preprocess -> both contact stages, the Rust
+/// one and the Python one, into a Python stage that compares their Contacts byte for byte; returns
+/// (frames, identical frames, pairs, pairs touching) and the differences.
+fn compare_contact_stages(source_config: &str) -> (serde_json::Value, GraphRun) {
+    let graph = format!(
+        "[[stage]]\nid = \"source\"\nexec = \"troupe-source\"\nconfig = {{ {source_config} }}\n\n\
+         [[stage]]\nid = \"preprocess\"\nexec = \"troupe-preprocess\"\ninputs.frames = \"source.frames\"\n\n\
+         [[stage]]\nid = \"contact\"\nexec = \"troupe-contact\"\nconfig = {{ write_json = false }}\n\
+         inputs.people = \"preprocess.people\"\ninputs.meshes = \"preprocess.meshes\"\n\n\
+         [[stage]]\nid = \"contact_py\"\nexec = {:?}\n\
+         inputs.people = \"preprocess.people\"\ninputs.meshes = \"preprocess.meshes\"\n\n\
+         [[stage]]\nid = \"compare\"\nexec = {:?}\n\
+         inputs.rust = \"contact.contacts\"\ninputs.python = \"contact_py.contacts\"\n",
+        python_dir()
+            .join("examples/contact_proximity.py")
+            .to_string_lossy(),
+        py_stage("compare_contacts.py"),
+    );
+    let run = run_graph_ok(&graph, &[]);
+    let path = run.out.join("compare-compare.json");
+    let text = std::fs::read_to_string(&path).expect("compare report");
+    (serde_json::from_str(&text).expect("JSON"), run)
+}
+
+fn assert_identical(report: &serde_json::Value, frames: u64) {
+    assert_eq!(report["frames"], frames, "{report}");
+    assert_eq!(report["identical"], frames, "{report}");
+}
+
+#[test]
+fn the_python_contact_stage_sends_the_rust_stages_contacts_on_the_bundled_photo() {
+    let photo = repo_root().join("examples/basketball1.png");
+    let (report, run) = compare_contact_stages(&format!(
+        "paths = [{:?}], fov_deg = 60",
+        photo.to_string_lossy()
+    ));
+    assert_identical(&report, 1);
+    assert!(report["pairs"].as_u64() > Some(0), "{report}");
+    // the Python stage writes the same per-frame JSON as the Rust one
+    let json = run.out.join("contacts/frame_000000.json");
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("contacts JSON")).unwrap();
+    assert_eq!(written["format"], "troupe-contacts/1");
+}
+
+#[test]
+fn the_python_contact_stage_sends_the_rust_stages_contacts_on_synthetic_close_scenes() {
+    let dir = temp();
+    let scenes = dir.path().join("close");
+    let r = run_troupe(&[
+        "synth",
+        "--category",
+        "close",
+        "--count",
+        "4",
+        "--seed",
+        "5",
+        "--out",
+        scenes.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", r.stderr);
+    let mut images: Vec<String> = std::fs::read_dir(&scenes)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path().join("rgb.png"))
+        .filter(|p| p.exists())
+        .map(|p| format!("{:?}", p.to_string_lossy()))
+        .collect();
+    images.sort();
+    assert_eq!(images.len(), 4, "{images:?}");
+    let (report, _run) = compare_contact_stages(&format!(
+        "paths = [{}], intrinsics_file = \"scene.json\"",
+        images.join(", ")
+    ));
+    assert_identical(&report, 4);
+    // close scenes: people touch, so the comparison covers contacts found, not only empty ones
+    assert!(report["touching"].as_u64() > Some(0), "{report}");
+}
