@@ -104,6 +104,8 @@ fn main() -> anyhow::Result<()> {
     let mut all = Vec::new();
     let (mut shells, mut open_shells) = (0usize, 0usize);
     let (mut checked, mut deep, mut worst) = (0usize, 0usize, 0f32);
+    // The same, inside bodies only.
+    let (mut deep_body, mut worst_body) = (0usize, 0f32);
     for d in &dirs {
         let json: serde_json::Value =
             serde_json::from_slice(&std::fs::read(d.join("scene.json"))?)?;
@@ -161,16 +163,22 @@ fn main() -> anyhow::Result<()> {
                     cl.triangles.iter().flatten().copied().collect();
                 let pts: Vec<[f32; 3]> = used.iter().map(|&v| cl.positions[v as usize]).collect();
                 let mut depth = vec![0f32; pts.len()];
+                let mut depth_body = vec![0f32; pts.len()];
                 for (j, s) in solids.iter().enumerate() {
                     if j == i {
                         continue;
                     }
-                    for sdf in s {
+                    for (m, sdf) in s.iter().enumerate() {
                         for (v, dd) in sdf.points_inside(&pts) {
                             depth[v] = depth[v].max(dd);
+                            if m == 0 {
+                                depth_body[v] = depth_body[v].max(dd);
+                            }
                         }
                     }
                 }
+                deep_body += depth_body.iter().filter(|&&x| x > 0.005).count();
+                worst_body = worst_body.max(depth_body.iter().copied().fold(0.0, f32::max));
                 checked += pts.len();
                 deep += depth.iter().filter(|&&x| x > 0.005).count();
                 worst = worst.max(depth.iter().copied().fold(0.0, f32::max));
@@ -198,6 +206,11 @@ fn main() -> anyhow::Result<()> {
         "clothed vertices (scenes of 2-3 people) deeper than 5 mm inside another person's body or loose shells: {deep} of {checked} ({:.3} %), deepest {:.2} cm",
         100.0 * deep as f64 / checked.max(1) as f64,
         100.0 * worst
+    );
+    println!(
+        "  of which inside another person's body: {deep_body} ({:.3} %), deepest {:.2} cm",
+        100.0 * deep_body as f64 / checked.max(1) as f64,
+        100.0 * worst_body
     );
     Ok(())
 }

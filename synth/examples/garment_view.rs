@@ -43,10 +43,10 @@ fn main() -> anyhow::Result<()> {
             height: s,
         };
         for (k, dir) in [
-            Vector3::new(0.0f32, -1.0, 0.0),
+            Vector3::new(0.0, -1.0, 0.0),
             Vector3::new(1.0, 0.0, 0.0),
             Vector3::new(0.0, 1.0, 0.0),
-            Vector3::new(0.3, -0.5, -0.8).normalize(),
+            Vector3::new(0.3f32, -0.5, -0.8) / (0.3f32 * 0.3 + 0.25 + 0.64).sqrt(),
         ]
         .into_iter()
         .enumerate()
@@ -58,7 +58,8 @@ fn main() -> anyhow::Result<()> {
             } else {
                 Vector3::z()
             };
-            let x = z.cross(&up).normalize();
+            // z is never parallel to up (up is y when z is mostly vertical)
+            let x = z.cross(&up).try_normalize(1e-6).unwrap_or(Vector3::x());
             let y = z.cross(&x);
             let r = nalgebra::Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
             let rot = UnitQuaternion::from_matrix(&r);

@@ -1066,8 +1066,23 @@ pub fn make(
 /// Moves every point closer than `clearance` to (or inside) a body out to `clearance` along the
 /// direction to its closest point; returns how many moved.
 fn push_out(x: &mut [V3], sdfs: &[(&MeshSdf, V3)], clearance: f32) -> usize {
+    // A point pushed off one part of a body can land near another (an armpit, between the
+    // legs): a few passes, until none moves.
     let mut moved = 0;
-    for (sdf, o) in sdfs {
+    for _ in 0..4 {
+        let m = push_out_once(x, sdfs, clearance);
+        moved += m;
+        if m == 0 {
+            break;
+        }
+    }
+    moved
+}
+
+fn push_out_once(x: &mut [V3], sdfs: &[(&MeshSdf, V3)], clearance: f32) -> usize {
+    let mut moved = 0;
+    // The own body (first) last: where two bodies touch, clearing its own body wins.
+    for (sdf, o) in sdfs.iter().rev() {
         let local: Vec<V3> = x.iter().map(|p| sub(*p, *o)).collect();
         let cps = sdf.closest_points(&local);
         for (p, c) in x.iter_mut().zip(cps) {

@@ -128,6 +128,9 @@ pub struct Generator {
 /// trousers or hoodie) over their suit.
 pub const LOOSE_SHARE: f64 = 0.7;
 
+/// Points and their outward unit normals (a collision surface for the drape).
+type Surface = (Vec<[f32; 3]>, Vec<[f32; 3]>);
+
 /// Bodies whose boxes are farther apart than this (metres) are not draped against.
 const REACH_M: f32 = 0.45;
 
@@ -1266,9 +1269,8 @@ impl Generator {
             .collect();
         let boxes: Vec<([f32; 3], [f32; 3])> = people.iter().map(|p| bounds(&p.body)).collect();
         let mut owned: Vec<Option<MeshSdf>> = (0..people.len()).map(|_| None).collect();
-        let mut suits: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>)> =
-            vec![(Vec::new(), Vec::new()); people.len()];
-        let mut draped: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>)> = Vec::new();
+        let mut suits: Vec<Surface> = vec![(Vec::new(), Vec::new()); people.len()];
+        let mut draped: Vec<Surface> = Vec::new();
         let vreg = self.model.vertex_regions();
         let freg = self.model.face_regions();
         let names: Vec<String> = self
@@ -1387,7 +1389,23 @@ impl Generator {
             let shell_sdf = MeshSdf::new(&shell).map_err(|e| SynthError::Render(e.to_string()))?;
             let person = &mut people[k];
             let tc = std::time::Instant::now();
-            let cov = loose::covered(&shell_sdf, &shell, &inner, &person.clothed.positions);
+            // Only the vertices still drawn can be covered (the body under a suit is not).
+            let n_clothed = person.clothed.positions.len();
+            let mut drawn = vec![false; n_clothed];
+            for t in &person.clothed.triangles {
+                for &v in t {
+                    drawn[v as usize] = true;
+                }
+            }
+            let idx: Vec<usize> = (0..n_clothed).filter(|&v| drawn[v]).collect();
+            let pts: Vec<[f32; 3]> = idx.iter().map(|&v| person.clothed.positions[v]).collect();
+            let mut cov = vec![false; n_clothed];
+            for (&v, c) in idx
+                .iter()
+                .zip(loose::covered(&shell_sdf, &shell, &inner, &pts))
+            {
+                cov[v] = c;
+            }
             if std::env::var_os("TROUPE_SYNTH_PROFILE").is_some() {
                 eprintln!("    covered: {:.1} ms", tc.elapsed().as_secs_f64() * 1e3);
             }
