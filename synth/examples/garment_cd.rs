@@ -114,8 +114,8 @@ fn main() -> anyhow::Result<()> {
         let mut clothed = Vec::new();
         let mut bodies = Vec::new();
         for (k, p) in people.iter().enumerate() {
-            let body = troupe_geometry::io::read_ply(&d.join(format!("person{k}_body.ply")))?;
-            let cl = troupe_geometry::io::read_ply(&d.join(format!("person{k}_clothed.ply")))?;
+            let body = troupe_geometry::io::read_ply(d.join(format!("person{k}_body.ply")))?;
+            let cl = troupe_geometry::io::read_ply(d.join(format!("person{k}_clothed.ply")))?;
             let cd = chamfer_cm(&body, &cl, &options)?.chamfer_cm;
             let kinds: Vec<String> = p["loose"]
                 .as_array()

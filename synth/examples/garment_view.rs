@@ -19,7 +19,7 @@ fn main() -> anyhow::Result<()> {
         let mut k = 0;
         while d.join(format!("person{k}_clothed.ply")).exists() {
             meshes.push(troupe_geometry::io::read_ply(
-                &d.join(format!("person{k}_clothed.ply")),
+                d.join(format!("person{k}_clothed.ply")),
             )?);
             k += 1;
         }
