@@ -321,7 +321,7 @@ fn progress_line(running: &[Running], elapsed: Duration) -> String {
     line
 }
 
-fn spawn_stage(id: &str, exec: &PathBuf, launch: &Launch) -> anyhow::Result<Running> {
+fn spawn_stage(id: &str, exec: &std::path::Path, launch: &Launch) -> anyhow::Result<Running> {
     // a `.py` stage runs under the home's Python (`describe::stage_command`)
     let mut cmd = crate::describe::stage_command(exec);
     cmd.env(LAUNCH_ENV, serde_json::to_string(launch)?)
