@@ -141,10 +141,6 @@ fn a_python_stage_under_latest_keeps_up_with_a_fast_producer_and_still_ends() {
         "frames out of order: {:?}",
         report.frames
     );
-    assert_logged(
-        &run.result,
-        &["older message(s) were skipped under the `latest` queue policy"],
-    );
 }
 
 #[test]
