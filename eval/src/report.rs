@@ -21,7 +21,7 @@ fn columns(has_truth: bool, predicted_contacts: bool) -> Vec<&'static str> {
     if has_truth {
         c.extend(["CD cm", "P2S cm", "CD@root cm", "P2S@root cm"]);
     }
-    c.extend(["pen %", "pen mean cm", "pen max cm"]);
+    c.extend(["pen %", "pen >5mm %", "pen mean cm", "pen max cm"]);
     if has_truth {
         c.extend([
             "GT pen %",
@@ -84,6 +84,7 @@ fn row(s: &Summary, has_truth: bool, predicted_contacts: bool, csv: bool) -> Vec
         r.push(cell(s.p2s_root_aligned_cm, 3));
     }
     r.push(cell(s.penetration_pct, 2));
+    r.push(cell(s.penetration_deep_pct, 2));
     r.push(cell(s.penetration_mean_cm, 2));
     r.push(cell(s.penetration_max_cm, 2));
     if has_truth {

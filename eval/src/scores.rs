@@ -82,6 +82,8 @@ pub struct PersonScores {
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct PenetrationScores {
     pub share_pct: f64,
+    /// Share of vertices more than 5 mm inside another person (%).
+    pub deep_share_pct: f64,
     pub mean_depth_cm: f64,
     pub max_depth_cm: f64,
 }
@@ -90,6 +92,7 @@ impl From<Penetration> for PenetrationScores {
     fn from(p: Penetration) -> Self {
         Self {
             share_pct: 100.0 * p.share_inside,
+            deep_share_pct: 100.0 * p.share_deep,
             mean_depth_cm: p.mean_depth_cm,
             max_depth_cm: p.max_depth_cm,
         }

@@ -98,6 +98,8 @@ pub struct Summary {
     /// Penetration of the predicted people in scenes with 2+ people: mean share of vertices
     /// inside another person (%), mean depth of those vertices (cm, over people with any), max.
     pub penetration_pct: Option<f64>,
+    /// Mean over people of the share of vertices more than 5 mm inside another person (%).
+    pub penetration_deep_pct: Option<f64>,
     pub penetration_mean_cm: Option<f64>,
     pub penetration_max_cm: Option<f64>,
     /// The same of the ground-truth bodies.
@@ -172,6 +174,7 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
         ),
         root_error_cm: mean(&persons.iter().map(|p| p.root_error_cm).collect::<Vec<_>>()),
         penetration_pct: mean(&pen.iter().map(|p| p.share_pct).collect::<Vec<_>>()),
+        penetration_deep_pct: mean(&pen.iter().map(|p| p.deep_share_pct).collect::<Vec<_>>()),
         penetration_mean_cm: if pen.is_empty() {
             None
         } else {

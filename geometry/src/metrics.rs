@@ -320,12 +320,18 @@ pub struct Penetration {
     pub vertices_inside: usize,
     /// That number over this person's vertex count (0..1).
     pub share_inside: f64,
+    /// The share of this person's vertices more than [`DEEP_PENETRATION_M`] inside (0..1).
+    pub share_deep: f64,
     /// Mean depth of those vertices in cm (0 when none); a vertex inside several others counts
     /// with its largest depth.
     pub mean_depth_cm: f64,
     /// Largest depth in cm (0 when none).
     pub max_depth_cm: f64,
 }
+
+/// Depth beyond which a vertex counts in [`Penetration::share_deep`]: 5 mm, the tolerance of the
+/// clothed-surface goal (issue 14).
+pub const DEEP_PENETRATION_M: f32 = 0.005;
 
 /// Per person, how much of it lies inside the other people's meshes, which must be closed and
 /// outward-wound (see [`TriMesh::is_closed`]).
@@ -352,13 +358,18 @@ pub fn penetration(people: &[&TriMesh]) -> Result<Vec<Penetration>, MetricsError
             .map(|&d| d as f64)
             .collect();
         let n = inside.len();
-        out.push(Penetration {
-            vertices_inside: n,
-            share_inside: if mesh.positions.is_empty() {
+        let deep = depth.iter().filter(|&&d| d > DEEP_PENETRATION_M).count();
+        let share = |k: usize| {
+            if mesh.positions.is_empty() {
                 0.0
             } else {
-                n as f64 / mesh.positions.len() as f64
-            },
+                k as f64 / mesh.positions.len() as f64
+            }
+        };
+        out.push(Penetration {
+            vertices_inside: n,
+            share_inside: share(n),
+            share_deep: share(deep),
             mean_depth_cm: if n == 0 {
                 0.0
             } else {

@@ -1,7 +1,7 @@
 //! Pictures of one exported frame, to look at what generate made:
 //!
 //! ```text
-//! cargo run --release -p troupe-generate --example view_generate -- IMAGE BODY_DIR CLOTHED_DIR OUT.png
+//! cargo run --release -p troupe-generate --example view_generate -- IMAGE BODY_DIR CLOTHED_DIR OUT.png [SHEET_WIDTH]
 //! ```
 //! `BODY_DIR` and `CLOTHED_DIR` are frame folders written by export (e.g. `body/frame_000000` and
 //! `scenes/frame_000000` of a `graph/graphs/image_clothing_ablation.toml` run). Columns: the photo,
@@ -128,10 +128,43 @@ fn by_displacement(bodies: &[TriMesh], clothed: &[TriMesh]) -> Vec<TriMesh> {
         .collect()
 }
 
+/// The pixel box `(x, y, width, height)` of the meshes' projected vertices, grown by 10 % of its
+/// size each way and kept inside the image.
+fn people_box(camera: &PinholeCamera, pose: &Isometry3<f32>, meshes: &[TriMesh]) -> (u32, u32, u32, u32) {
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for m in meshes {
+        for p in &m.positions {
+            let q = pose * nalgebra::Point3::new(p[0], p[1], p[2]);
+            if q.z <= 0.01 {
+                continue;
+            }
+            let uv = camera.project([q.x, q.y, q.z]);
+            for k in 0..2 {
+                lo[k] = lo[k].min(uv[k]);
+                hi[k] = hi[k].max(uv[k]);
+            }
+        }
+    }
+    if !(lo[0].is_finite() && hi[0].is_finite()) {
+        return (0, 0, camera.width, camera.height);
+    }
+    let grow = |a: f32, b: f32, size: u32| {
+        let m = 0.1 * (b - a);
+        let a = (a - m).floor().clamp(0.0, size as f32 - 1.0) as u32;
+        let b = (b + m).ceil().clamp(a as f32 + 1.0, size as f32) as u32;
+        (a, b - a)
+    };
+    let (x, w) = grow(lo[0], hi[0], camera.width);
+    let (y, h) = grow(lo[1], hi[1], camera.height);
+    (x, y, w, h)
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [image, body_dir, clothed_dir, out] = &args[..] else {
-        anyhow::bail!("usage: view_generate IMAGE BODY_DIR CLOTHED_DIR OUT.png");
+    let (image, body_dir, clothed_dir, out, width) = match &args[..] {
+        [a, b, c, d] => (a, b, c, d, None),
+        [a, b, c, d, w] => (a, b, c, d, Some(w.parse::<u32>()?)),
+        _ => anyhow::bail!("usage: view_generate IMAGE BODY_DIR CLOTHED_DIR OUT.png [SHEET_WIDTH]"),
     };
     let camera = camera(Path::new(clothed_dir))?;
     let photo = image::open(image)?
@@ -151,7 +184,14 @@ fn main() -> anyhow::Result<()> {
     }
     centre /= n.max(1.0);
     let turn = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f32::consts::FRAC_PI_2);
-    let side = Translation3::from(centre) * turn * Translation3::from(-centre);
+    // pushed back so that the group fits: its radius again behind the centre
+    let radius = clothed
+        .iter()
+        .flat_map(|m| &m.positions)
+        .map(|p| (Vector3::new(p[0], p[1], p[2]) - centre).norm())
+        .fold(0.0f32, f32::max);
+    let back = Vector3::new(0.0, 0.0, radius);
+    let side = Translation3::from(centre + back) * turn * Translation3::from(-centre);
     let grey = image::RgbImage::from_pixel(camera.width, camera.height, image::Rgb([40, 40, 40]));
     let panels = [
         photo.clone(),
@@ -161,11 +201,33 @@ fn main() -> anyhow::Result<()> {
         overlay(&grey, &camera, &id, &by_displacement(&bodies, &clothed), 1.0)?,
         overlay(&grey, &camera, &Isometry3::from_parts(side.translation, side.rotation), &flat(&clothed), 1.0)?,
     ];
-    let (w, h) = (camera.width, camera.height);
-    let mut sheet = image::RgbImage::new(w * panels.len() as u32, h);
-    for (k, p) in panels.iter().enumerate() {
-        image::imageops::replace(&mut sheet, p, (k as u32 * w) as i64, 0);
+    // Each panel cropped to the people (the box of their projected vertices, 10 % more each way),
+    // all panels of the camera's view to the same box.
+    let front = people_box(&camera, &id, &clothed);
+    let beside = people_box(&camera, &Isometry3::from_parts(side.translation, side.rotation), &clothed);
+    let crops: Vec<image::RgbImage> = panels
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let (x, y, w, h) = if k + 1 == panels.len() { beside } else { front };
+            image::imageops::crop_imm(p, x, y, w, h).to_image()
+        })
+        .collect();
+    let h = crops.iter().map(|c| c.height()).max().unwrap_or(1);
+    let w: u32 = crops.iter().map(|c| c.width()).sum();
+    let mut sheet = image::RgbImage::from_pixel(w, h, image::Rgb([40, 40, 40]));
+    let mut x = 0;
+    for c in &crops {
+        image::imageops::replace(&mut sheet, c, x as i64, 0);
+        x += c.width();
     }
+    let sheet = match width {
+        Some(w) if w < sheet.width() => {
+            let h = (sheet.height() as f64 * w as f64 / sheet.width() as f64).round() as u32;
+            image::imageops::resize(&sheet, w, h.max(1), image::imageops::FilterType::Triangle)
+        }
+        _ => sheet,
+    };
     sheet.save(out)?;
     if std::env::var_os("VIEW_PANELS").is_some() {
         for (k, p) in panels.iter().enumerate() {
