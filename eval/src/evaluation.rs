@@ -186,7 +186,11 @@ pub fn evaluate(e: &Evaluation, model: &BodyModel) -> Result<(Report, f64, f64),
         format: REPORT_FORMAT,
         dataset: e.dataset.to_string_lossy().into_owned(),
         samples: e.options.samples,
-        truth: if e.options.clothed_truth { "clothed" } else { "by_kind" },
+        truth: if e.options.clothed_truth {
+            "clothed"
+        } else {
+            "by_kind"
+        },
         has_truth: dataset.has_truth,
         graphs,
     };

@@ -85,14 +85,16 @@ fn overlay(
             if r.instance[i] == 0 {
                 continue;
             }
-            let edge = [(1i32, 0i32), (-1, 0), (0, 1), (0, -1)].iter().any(|(du, dv)| {
-                let (x, y) = (u as i32 + du, v as i32 + dv);
-                x < 0
-                    || y < 0
-                    || x >= w as i32
-                    || y >= h as i32
-                    || r.instance[r.index(x as u32, y as u32)] != r.instance[i]
-            });
+            let edge = [(1i32, 0i32), (-1, 0), (0, 1), (0, -1)]
+                .iter()
+                .any(|(du, dv)| {
+                    let (x, y) = (u as i32 + du, v as i32 + dv);
+                    x < 0
+                        || y < 0
+                        || x >= w as i32
+                        || y >= h as i32
+                        || r.instance[r.index(x as u32, y as u32)] != r.instance[i]
+                });
             let px = out.get_pixel_mut(u, v);
             if edge {
                 *px = image::Rgb([255, 255, 255]);
@@ -118,7 +120,8 @@ fn by_displacement(bodies: &[TriMesh], clothed: &[TriMesh]) -> Vec<TriMesh> {
                 .iter()
                 .zip(&b.positions)
                 .map(|(p, q)| {
-                    let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+                    let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2))
+                        .sqrt();
                     let t = (d / 0.1).clamp(0.0, 1.0);
                     [(60.0 + 195.0 * t) as u8, 80, (255.0 - 195.0 * t) as u8, 255]
                 })
@@ -130,7 +133,11 @@ fn by_displacement(bodies: &[TriMesh], clothed: &[TriMesh]) -> Vec<TriMesh> {
 
 /// The pixel box `(x, y, width, height)` of the meshes' projected vertices, grown by 10 % of its
 /// size each way and kept inside the image.
-fn people_box(camera: &PinholeCamera, pose: &Isometry3<f32>, meshes: &[TriMesh]) -> (u32, u32, u32, u32) {
+fn people_box(
+    camera: &PinholeCamera,
+    pose: &Isometry3<f32>,
+    meshes: &[TriMesh],
+) -> (u32, u32, u32, u32) {
     let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
     for m in meshes {
         for p in &m.positions {
@@ -168,7 +175,11 @@ fn main() -> anyhow::Result<()> {
     };
     let camera = camera(Path::new(clothed_dir))?;
     let photo = image::open(image)?
-        .resize_exact(camera.width, camera.height, image::imageops::FilterType::Triangle)
+        .resize_exact(
+            camera.width,
+            camera.height,
+            image::imageops::FilterType::Triangle,
+        )
         .to_rgb8();
     let bodies = meshes(Path::new(body_dir))?;
     let clothed = meshes(Path::new(clothed_dir))?;
@@ -198,13 +209,29 @@ fn main() -> anyhow::Result<()> {
         overlay(&photo, &camera, &id, &flat(&bodies), 0.6)?,
         overlay(&photo, &camera, &id, &flat(&clothed), 0.6)?,
         overlay(&grey, &camera, &id, &clothed, 1.0)?,
-        overlay(&grey, &camera, &id, &by_displacement(&bodies, &clothed), 1.0)?,
-        overlay(&grey, &camera, &Isometry3::from_parts(side.translation, side.rotation), &flat(&clothed), 1.0)?,
+        overlay(
+            &grey,
+            &camera,
+            &id,
+            &by_displacement(&bodies, &clothed),
+            1.0,
+        )?,
+        overlay(
+            &grey,
+            &camera,
+            &Isometry3::from_parts(side.translation, side.rotation),
+            &flat(&clothed),
+            1.0,
+        )?,
     ];
     // Each panel cropped to the people (the box of their projected vertices, 10 % more each way),
     // all panels of the camera's view to the same box.
     let front = people_box(&camera, &id, &clothed);
-    let beside = people_box(&camera, &Isometry3::from_parts(side.translation, side.rotation), &clothed);
+    let beside = people_box(
+        &camera,
+        &Isometry3::from_parts(side.translation, side.rotation),
+        &clothed,
+    );
     let crops: Vec<image::RgbImage> = panels
         .iter()
         .enumerate()

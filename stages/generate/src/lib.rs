@@ -168,7 +168,12 @@ impl Generator {
         }
         let bare_region: Vec<bool> = regions
             .iter()
-            .map(|r| config.bare_parts.iter().any(|p| r.name.starts_with(p.as_str())))
+            .map(|r| {
+                config
+                    .bare_parts
+                    .iter()
+                    .any(|p| r.name.starts_with(p.as_str()))
+            })
             .collect();
         let vertex_regions: Vec<u16> = model.vertex_regions().iter().map(|&r| r as u16).collect();
         let bare = model
@@ -316,7 +321,11 @@ impl Generator {
         Ok(out)
     }
 
-    fn render(&self, camera: &PinholeCamera, meshes: &[TriMesh]) -> Result<Rendering, GenerateError> {
+    fn render(
+        &self,
+        camera: &PinholeCamera,
+        meshes: &[TriMesh],
+    ) -> Result<Rendering, GenerateError> {
         let refs: Vec<&TriMesh> = meshes.iter().collect();
         let options = RenderOptions {
             cull_back_faces: true,
@@ -515,7 +524,9 @@ impl Generator {
             let mut known: Vec<Option<[f32; 3]>> = vec![None; n];
             if let (Some(im), Some(r)) = (image, rendering.as_ref()) {
                 for (v, p) in c.positions.iter().enumerate() {
-                    let Some(px) = pixel(camera, *p) else { continue };
+                    let Some(px) = pixel(camera, *p) else {
+                        continue;
+                    };
                     let seen = r.instance[px] as usize == i + 1 && r.depth[px] >= p[2] - 0.02;
                     let in_mask = people[i].mask.is_none_or(|m| m[px] != 0);
                     if seen && in_mask {
@@ -533,7 +544,14 @@ impl Generator {
             let colours = self.spread(&known, fallback);
             c.colors = colours
                 .iter()
-                .map(|x| [x[0].round() as u8, x[1].round() as u8, x[2].round() as u8, 255])
+                .map(|x| {
+                    [
+                        x[0].round() as u8,
+                        x[1].round() as u8,
+                        x[2].round() as u8,
+                        255,
+                    ]
+                })
                 .collect();
         });
         Ok(())
@@ -711,7 +729,9 @@ fn contour_targets(
         let at = |s: f32| pixel_at(camera, [q[0] + u[0] * s, q[1] + u[1] * s]);
         // The vertex must be seen: its pixel (or the one just inside) is this body, not something
         // nearer.
-        let Some(here) = at(-STEP).or_else(|| at(0.0)) else { continue };
+        let Some(here) = at(-STEP).or_else(|| at(0.0)) else {
+            continue;
+        };
         if render.instance[here] != own || render.depth[here] < p[2] - 0.05 {
             continue;
         }
@@ -944,7 +964,8 @@ mod tests {
             )
             .unwrap();
         assert!(out[0].depenetrated > 0 && out[1].depenetrated > 0);
-        let sdf = MeshSdf::new(&TriMesh::new(out[1].positions.clone(), g.faces().to_vec())).unwrap();
+        let sdf =
+            MeshSdf::new(&TriMesh::new(out[1].positions.clone(), g.faces().to_vec())).unwrap();
         let inside = out[0]
             .positions
             .iter()

@@ -71,7 +71,11 @@ fn main() -> ExitCode {
                 );
             }
             ctx.send(MESHES, joined.key, joined.timestamp_ns(), &out.view())?;
-            let text = summary(joined.key.frame_index, &clothed, start.elapsed().as_secs_f64());
+            let text = summary(
+                joined.key.frame_index,
+                &clothed,
+                start.elapsed().as_secs_f64(),
+            );
             eprintln!("{text}");
             if ctx.recorder.enabled() {
                 ctx.recorder.log_frame(joined.key, move |rec| {

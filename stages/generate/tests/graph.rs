@@ -38,14 +38,18 @@ fn basketball1_gets_closed_clothed_meshes_coloured_from_the_photo() {
     for p in people {
         assert_eq!(p["mesh_kind"], "clothed");
         let id = p["person_id"].as_u64().unwrap();
-        let mesh = read_ply(&frame.join(format!("person_{id}_clothed.ply"))).unwrap();
+        let mesh = read_ply(frame.join(format!("person_{id}_clothed.ply"))).unwrap();
         assert!(mesh.is_closed(), "person {id}'s clothed mesh is not closed");
         // coloured from the photo: many different colours, not the one display colour
         let colors = mesh.colors.as_ref().unwrap();
         let mut distinct: Vec<[u8; 4]> = colors.clone();
         distinct.sort_unstable();
         distinct.dedup();
-        assert!(distinct.len() > 500, "person {id}: {} colours", distinct.len());
+        assert!(
+            distinct.len() > 500,
+            "person {id}: {} colours",
+            distinct.len()
+        );
     }
     // the outlines were found in the photo: the summary names targets for each person
     let line = stderr
