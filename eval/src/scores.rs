@@ -73,6 +73,9 @@ pub struct PersonScores {
     pub pa_mpjpe_cm: Option<f64>,
     /// Whether the ground-truth person wears a loose garment (the `loose` row of the tables).
     pub loose: bool,
+    /// Whether the prediction was scored against the clothed truth (a clothed mesh, or
+    /// `--truth clothed`).
+    pub against_clothed_truth: bool,
     /// The two roots (metres, camera frame, OpenCV axes): for the sequence metrics.
     pub truth_root_m: [f32; 3],
     pub predicted_root_m: [f32; 3],
@@ -357,7 +360,8 @@ impl<'a> Comparison<'a> {
         let [a, b] = [project(&truth_roots[t]), project(&pred_roots[p])];
         let px = ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64);
         let kind = self.predicted[p].kind.clone();
-        let gt = if kind == "clothed" || clothed_truth {
+        let against_clothed_truth = kind == "clothed" || clothed_truth;
+        let gt = if against_clothed_truth {
             self.truth.clothed_mesh_camera(t)?
         } else {
             self.truth_bodies[t].clone()
@@ -385,6 +389,7 @@ impl<'a> Comparison<'a> {
             mpjpe_cm,
             pa_mpjpe_cm,
             loose: self.truth.people[t].loose,
+            against_clothed_truth,
             truth_root_m: truth_roots[t],
             predicted_root_m: pred_roots[p],
         })

@@ -209,7 +209,8 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
     }
 }
 
-/// The row `loose`: the per-person figures of the matched people who wear a loose garment, over
+/// The row `loose` (only when the people were scored against the clothed truth): the per-person
+/// figures of the matched people who wear a loose garment, over
 /// the scenes that have one (penetration, contact and pair figures are left out: they are of
 /// scenes and pairs, not of one person).
 fn loose_row(scenes: &[SceneScores]) -> Summary {
@@ -265,11 +266,13 @@ pub fn summarise(scenes: &[SceneScores]) -> Vec<Summary> {
             summary_of(c, &v)
         })
         .collect();
+    // scored against the clothed truth: the people in loose garments too, before `all`
+    let clothed = |p: &PersonScores| p.loose && p.against_clothed_truth;
+    if scenes.iter().any(|s| s.matched.iter().any(clothed)) {
+        rows.push(loose_row(scenes));
+    }
     if cats.len() > 1 {
         rows.push(summary_of("all", &scenes.iter().collect::<Vec<_>>()));
-    }
-    if scenes.iter().any(|s| s.matched.iter().any(|p| p.loose)) {
-        rows.push(loose_row(scenes));
     }
     rows
 }

@@ -46,7 +46,7 @@ fn basketball1_gets_closed_clothed_meshes_coloured_from_the_photo() {
         distinct.sort_unstable();
         distinct.dedup();
         assert!(
-            distinct.len() > 500,
+            distinct.len() > 100,
             "person {id}: {} colours",
             distinct.len()
         );

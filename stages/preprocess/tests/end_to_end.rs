@@ -26,7 +26,7 @@ fn scene(out: &Path) -> serde_json::Value {
 }
 
 #[test]
-fn image_graph_writes_a_scene_of_two_bodies() {
+fn image_graph_writes_a_scene_of_two_clothed_people() {
     let out = tempfile::tempdir().unwrap();
     let (ok, stderr) = run(&repo().join("graph/graphs/image.toml"), out.path());
     assert!(ok, "{stderr}");
@@ -34,7 +34,8 @@ fn image_graph_writes_a_scene_of_two_bodies() {
     let people = s["people"].as_array().expect("people");
     assert_eq!(people.len(), 2, "{s}");
     for p in people {
-        assert_eq!(p["mesh_kind"], "body");
+        // generate dresses the bodies: the body's topology, displaced
+        assert_eq!(p["mesh_kind"], "clothed");
         assert_eq!(p["vertices"], 12272);
         let h = p["body"]["height_m"].as_f64().unwrap();
         assert!((1.5..=2.0).contains(&h), "{h}");

@@ -199,26 +199,12 @@ fn the_second_movenet_pass_adds_no_duplicate_on_basketball1() {
 
 #[test]
 fn a_person_seen_from_behind_and_cut_by_the_border_is_found() {
-    // `troupe synth` seed 777, three_00009: the nearest man, seen from behind and cut by the
-    // bottom border, gets MoveNet score 0.127 (below `min_person_score` 0.15) with 12 of 17
-    // keypoints confident; the weak-person rule keeps him, the other two are found either way
-    let generator = troupe_synth::scene::Generator::load(
-        &repo().join("models/body/anny_notoes.safetensors"),
-        &repo().join("assets/makehuman"),
-    )
-    .unwrap();
-    let options = troupe_synth::scene::SynthOptions {
-        width: 512,
-        height: 512,
-    };
-    let scene = generator
-        .generate(troupe_synth::scene::Category::Three, 777, 9, &options)
-        .unwrap();
-    let img = Rgb {
-        data: scene.rgb.iter().flatten().copied().collect(),
-        width: 512,
-        height: 512,
-    };
+    // `troupe synth` seed 777, three_00009 as the generator made it before the loose garments
+    // (commit d6eb1a3; since then the same seed draws garments and another camera), kept as a file:
+    // the nearest man, seen from behind and cut by the bottom border, gets MoveNet score 0.127
+    // (below `min_person_score` 0.15) with 12 of 17 keypoints confident; the weak-person rule keeps
+    // him, the other two are found either way
+    let img = open(&repo().join("stages/preprocess/tests/data/synth_777_three_00009.png"));
     let r = process(&img, 256);
     assert_eq!(r.persons.len(), 3, "warnings {:?}", r.warnings);
     let off = PreprocessConfig {
@@ -227,7 +213,7 @@ fn a_person_seen_from_behind_and_cut_by_the_border_is_found() {
     };
     let mut pre = Preprocessor::load(off, &repo()).unwrap_or_else(|e| panic!("{e}"));
     let without = pre
-        .process(&img.data, img.width, img.height, scene.camera)
+        .process(&img.data, img.width, img.height, camera(&img))
         .unwrap();
     assert_eq!(without.persons.len(), 2, "without the rule he is missed");
     // his box is the large one at the right, reaching the bottom border
