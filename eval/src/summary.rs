@@ -216,11 +216,15 @@ fn summary_of(category: &str, scenes: &[&SceneScores]) -> Summary {
 fn loose_row(scenes: &[SceneScores]) -> Summary {
     let kept: Vec<SceneScores> = scenes
         .iter()
-        .filter(|s| s.matched.iter().any(|p| p.loose))
-        .map(|s| SceneScores {
-            matched: s.matched.iter().filter(|p| p.loose).cloned().collect(),
-            truth_people: s.matched.iter().filter(|p| p.loose).count(),
-            predicted_people: s.matched.iter().filter(|p| p.loose).count(),
+        .filter_map(|s| {
+            let matched: Vec<PersonScores> =
+                s.matched.iter().filter(|p| p.loose).cloned().collect();
+            (!matched.is_empty()).then_some((s, matched))
+        })
+        .map(|(s, matched)| SceneScores {
+            truth_people: matched.len(),
+            predicted_people: matched.len(),
+            matched,
             missed: Vec::new(),
             extra: Vec::new(),
             penetration: Vec::new(),

@@ -331,7 +331,7 @@ impl Generator {
             cull_back_faces: true,
             ..RenderOptions::default()
         };
-        render(camera, &nalgebra_identity(), &refs, &options)
+        render(camera, &nalgebra::Isometry3::identity(), &refs, &options)
             .map_err(|e| GenerateError::Render(e.to_string()))
     }
 
@@ -511,12 +511,14 @@ impl Generator {
                 && im.height == camera.height
                 && im.rgb.len() == im.width as usize * im.height as usize * 3
         });
-        let meshes: Vec<TriMesh> = out
-            .iter()
-            .map(|c| TriMesh::new(c.positions.clone(), self.faces.clone()))
-            .collect();
         let rendering = match image {
-            Some(_) => Some(self.render(camera, &meshes)?),
+            Some(_) => {
+                let meshes: Vec<TriMesh> = out
+                    .iter()
+                    .map(|c| TriMesh::new(c.positions.clone(), self.faces.clone()))
+                    .collect();
+                Some(self.render(camera, &meshes)?)
+            }
             None => None,
         };
         out.par_iter_mut().enumerate().for_each(|(i, c)| {
@@ -629,10 +631,6 @@ fn check(c: &GenerateConfig) -> Result<(), GenerateError> {
         return bad("smoothness and prior_weight are both 0: the field is undetermined away from the targets; give prior_weight > 0".into());
     }
     Ok(())
-}
-
-fn nalgebra_identity() -> nalgebra::Isometry3<f32> {
-    nalgebra::Isometry3::identity()
 }
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
@@ -805,6 +803,20 @@ mod tests {
         m
     }
 
+    fn person<'a>(
+        id: u32,
+        vertices: &'a [[f32; 3]],
+        mask: &'a [u8],
+        color: [u8; 4],
+    ) -> PersonInput<'a> {
+        PersonInput {
+            person_id: id,
+            vertices,
+            mask: Some(mask),
+            color,
+        }
+    }
+
     fn sphere_generator(config: GenerateConfig) -> (Generator, TriMesh) {
         let sphere = TriMesh::icosphere(0.2, 12).translated([0.0, 0.0, 2.0]);
         let n = sphere.positions.len();
@@ -822,12 +834,7 @@ mod tests {
             .generate(
                 &camera(),
                 None,
-                &[PersonInput {
-                    person_id: 0,
-                    vertices: &sphere.positions,
-                    mask: Some(&mask),
-                    color: [1, 2, 3, 255],
-                }],
+                &[person(0, &sphere.positions, &mask, [1, 2, 3, 255])],
             )
             .unwrap();
         let c = &out[0];
@@ -852,12 +859,7 @@ mod tests {
             .generate(
                 &camera(),
                 None,
-                &[PersonInput {
-                    person_id: 0,
-                    vertices: &sphere.positions,
-                    mask: Some(&mask),
-                    color: [0; 4],
-                }],
+                &[person(0, &sphere.positions, &mask, [0; 4])],
             )
             .unwrap();
         let max = out[0].displacement.iter().cloned().fold(0.0, f32::max);
@@ -873,12 +875,7 @@ mod tests {
             .generate(
                 &camera(),
                 None,
-                &[PersonInput {
-                    person_id: 4,
-                    vertices: &sphere.positions,
-                    mask: Some(&mask),
-                    color: [0; 4],
-                }],
+                &[person(4, &sphere.positions, &mask, [0; 4])],
             )
             .unwrap();
         let w = out[0].warning.as_deref().unwrap();
@@ -906,18 +903,8 @@ mod tests {
                 &camera(),
                 None,
                 &[
-                    PersonInput {
-                        person_id: 0,
-                        vertices: &sphere.positions,
-                        mask: Some(&mask),
-                        color: [0; 4],
-                    },
-                    PersonInput {
-                        person_id: 1,
-                        vertices: &far.positions,
-                        mask: Some(&other),
-                        color: [0; 4],
-                    },
+                    person(0, &sphere.positions, &mask, [0; 4]),
+                    person(1, &far.positions, &other, [0; 4]),
                 ],
             )
             .unwrap();
@@ -948,18 +935,8 @@ mod tests {
                 &camera(),
                 None,
                 &[
-                    PersonInput {
-                        person_id: 0,
-                        vertices: &a.positions,
-                        mask: Some(&ma),
-                        color: [0; 4],
-                    },
-                    PersonInput {
-                        person_id: 1,
-                        vertices: &b.positions,
-                        mask: Some(&mb),
-                        color: [0; 4],
-                    },
+                    person(0, &a.positions, &ma, [0; 4]),
+                    person(1, &b.positions, &mb, [0; 4]),
                 ],
             )
             .unwrap();
