@@ -24,10 +24,13 @@
 //! 4. **Colour** from the image where the clothed vertex is visible inside its person's mask, spread
 //!    over the mesh (the same smoothing) where it is hidden.
 //!
-//! The network (a displacement prior predicted from the crop, trained on `troupe synth`'s
-//! loose garments) is not built: with it, `d0` would come from the network instead of a constant.
+//! `d0`, the prior, is either a constant cloth layer or (`prior = "network"`) the displacement a
+//! network predicts from the person's crop (`prior.rs`), trained on `troupe synth`'s loose garments.
+
+pub mod prior;
 
 use std::path::PathBuf;
+use std::sync::Mutex;
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -62,6 +65,19 @@ pub struct GenerateConfig {
     pub depenetrate: bool,
     /// Gap kept between two people's clothed surfaces, metres.
     pub margin_m: f32,
+    /// Where the field returns to away from the outline targets: `"network"` (the displacement
+    /// that `prior_model` predicts from the crop) or `"constant"` (`base_offset_m` everywhere).
+    pub prior: PriorKind,
+    /// The displacement network (`tools/train_generate.py`).
+    pub prior_model: PathBuf,
+}
+
+/// What the displacement field falls back on where the image gives no outline target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PriorKind {
+    Network,
+    Constant,
 }
 
 impl Default for GenerateConfig {
@@ -78,6 +94,8 @@ impl Default for GenerateConfig {
             bare_parts: vec!["hand".into()],
             depenetrate: true,
             margin_m: 0.002,
+            prior: PriorKind::Constant,
+            prior_model: "models/generate/displacement_prior.onnx".into(),
         }
     }
 }
@@ -93,6 +111,10 @@ pub enum GenerateError {
     Person { person: u32, what: String },
     #[error("generate: {0}")]
     Render(String),
+    #[error("generate: {0}")]
+    PriorModel(#[from] troupe_nn::LoadError),
+    #[error("generate: {0}")]
+    PriorRun(#[from] troupe_nn::RunError),
 }
 
 /// One person as the stage receives them: the refined body in the camera frame and the mask.
@@ -144,6 +166,9 @@ pub struct Generator {
     bare: Vec<bool>,
     /// Per vertex: its contact region (the meshes' labels).
     pub vertex_regions: Vec<u16>,
+    /// The displacement network, when `prior = "network"` (one session, run for all people of a
+    /// frame in one batch).
+    network: Option<Mutex<prior::DisplacementPrior>>,
 }
 
 impl Generator {
@@ -181,12 +206,15 @@ impl Generator {
             .iter()
             .map(|&r| bare_region[r as usize])
             .collect();
-        Ok(Self::from_parts(
-            config,
-            model.faces().to_vec(),
-            bare,
-            vertex_regions,
-        ))
+        let network = match config.prior {
+            PriorKind::Network => Some(Mutex::new(prior::DisplacementPrior::load(
+                &root.join(&config.prior_model),
+            )?)),
+            PriorKind::Constant => None,
+        };
+        let mut generator = Self::from_parts(config, model.faces().to_vec(), bare, vertex_regions);
+        generator.network = network;
+        Ok(generator)
     }
 
     /// A generator over any closed mesh topology (`bare`: per vertex, kept at 0).
@@ -221,6 +249,7 @@ impl Generator {
             neighbours,
             bare,
             vertex_regions,
+            network: None,
         }
     }
 
@@ -267,7 +296,10 @@ impl Generator {
         }
         let bodies: Vec<TriMesh> = people
             .iter()
-            .map(|p| TriMesh::new(p.vertices.to_vec(), self.faces.clone()))
+            .map(|p| {
+                TriMesh::new(p.vertices.to_vec(), self.faces.clone())
+                    .with_labels(self.vertex_regions.clone())
+            })
             .collect();
         let normals: Vec<Vec<[f32; 3]>> = bodies.iter().map(|b| b.vertex_normals()).collect();
         let body_render = self.render(camera, &bodies)?;
@@ -276,6 +308,7 @@ impl Generator {
             .iter()
             .map(|p| p.mask.filter(|m| m.iter().any(|&v| v != 0)))
             .collect();
+        let priors = self.network_priors(camera, image, &masks, &bodies)?;
 
         let out: Vec<Clothed> = people
             .par_iter()
@@ -290,8 +323,13 @@ impl Generator {
                 &masks,
                 &self.config,
             );
+            let prior = priors.as_ref().and_then(|d| d[i].as_deref());
             let warning = match masks[i] {
                 Some(_) => None,
+                None if prior.is_some() => Some(format!(
+                    "person {}: no visible mask pixels: its clothed mesh is the network's prior displacement of the body alone",
+                    p.person_id
+                )),
                 None => Some(format!(
                     "person {}: no visible mask pixels: its clothed mesh is the body with the {:.1} cm cloth layer of the prior",
                     p.person_id,
@@ -299,7 +337,7 @@ impl Generator {
                 )),
             };
             let targets = self.median_filtered(&targets);
-            let mut displacement = self.solve_displacement(&targets);
+            let mut displacement = self.solve_displacement(&targets, prior);
             self.unfold(p.vertices, &normals[i], &mut displacement);
             Clothed {
                 person_id: p.person_id,
@@ -418,8 +456,57 @@ impl Generator {
         }
     }
 
-    /// Gauss-Seidel on the displacement field's normal equations.
-    fn solve_displacement(&self, targets: &[(u32, f32)]) -> Vec<f32> {
+    /// The network's prior displacement per person (`None` without the network; a person's
+    /// entry `None` when their body is not in front of the camera), clamped to
+    /// `0..=max_displacement_m`.
+    fn network_priors(
+        &self,
+        camera: &PinholeCamera,
+        image: Option<Image<'_>>,
+        masks: &[Option<&[u8]>],
+        bodies: &[TriMesh],
+    ) -> Result<Option<Vec<Option<Vec<f32>>>>, GenerateError> {
+        let Some(network) = &self.network else {
+            return Ok(None);
+        };
+        let inputs: Vec<Option<Vec<u8>>> = (0..bodies.len())
+            .into_par_iter()
+            .map(|i| prior::person_input(camera, image, masks, bodies, i))
+            .collect::<Result<_, _>>()?;
+        let batch: Vec<Vec<u8>> = inputs.iter().flatten().cloned().collect();
+        let mut predicted = network
+            .lock()
+            .map_err(|_| {
+                GenerateError::Render("the displacement network's lock is poisoned".into())
+            })?
+            .predict(&batch, self.bare.len())?
+            .into_iter();
+        let max = self.config.max_displacement_m;
+        Ok(Some(
+            inputs
+                .iter()
+                .map(|input| {
+                    input.as_ref()?;
+                    let d = predicted.next()?;
+                    Some(
+                        d.iter()
+                            .map(|x| {
+                                if x.is_finite() {
+                                    x.clamp(0.0, max)
+                                } else {
+                                    0.0
+                                }
+                            })
+                            .collect(),
+                    )
+                })
+                .collect(),
+        ))
+    }
+
+    /// Gauss-Seidel on the displacement field's normal equations; `d0` per vertex is the prior's
+    /// (the constant cloth layer when `None`).
+    fn solve_displacement(&self, targets: &[(u32, f32)], d0: Option<&[f32]>) -> Vec<f32> {
         let c = &self.config;
         let n = self.bare.len();
         let mut weight = vec![0.0f32; n];
@@ -431,11 +518,12 @@ impl Generator {
         let prior: Vec<(f32, f32)> = self
             .bare
             .iter()
-            .map(|&b| {
+            .enumerate()
+            .map(|(v, &b)| {
                 if b {
                     (1e3, 0.0)
                 } else {
-                    (c.prior_weight, c.base_offset_m)
+                    (c.prior_weight, d0.map_or(c.base_offset_m, |d| d[v]))
                 }
             })
             .collect();

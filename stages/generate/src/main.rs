@@ -16,7 +16,7 @@ troupe_graph::stage_spec! {
     SPEC: "generate", "a complete clothed mesh per person: the refined body displaced to the person's silhouette, coloured from the image";
     inputs: FRAMES: FrameSchema = required("frames"), PEOPLE: PeopleSchema = required("people"), BODIES: MeshesSchema = required("meshes");
     outputs: MESHES: MeshesSchema = "meshes";
-    paths: "body_model";
+    paths: "body_model", "prior_model";
 }
 
 fn main() -> ExitCode {

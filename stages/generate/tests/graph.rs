@@ -59,3 +59,28 @@ fn basketball1_gets_closed_clothed_meshes_coloured_from_the_photo() {
     assert!(!line.contains(" 0 outline targets"), "{line}");
     assert!(Path::new(&frame.join("overlay.png")).exists());
 }
+
+#[test]
+fn a_missing_displacement_network_fails_at_start_with_the_command_that_makes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let image = repo_root().join("examples/basketball1.png");
+    let missing = dir.path().join("no_such_prior.onnx");
+    let text = pipeline(
+        "generate-missing-model-test",
+        &format!("paths = [{image:?}], fov_deg = 60"),
+        &[
+            stage("preprocess"),
+            stage("generate").config(&format!("prior_model = {missing:?}")),
+            stage("export"),
+        ],
+    );
+    let out = dir.path();
+    let run = run_graph_text(&text, &out.join("graph.toml"), &out.join("run"), &[]);
+    assert!(!run.status.success(), "{}", run.stderr);
+    assert!(
+        run.stderr.contains("no_such_prior.onnx") && run.stderr.contains("tools/train_generate.py"),
+        "{}",
+        run.stderr
+    );
+    assert!(!out.join("run/scenes/frame_000000/scene.json").exists());
+}
