@@ -117,7 +117,8 @@ pub struct PreprocessConfig {
     pub occlusion_order: bool,
     /// People tracked across the frames of each stream (`track.rs`): `person_id` becomes a track id,
     /// stable across frames and kept through short occlusions; a track's stature becomes its stature
-    /// prior; its root translation is smoothed. For video and image sequences; off for unrelated
+    /// prior and its girth the body's; its last fit warm-starts the next; its root translation (and,
+    /// when asked, its pose) is smoothed. For video and image sequences; off for unrelated
     /// images (a data set of scenes), where it would tie strangers together.
     pub tracking: bool,
     pub track: crate::track::TrackingOptions,

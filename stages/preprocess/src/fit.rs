@@ -52,7 +52,7 @@ const SILHOUETTE_OUTLINE_CAP: f64 = 0.15;
 /// Weight of holding the stature while the silhouette changes the shape: residual per 1 % of it.
 const SILHOUETTE_STATURE: f64 = 10.0;
 /// The phenotypes the silhouette may change (the girth): gender, muscle, weight, proportions.
-const GIRTH_PHENOTYPES: [usize; 4] = [0, 2, 3, 5];
+pub const GIRTH_PHENOTYPES: [usize; 4] = [0, 2, 3, 5];
 
 /// How the fit runs.
 #[derive(Debug, Clone, Copy)]
@@ -137,6 +137,20 @@ pub struct BodyFit {
     pub median_error_px: f64,
     /// Number of 2D keypoints used.
     pub used_keypoints: usize,
+    /// The inverse kinematics' own shape (the 6 phenotypes), before a track's shape replaced its
+    /// girth ([`TrackPrior::girth`]): what this frame alone says of the person's shape.
+    pub free_shape: Vec<f64>,
+}
+
+/// What a person's track knows before the fit (`crate::track`).
+#[derive(Debug, Clone, Default)]
+pub struct TrackPrior {
+    /// The track's girth phenotypes (gender, muscle, weight, proportions: [`GIRTH_PHENOTYPES`]'
+    /// order): the body's girth is this instead of the inverse kinematics'.
+    pub girth: Option<[f64; 4]>,
+    /// The inverse kinematics' result of the track's previous frame: the inverse kinematics starts
+    /// from its body pose and shape (its global rotation still from this frame's torso).
+    pub warm_start: Option<BodyParams>,
 }
 
 /// Constants of the body model the fit needs, measured once.
@@ -419,12 +433,33 @@ impl Fitter {
         obs: &PersonObservation,
         options: &FitOptions,
     ) -> Result<BodyParams, ParamsError> {
+        self.inverse_kinematics_from(model, obs, options, None)
+    }
+
+    /// [`Self::inverse_kinematics`] started from `start`'s body pose and shape (a warm start)
+    /// instead of the neutral body's.
+    pub fn inverse_kinematics_from(
+        &self,
+        model: &BodyModel,
+        obs: &PersonObservation,
+        options: &FitOptions,
+        start: Option<&BodyParams>,
+    ) -> Result<BodyParams, ParamsError> {
         let lm = &obs.landmarks_3d;
         let p = |i: usize| Vector3::new(lm[i][0] as f64, lm[i][1] as f64, lm[i][2] as f64);
         let mut params = model.neutral_params();
+        if let Some(start) = start {
+            if start.body_pose.len() == params.body_pose.len()
+                && start.shape.len() == params.shape.len()
+            {
+                params.body_pose.clone_from(&start.body_pose);
+                params.shape.clone_from(&start.shape);
+                params.global_rotation = start.global_rotation;
+            }
+        }
         if let Some(frame) = body_frame(p(23), p(24), p(11), p(12)) {
             params.global_rotation = rotation_vector(&(frame * self.neutral_frame.transpose()));
-        } else {
+        } else if start.is_none() {
             // no usable torso: upright, facing the camera
             params.global_rotation = [std::f64::consts::FRAC_PI_2, 0.0, 0.0];
         }
@@ -485,7 +520,27 @@ impl Fitter {
         obs: &PersonObservation,
         options: &FitOptions,
     ) -> Result<BodyFit, ParamsError> {
-        let ik = self.inverse_kinematics(model, obs, options)?;
+        self.fit_tracked(model, camera, obs, options, &TrackPrior::default())
+    }
+
+    /// [`Self::fit`] for a tracked person: the inverse kinematics warm-started from the track's
+    /// previous frame, and the body's girth the track's (the 2D fit holds the shape).
+    pub fn fit_tracked(
+        &self,
+        model: &BodyModel,
+        camera: &PinholeCamera,
+        obs: &PersonObservation,
+        options: &FitOptions,
+        track: &TrackPrior,
+    ) -> Result<BodyFit, ParamsError> {
+        let mut ik =
+            self.inverse_kinematics_from(model, obs, options, track.warm_start.as_ref())?;
+        let free_shape = ik.shape.clone();
+        if let Some(girth) = track.girth {
+            for (&q, &g) in GIRTH_PHENOTYPES.iter().zip(&girth) {
+                ik.shape[q] = g.clamp(0.0, 1.0);
+            }
+        }
         let used: Vec<usize> = (0..17)
             .filter(|&k| obs.keypoints_2d[k][2] >= options.min_keypoint_score)
             .collect();
@@ -507,9 +562,11 @@ impl Fitter {
             self.shift(&mut params, Vector3::new(0.0, 0.0, 3.0) - kp_mid);
         }
         let prior = ik.clone();
-        self.fit_2d(
+        let mut fit = self.fit_2d(
             model, camera, obs, options, params, &prior, ik, CAMERA_UP, None,
-        )
+        )?;
+        fit.free_shape = free_shape;
+        Ok(fit)
     }
 
     /// The fit again, in the scene found for everyone ([`crate::scene`]): the body scaled by
@@ -539,7 +596,7 @@ impl Fitter {
         prior.shape = shape;
         prior.global_rotation =
             rotation_vector((turn * Rotation3::new(v3(prior.global_rotation))).matrix());
-        self.fit_2d(
+        let mut fit = self.fit_2d(
             model,
             camera,
             obs,
@@ -549,7 +606,9 @@ impl Fitter {
             first.ik_params.clone(),
             up,
             silhouette,
-        )
+        )?;
+        fit.free_shape.clone_from(&first.free_shape);
+        Ok(fit)
     }
 
     /// Levenberg-Marquardt on the 2D keypoints from `params`, pulled towards `prior`'s pose and
@@ -690,6 +749,7 @@ impl Fitter {
             ]);
         Ok(BodyFit {
             height_m: model.standing_height(&params.shape)?,
+            free_shape: ik.shape.clone(),
             ik_params: ik,
             params,
             weak_camera,
@@ -1053,6 +1113,7 @@ mod tests {
             projected: [[0.0; 2]; 17],
             median_error_px: 0.0,
             used_keypoints: 17,
+            free_shape: params.shape.clone(),
             params,
         }
     }
@@ -1191,5 +1252,84 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// [`facing_person`] with BlazePose's world landmarks: the true body's keypoints, hip-centred.
+    fn facing_person_with_landmarks(
+        model: &BodyModel,
+        fitter: &Fitter,
+        shape: &[f64],
+    ) -> (BodyParams, PersonObservation) {
+        let (truth, mut obs) = facing_person(model, fitter, shape);
+        let kp = model.keypoints(&truth).expect("keypoints");
+        let hips = 0.5 * (v3(kp[11]) + v3(kp[12]));
+        for (l, a) in BLAZEPOSE_FROM_ANNY.iter().enumerate() {
+            if let Some(a) = *a {
+                let p = v3(kp[a]) - hips;
+                obs.landmarks_3d[l] = [p.x as f32, p.y as f32, p.z as f32, 1.0];
+            }
+        }
+        (truth, obs)
+    }
+
+    #[test]
+    fn a_track_s_girth_is_the_body_s_and_a_warm_start_fits_as_well_with_fewer_iterations() {
+        let model = fit_body();
+        let fitter = Fitter::new(&model).expect("fitter");
+        let (_, obs) =
+            facing_person_with_landmarks(&model, &fitter, &[0.3, 0.65, 0.6, 0.6, 0.5, 0.4]);
+        let options = FitOptions::default();
+        let cold = fitter
+            .fit(&model, &TEST_CAMERA, &obs, &options)
+            .expect("fit");
+        assert!(cold.median_error_px < 2.0, "{}", cold.median_error_px);
+        // the track's girth replaces the frame's own; what the frame said is kept beside it
+        let girth = [0.8, 0.2, 0.3, 0.7];
+        let tracked = fitter
+            .fit_tracked(
+                &model,
+                &TEST_CAMERA,
+                &obs,
+                &options,
+                &TrackPrior {
+                    girth: Some(girth),
+                    warm_start: None,
+                },
+            )
+            .expect("fit");
+        for (&q, &g) in GIRTH_PHENOTYPES.iter().zip(&girth) {
+            assert!(
+                (tracked.params.shape[q] - g).abs() < 0.01,
+                "phenotype {q}: {} for {g}",
+                tracked.params.shape[q]
+            );
+            assert!((tracked.free_shape[q] - cold.free_shape[q]).abs() < 1e-9);
+        }
+        // started from the last frame's inverse kinematics, 6 and 8 iterations fit as well as 15
+        let warm_options = FitOptions {
+            ik_iterations: 6,
+            fit_iterations: 8,
+            ..options
+        };
+        let warm = fitter
+            .fit_tracked(
+                &model,
+                &TEST_CAMERA,
+                &obs,
+                &warm_options,
+                &TrackPrior {
+                    girth: None,
+                    warm_start: Some(cold.ik_params.clone()),
+                },
+            )
+            .expect("fit");
+        assert!(
+            warm.median_error_px < cold.median_error_px + 0.5,
+            "warm {} px, cold {} px",
+            warm.median_error_px,
+            cold.median_error_px
+        );
+        let root_gap = (v3(warm.root) - v3(cold.root)).norm();
+        assert!(root_gap < 0.02, "roots {root_gap} m apart");
     }
 }

@@ -539,8 +539,37 @@ impl Preprocessor {
             .collect();
         let (fitter, fit_body, mesh_body) = (&self.fitter, &self.fit_body, &self.mesh_body);
         let same_body = self.config.mesh_body == self.config.fit_body;
-        let mut fits = par_map(&observations, self.config.workers, |obs| {
-            Ok::<_, PreprocessError>(fitter.fit(fit_body, &camera, obs, &options)?)
+        // what each person's track knows: its girth, and its last fit to start from (with fewer
+        // iterations)
+        let frame_index = position.map(|at| at.frame_index);
+        let track_priors: Vec<(fit::TrackPrior, FitOptions)> = ids
+            .iter()
+            .map(|&id| {
+                let (Some(t), Some(frame)) = (&tracker, frame_index) else {
+                    return (fit::TrackPrior::default(), options);
+                };
+                let prior = fit::TrackPrior {
+                    girth: t.shape_prior(id),
+                    warm_start: t.warm_start(id, frame).cloned(),
+                };
+                let mut o = options;
+                if prior.warm_start.is_some() {
+                    o.ik_iterations = self.config.track.warm_ik_iterations;
+                    o.fit_iterations = self.config.track.warm_fit_iterations;
+                }
+                (prior, o)
+            })
+            .collect();
+        let items: Vec<usize> = (0..observations.len()).collect();
+        let mut fits = par_map(&items, self.config.workers, |&i| {
+            let (prior, o) = &track_priors[i];
+            Ok::<_, PreprocessError>(fitter.fit_tracked(
+                fit_body,
+                &camera,
+                &observations[i],
+                o,
+                prior,
+            )?)
         })?;
         // 3b. one scene for everyone: common ground, stature priors, then each body fitted again in it
         let mut scene = None;
@@ -598,7 +627,7 @@ impl Preprocessor {
                     fit_body,
                     &camera,
                     &observations[i],
-                    &options,
+                    &track_priors[i].1,
                     &first[i],
                     solved.scales[i],
                     solved.up,
@@ -613,6 +642,9 @@ impl Preprocessor {
                 if self.config.scene {
                     t.observe_stature(id, f.height_m);
                 }
+                t.observe_shape(id, fit::GIRTH_PHENOTYPES.map(|q| f.free_shape[q]));
+                t.observe_fit(id, at.frame_index, &f.ik_params);
+                t.smooth_pose(id, at.time_s, &mut f.params);
                 let smoothed = t.smooth_translation(id, at.time_s, f.root);
                 for (a, s) in smoothed.iter().enumerate() {
                     let delta = s - f.root[a];

@@ -1,6 +1,7 @@
 //! People tracked across the frames of a stream: each person found in a frame is given the id of
-//! the track it continues, so that `person_id` is a track id; a track keeps its stature, and its
-//! root translation is smoothed over time.
+//! the track it continues, so that `person_id` is a track id; a track keeps its stature and its body's
+//! girth (the median of its frames' own), its last fit warm-starts the next frame's, and its root
+//! translation (and, when asked, its pose) is smoothed over time.
 //!
 //! Matching is on MoveNet's boxes and keypoints, before any fitting (so that the fit can use the
 //! track's stature): a track's box is moved by its velocity to the frame, and each person goes to the
@@ -14,8 +15,10 @@
 //! lags by little. It is causal (no look-ahead): live input gets no extra latency. It runs on the
 //! root's direction from the camera (x/z, y/z) and its log depth, each with its own settings: a
 //! single image places a person's direction to a fraction of a pixel but their depth only to a few
-//! per cent (from their stature and apparent size), so depth is smoothed harder.
+//! per cent (from their stature and apparent size), so depth is smoothed harder. The pose's
+//! rotations get the same filter on the rotation group (`pose_min_cutoff_hz`, off by default).
 
+use troupe_body::BodyParams;
 use troupe_nn::perception::{BoundingBox, Person};
 
 /// How people are tracked (the preprocess config's `tracking` table).
@@ -56,7 +59,31 @@ pub struct TrackingOptions {
     pub depth_beta: f64,
     /// Cutoff of the speed estimates (Hz).
     pub speed_cutoff_hz: f64,
+    /// The track's shape: with `fixed_shape`, the body's girth phenotypes (gender, muscle, weight,
+    /// proportions) are, once the track has been seen `min_shape_frames` times, the median (each
+    /// phenotype's) of the inverse kinematics' own girth over its last `shape_frames` frames,
+    /// instead of each frame's own (the height phenotype follows the track's stature, above).
+    pub fixed_shape: bool,
+    pub shape_frames: usize,
+    pub min_shape_frames: usize,
+    /// Warm start: with `warm_start`, a person whose track was fitted at most
+    /// [`WARM_START_MAX_GAP`] frames before has the inverse kinematics start from that frame's
+    /// result (body pose and shape; the global rotation still from this frame's torso), and both
+    /// fits run at most `warm_ik_iterations` / `warm_fit_iterations` Levenberg-Marquardt
+    /// iterations instead of `ik_iterations` / `fit_iterations`.
+    pub warm_start: bool,
+    pub warm_ik_iterations: usize,
+    pub warm_fit_iterations: usize,
+    /// One-euro filter of the body's rotations (the global rotation and each bone's, on the
+    /// rotation group: each step taken as a rotation vector from the filtered rotation): cutoff
+    /// at rest (Hz) and its rise with angular speed (Hz per rad/s); `pose_min_cutoff_hz` = 0: the
+    /// pose is not smoothed.
+    pub pose_min_cutoff_hz: f64,
+    pub pose_beta: f64,
 }
+
+/// A track fitted at most this many frames before a frame warm-starts its fit.
+pub const WARM_START_MAX_GAP: u64 = 3;
 
 impl Default for TrackingOptions {
     fn default() -> Self {
@@ -76,6 +103,14 @@ impl Default for TrackingOptions {
             depth_min_cutoff_hz: 0.5,
             depth_beta: 2.0,
             speed_cutoff_hz: 1.0,
+            fixed_shape: true,
+            shape_frames: 120,
+            min_shape_frames: 3,
+            warm_start: true,
+            warm_ik_iterations: 6,
+            warm_fit_iterations: 8,
+            pose_min_cutoff_hz: 0.0,
+            pose_beta: 0.0,
         }
     }
 }
@@ -102,12 +137,22 @@ impl TrackingOptions {
         if self.stature_frames == 0 || self.min_stature_frames == 0 {
             return Err("tracking.stature_frames and min_stature_frames must be at least 1".into());
         }
+        if self.shape_frames == 0 || self.min_shape_frames == 0 {
+            return Err("tracking.shape_frames and min_shape_frames must be at least 1".into());
+        }
+        if self.warm_ik_iterations == 0 || self.warm_fit_iterations == 0 {
+            return Err(
+                "tracking.warm_ik_iterations and warm_fit_iterations must be at least 1".into(),
+            );
+        }
         for (name, v) in [
             ("min_cutoff_hz", self.min_cutoff_hz),
             ("beta", self.beta),
             ("depth_min_cutoff_hz", self.depth_min_cutoff_hz),
             ("depth_beta", self.depth_beta),
             ("speed_cutoff_hz", self.speed_cutoff_hz),
+            ("pose_min_cutoff_hz", self.pose_min_cutoff_hz),
+            ("pose_beta", self.pose_beta),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("tracking.{name} = {v} must be 0 or more"));
@@ -136,7 +181,12 @@ struct Track {
     last_frame: u64,
     /// Fitted statures of the last frames, metres (at most `stature_frames`).
     statures: Vec<f64>,
+    /// The inverse kinematics' own girth phenotypes of the last frames (at most `shape_frames`).
+    shapes: Vec<[f64; 4]>,
+    /// The frame the track was last fitted in and that fit's inverse kinematics' result.
+    warm: Option<(u64, BodyParams)>,
     filter: Option<OneEuro3>,
+    pose_filter: Option<PoseFilter>,
     /// BlazePose's landmarks (image pixels: x, y, visibility) and the person's score when last
     /// seen, for following them without MoveNet.
     landmarks: Option<[[f32; 3]; 33]>,
@@ -369,7 +419,10 @@ impl Tracker {
                         velocity: [0.0; 2],
                         last_frame: frame,
                         statures: Vec::new(),
+                        shapes: Vec::new(),
+                        warm: None,
                         filter: None,
+                        pose_filter: None,
                         landmarks: None,
                         score: p.score,
                     });
@@ -410,6 +463,83 @@ impl Tracker {
                 }
             }
         }
+    }
+
+    /// The girth phenotypes track `id`'s body takes (gender, muscle, weight, proportions), once it
+    /// has been seen `min_shape_frames` times: each one's median over its last frames.
+    pub fn shape_prior(&self, id: u32) -> Option<[f64; 4]> {
+        let o = &self.options;
+        let t = self.tracks.iter().find(|t| t.id == id)?;
+        if !o.fixed_shape || t.shapes.len() < o.min_shape_frames {
+            return None;
+        }
+        Some(std::array::from_fn(|q| {
+            let mut v: Vec<f64> = t.shapes.iter().map(|s| s[q]).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        }))
+    }
+
+    /// Records the girth phenotypes the inverse kinematics gave track `id` in a frame, by itself.
+    pub fn observe_shape(&mut self, id: u32, girth: [f64; 4]) {
+        let keep = self.options.shape_frames;
+        if let Some(t) = self.track_mut(id) {
+            if girth.iter().all(|g| g.is_finite()) {
+                t.shapes.push(girth);
+                if t.shapes.len() > keep {
+                    t.shapes.remove(0);
+                }
+            }
+        }
+    }
+
+    /// The inverse kinematics' result to warm-start track `id`'s fit in `frame` from (with
+    /// `warm_start`, when it was fitted at most [`WARM_START_MAX_GAP`] frames before).
+    pub fn warm_start(&self, id: u32, frame: u64) -> Option<&BodyParams> {
+        if !self.options.warm_start {
+            return None;
+        }
+        let t = self.tracks.iter().find(|t| t.id == id)?;
+        let (at, params) = t.warm.as_ref()?;
+        (*at < frame && frame - at <= WARM_START_MAX_GAP).then_some(params)
+    }
+
+    /// Records track `id`'s inverse kinematics' result in `frame`.
+    pub fn observe_fit(&mut self, id: u32, frame: u64, ik_params: &BodyParams) {
+        if let Some(t) = self.track_mut(id) {
+            t.warm = Some((frame, ik_params.clone()));
+        }
+    }
+
+    /// Track `id`'s body rotations (global rotation and bone rotations, rotation vectors) at
+    /// `time_s`, smoothed by the one-euro filter on the rotation group; unchanged when pose
+    /// smoothing is off or the track is new.
+    pub fn smooth_pose(&mut self, id: u32, time_s: f64, params: &mut BodyParams) {
+        let (cutoff, beta, speed_cutoff) = (
+            self.options.pose_min_cutoff_hz,
+            self.options.pose_beta,
+            self.options.speed_cutoff_hz,
+        );
+        if cutoff <= 0.0 {
+            return;
+        }
+        let Some(t) = self.track_mut(id) else {
+            return;
+        };
+        let mut rotations = Vec::with_capacity(1 + params.body_pose.len());
+        rotations.push(params.global_rotation);
+        rotations.extend_from_slice(&params.body_pose);
+        let out = match &mut t.pose_filter {
+            Some(f) if f.value.len() == rotations.len() => {
+                f.filter(time_s, &rotations, cutoff, beta, speed_cutoff)
+            }
+            slot => {
+                *slot = Some(PoseFilter::new(time_s, &rotations));
+                rotations
+            }
+        };
+        params.global_rotation = out[0];
+        params.body_pose.copy_from_slice(&out[1..]);
     }
 
     /// Track `id`'s root translation (camera frame, metres) at `time_s`, smoothed; `translation`
@@ -486,6 +616,64 @@ impl OneEuro3 {
         }
         self.time_s = time_s;
         self.value
+    }
+}
+
+/// One-euro filters of rotations (rotation vectors), each step of the input taken on the rotation
+/// group: the filtered rotation moves towards the input by a share of the rotation between them,
+/// that share set by the cutoff, which rises with the filtered angular speed.
+#[derive(Debug, Clone)]
+struct PoseFilter {
+    time_s: f64,
+    value: Vec<[f64; 3]>,
+    /// Angular speed, rad/s.
+    speed: Vec<f64>,
+}
+
+fn rotation(r: &[f64; 3]) -> nalgebra::Rotation3<f64> {
+    nalgebra::Rotation3::new(nalgebra::Vector3::new(r[0], r[1], r[2]))
+}
+
+impl PoseFilter {
+    fn new(time_s: f64, value: &[[f64; 3]]) -> Self {
+        Self {
+            time_s,
+            value: value.to_vec(),
+            speed: vec![0.0; value.len()],
+        }
+    }
+
+    fn filter(
+        &mut self,
+        time_s: f64,
+        x: &[[f64; 3]],
+        min_cutoff_hz: f64,
+        beta: f64,
+        speed_cutoff_hz: f64,
+    ) -> Vec<[f64; 3]> {
+        let dt = time_s - self.time_s;
+        if !(dt > 0.0 && dt.is_finite()) {
+            *self = Self::new(time_s, x);
+            return x.to_vec();
+        }
+        let alpha = |cutoff_hz: f64| {
+            let tau = 1.0 / (2.0 * std::f64::consts::PI * cutoff_hz.max(1e-9));
+            1.0 / (1.0 + tau / dt)
+        };
+        let a_speed = alpha(speed_cutoff_hz);
+        for (i, xi) in x.iter().enumerate() {
+            let current = rotation(&self.value[i]);
+            // the step from the filtered rotation to the input, in the filtered one's frame
+            let step = (current.inverse() * rotation(xi)).scaled_axis();
+            let raw_speed = step.norm() / dt;
+            self.speed[i] += a_speed * (raw_speed - self.speed[i]);
+            let a = alpha(min_cutoff_hz + beta * self.speed[i]);
+            let next = current * nalgebra::Rotation3::new(step * a);
+            let v = next.scaled_axis();
+            self.value[i] = [v.x, v.y, v.z];
+        }
+        self.time_s = time_s;
+        self.value.clone()
     }
 }
 
@@ -623,5 +811,105 @@ mod tests {
             lag = x - t.smooth_translation(id, k as f64 / 30.0, [x, 0.0, 3.0])[0];
         }
         assert!(lag > 0.0 && lag < 0.1, "{lag}");
+    }
+
+    #[test]
+    fn a_track_s_shape_is_the_median_of_its_frames_and_only_when_on() {
+        let mut t = Tracker::new(TrackingOptions::default(), 0.3);
+        let id = t.assign(0, &[person(100.0, 200.0, 200.0)])[0];
+        t.observe_shape(id, [0.2, 0.5, 0.5, 0.5]);
+        t.observe_shape(id, [0.9, 0.6, 0.1, 0.5]);
+        assert_eq!(t.shape_prior(id), None);
+        t.observe_shape(id, [0.3, 0.4, 0.6, 0.5]);
+        assert_eq!(t.shape_prior(id), Some([0.3, 0.5, 0.5, 0.5]));
+        // a frame far off moves it by little: the median of the last 120 frames
+        for _ in 0..40 {
+            t.observe_shape(id, [0.3, 0.4, 0.6, 0.5]);
+        }
+        t.observe_shape(id, [1.0, 1.0, 0.0, 0.0]);
+        assert_eq!(t.shape_prior(id), Some([0.3, 0.4, 0.6, 0.5]));
+        let options = TrackingOptions {
+            fixed_shape: false,
+            ..Default::default()
+        };
+        let mut off = Tracker::new(options, 0.3);
+        let id = off.assign(0, &[person(100.0, 200.0, 200.0)])[0];
+        for _ in 0..5 {
+            off.observe_shape(id, [0.3, 0.4, 0.6, 0.5]);
+        }
+        assert_eq!(off.shape_prior(id), None);
+    }
+
+    #[test]
+    fn a_fit_warm_starts_the_track_s_next_frames_only() {
+        let mut t = Tracker::new(TrackingOptions::default(), 0.3);
+        let id = t.assign(10, &[person(100.0, 200.0, 200.0)])[0];
+        assert!(t.warm_start(id, 10).is_none());
+        let params = BodyParams {
+            shape: vec![0.5; 6],
+            global_rotation: [1.0, 0.0, 0.0],
+            body_pose: vec![[0.1, 0.0, 0.0]; 3],
+            translation: [0.0; 3],
+        };
+        t.observe_fit(id, 10, &params);
+        assert_eq!(t.warm_start(id, 11), Some(&params));
+        assert_eq!(t.warm_start(id, 13), Some(&params));
+        assert!(t.warm_start(id, 10).is_none());
+        assert!(t.warm_start(id, 14).is_none());
+        let options = TrackingOptions {
+            warm_start: false,
+            ..Default::default()
+        };
+        let mut off = Tracker::new(options, 0.3);
+        let id = off.assign(10, &[person(100.0, 200.0, 200.0)])[0];
+        off.observe_fit(id, 10, &params);
+        assert!(off.warm_start(id, 11).is_none());
+    }
+
+    #[test]
+    fn pose_smoothing_calms_a_still_bone_and_follows_a_turning_one() {
+        let options = TrackingOptions {
+            pose_min_cutoff_hz: 1.5,
+            pose_beta: 0.5,
+            ..Default::default()
+        };
+        let mut t = Tracker::new(options, 0.3);
+        let id = t.assign(0, &[person(100.0, 200.0, 200.0)])[0];
+        let angle_to =
+            |r: [f64; 3], truth: [f64; 3]| (rotation(&r).inverse() * rotation(&truth)).angle();
+        // a still bone near a half turn (where rotation vectors wrap), +-0.1 rad of noise about
+        // another axis
+        let still = [0.0, 0.0, 3.1];
+        let mut worst = 0.0f64;
+        for k in 0..90 {
+            let noise = if k % 2 == 0 { 0.1 } else { -0.1 };
+            let r = (rotation(&still) * rotation(&[noise, 0.0, 0.0])).scaled_axis();
+            let mut p = BodyParams {
+                shape: vec![0.5; 6],
+                global_rotation: [0.0; 3],
+                body_pose: vec![[r.x, r.y, r.z]],
+                translation: [0.0; 3],
+            };
+            t.smooth_pose(id, k as f64 / 30.0, &mut p);
+            if k > 30 {
+                worst = worst.max(angle_to(p.body_pose[0], still));
+            }
+        }
+        assert!(worst < 0.03, "{worst} rad from the still bone");
+        // turning at 2 rad/s about y (through the half turn): it lags by less than 0.15 rad
+        let id = t.assign(200, &[person(400.0, 200.0, 200.0)])[0];
+        let mut lag = 0.0;
+        for k in 0..60 {
+            let truth = [0.0, 2.0 * k as f64 / 30.0, 0.0];
+            let mut p = BodyParams {
+                shape: vec![0.5; 6],
+                global_rotation: truth,
+                body_pose: vec![],
+                translation: [0.0; 3],
+            };
+            t.smooth_pose(id, k as f64 / 30.0, &mut p);
+            lag = angle_to(p.global_rotation, truth);
+        }
+        assert!(lag > 0.0 && lag < 0.15, "{lag} rad behind");
     }
 }

@@ -71,9 +71,9 @@ fn an_image_without_people_gives_an_empty_scene_and_a_warning() {
 
 /// Two seconds of the Sports2D clip (examples/sports2d_demo.mp4, frames 39-98) through
 /// graph/graphs/video.toml: the man walking along the bottom of the frame keeps one track id, one
-/// stature and a smooth path, while the man on the box beside him is another track.
+/// stature, one body shape and a smooth path, while the man on the box beside him is another track.
 #[test]
-fn video_graph_tracks_the_walking_man_with_one_id_and_a_smooth_path() {
+fn video_graph_tracks_the_walking_man_with_one_id_one_shape_and_a_smooth_path() {
     for b in ["troupe-contact", "troupe-refine"] {
         binary(b);
     }
@@ -116,10 +116,17 @@ fn video_graph_tracks_the_walking_man_with_one_id_and_a_smooth_path() {
                     .iter()
                     .map(|v| v.as_f64().unwrap())
                     .collect();
+                let shape: Vec<f64> = b["shape"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect();
                 walker.push((
                     p["person_id"].as_u64().unwrap(),
                     b["height_m"].as_f64().unwrap(),
                     tr,
+                    shape,
                 ));
             }
         }
@@ -141,6 +148,23 @@ fn video_graph_tracks_the_walking_man_with_one_id_and_a_smooth_path() {
         .iter()
         .fold((f64::MAX, f64::MIN), |(a, b), &h| (a.min(h), b.max(h)));
     assert!(hi - lo < 0.03, "stature {lo:.3}-{hi:.3} m");
+    // one body shape: the girth phenotypes (gender, muscle, weight, proportions) are the track's
+    // median, which moves by little from frame to frame (frame by frame, the proportions went
+    // 0.06-0.60 and jumped by up to 0.26 between frames)
+    for q in [0, 2, 3, 5] {
+        let values: Vec<f64> = walker[5..].iter().map(|w| w.3[q]).collect();
+        let step = values
+            .windows(2)
+            .map(|w| (w[1] - w[0]).abs())
+            .fold(0.0, f64::max);
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        assert!(
+            step < 0.05 && hi - lo < 0.2,
+            "phenotype {q}: {lo:.3}-{hi:.3}, steps up to {step:.3}"
+        );
+    }
     let mut jumps: Vec<f64> = walker
         .windows(2)
         .map(|w| {
