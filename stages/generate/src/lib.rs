@@ -70,6 +70,11 @@ pub struct GenerateConfig {
     pub prior: PriorKind,
     /// The displacement network (`tools/train_generate.py`).
     pub prior_model: PathBuf,
+    /// Tracked people (video, where `person_id` is a track id): a track's displacement is
+    /// averaged over the first `canonical_frames` frames in which the person is seen, then kept
+    /// as the track's canonical clothing and re-posed on every later frame's body. 0: every
+    /// frame is dressed on its own.
+    pub canonical_frames: usize,
 }
 
 /// What the displacement field falls back on where the image gives no outline target.
@@ -96,6 +101,7 @@ impl Default for GenerateConfig {
             margin_m: 0.002,
             prior: PriorKind::Constant,
             prior_model: "models/generate/displacement_prior.onnx".into(),
+            canonical_frames: 0,
         }
     }
 }
@@ -127,6 +133,59 @@ pub struct PersonInput<'a> {
     pub mask: Option<&'a [u8]>,
     /// Colour for a person of whom no pixel is seen.
     pub color: [u8; 4],
+    /// A displacement fixed earlier (a tracked person's canonical clothing, [`TrackClothing`]):
+    /// used as it is on this body instead of being fitted again.
+    pub canonical: Option<&'a [f32]>,
+}
+
+/// The canonical clothing of tracked people: per (stream, track id), the displacement averaged
+/// over the first `frames` frames in which the person was seen (outline targets found), then
+/// fixed. A displacement over the body's vertices re-poses with the body, so the fixed one
+/// dresses every later frame's body (the paper: one canonical clothed mesh per person, skinned).
+#[derive(Debug, Clone, Default)]
+pub struct TrackClothing {
+    frames: usize,
+    tracks: std::collections::HashMap<(u32, u32), (Vec<f32>, usize)>,
+}
+
+impl TrackClothing {
+    pub fn new(frames: usize) -> Self {
+        Self {
+            frames,
+            tracks: Default::default(),
+        }
+    }
+
+    /// The track's canonical displacement, once it has been seen `frames` times.
+    pub fn canonical(&self, stream: u32, track: u32) -> Option<&[f32]> {
+        match self.tracks.get(&(stream, track)) {
+            Some((mean, n)) if self.frames > 0 && *n >= self.frames => Some(mean),
+            _ => None,
+        }
+    }
+
+    /// Adds a frame's fitted clothing of a track that is not fixed yet; a person of whom nothing
+    /// was seen does not count.
+    pub fn add(&mut self, stream: u32, clothed: &Clothed) {
+        if self.frames == 0 || clothed.targets == 0 || clothed.warning.is_some() {
+            return;
+        }
+        let (sum, n) = self
+            .tracks
+            .entry((stream, clothed.person_id))
+            .or_insert_with(|| (vec![0.0; clothed.displacement.len()], 0));
+        if *n >= self.frames || sum.len() != clothed.displacement.len() {
+            return;
+        }
+        for (s, d) in sum.iter_mut().zip(&clothed.displacement) {
+            *s += d;
+        }
+        *n += 1;
+        if *n == self.frames {
+            let k = *n as f32;
+            sum.iter_mut().for_each(|s| *s /= k);
+        }
+    }
 }
 
 /// The image the colours are sampled from: RGB8, the camera's size.
@@ -308,7 +367,8 @@ impl Generator {
             .iter()
             .map(|p| p.mask.filter(|m| m.iter().any(|&v| v != 0)))
             .collect();
-        let priors = self.network_priors(camera, image, &masks, &bodies)?;
+        let fitted: Vec<bool> = people.iter().map(|p| p.canonical.is_none()).collect();
+        let priors = self.network_priors(camera, image, &masks, &bodies, &fitted)?;
 
         let out: Vec<Clothed> = people
             .par_iter()
@@ -323,6 +383,18 @@ impl Generator {
                 &masks,
                 &self.config,
             );
+            if let Some(fixed) = p.canonical.filter(|d| d.len() == n) {
+                return Clothed {
+                    person_id: p.person_id,
+                    positions: displaced(p.vertices, &normals[i], fixed),
+                    colors: Vec::new(),
+                    displacement: fixed.to_vec(),
+                    targets: 0,
+                    seen_share: 0.0,
+                    depenetrated: 0,
+                    warning: None,
+                };
+            }
             let prior = priors.as_ref().and_then(|d| d[i].as_deref());
             let warning = match masks[i] {
                 Some(_) => None,
@@ -457,7 +529,7 @@ impl Generator {
     }
 
     /// The network's prior displacement per person (`None` without the network; a person's
-    /// entry `None` when their body is not in front of the camera), clamped to
+    /// entry `None` when not `wanted` or their body is not in front of the camera), clamped to
     /// `0..=max_displacement_m`.
     fn network_priors(
         &self,
@@ -465,13 +537,17 @@ impl Generator {
         image: Option<Image<'_>>,
         masks: &[Option<&[u8]>],
         bodies: &[TriMesh],
+        wanted: &[bool],
     ) -> Result<Option<Vec<Option<Vec<f32>>>>, GenerateError> {
         let Some(network) = &self.network else {
             return Ok(None);
         };
         let inputs: Vec<Option<Vec<u8>>> = (0..bodies.len())
             .into_par_iter()
-            .map(|i| prior::person_input(camera, image, masks, bodies, i))
+            .map(|i| match wanted[i] {
+                true => prior::person_input(camera, image, masks, bodies, i),
+                false => Ok(None),
+            })
             .collect::<Result<_, _>>()?;
         let batch: Vec<Vec<u8>> = inputs.iter().flatten().cloned().collect();
         let mut predicted = network
@@ -902,6 +978,7 @@ mod tests {
             vertices,
             mask: Some(mask),
             color,
+            canonical: None,
         }
     }
 
@@ -1037,6 +1114,46 @@ mod tests {
             .filter(|&&p| sdf.signed_distance(p) < -0.005)
             .count();
         assert_eq!(inside, 0, "vertices deeper than 5 mm inside the other");
+    }
+
+    #[test]
+    fn a_track_keeps_the_mean_of_its_first_frames_and_reposes_it() {
+        let (g, sphere) = sphere_generator(GenerateConfig::default());
+        let cam = camera();
+        let mut tracks = TrackClothing::new(2);
+        let mut seen = Vec::new();
+        for radius in [40.0, 50.0] {
+            let mask = disc(radius);
+            let p = person(7, &sphere.positions, &mask, [1, 2, 3, 255]);
+            let out = g.generate(&cam, None, &[p]).unwrap();
+            assert!(tracks.canonical(0, 7).is_none());
+            tracks.add(0, &out[0]);
+            seen.push(out[0].displacement.clone());
+        }
+        let fixed = tracks.canonical(0, 7).unwrap().to_vec();
+        for (v, d) in fixed.iter().enumerate() {
+            assert!((d - 0.5 * (seen[0][v] + seen[1][v])).abs() < 1e-6);
+        }
+        assert!(tracks.canonical(1, 7).is_none(), "another stream's track");
+        // a later frame: the body has moved; the clothing moves with it, whatever the mask says
+        let moved: Vec<[f32; 3]> = sphere
+            .positions
+            .iter()
+            .map(|p| [p[0] + 0.1, p[1], p[2]])
+            .collect();
+        let mask = disc(10.0);
+        let mut p = person(7, &moved, &mask, [1, 2, 3, 255]);
+        p.canonical = tracks.canonical(0, 7);
+        let out = g.generate(&cam, None, &[p]).unwrap();
+        assert_eq!(out[0].displacement, fixed);
+        assert_eq!(out[0].targets, 0);
+        let normals = TriMesh::new(moved.clone(), g.faces().to_vec()).vertex_normals();
+        for v in 0..moved.len() {
+            for k in 0..3 {
+                let want = moved[v][k] + fixed[v] * normals[v][k];
+                assert!((out[0].positions[v][k] - want).abs() < 1e-6);
+            }
+        }
     }
 
     #[test]

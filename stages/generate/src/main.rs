@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 use std::time::Instant;
 
-use troupe_generate::{Clothed, GenerateConfig, Generator, Image, PersonInput};
+use troupe_generate::{Clothed, GenerateConfig, Generator, Image, PersonInput, TrackClothing};
 use troupe_graph::recording::rerun;
 use troupe_graph::stage;
 use troupe_schemas::{
@@ -21,8 +21,10 @@ troupe_graph::stage_spec! {
 
 fn main() -> ExitCode {
     stage::main(&SPEC, |stage, config: GenerateConfig| {
+        let mut tracks = TrackClothing::new(config.canonical_frames);
         let generator = Generator::load(config, &stage::files_root())?;
         stage.for_each_frame(|ctx, joined| {
+            let stream = joined.key.stream_id;
             let start = Instant::now();
             let frame: Frame = joined.get(FRAMES)?;
             let people: People = joined.get(PEOPLE)?;
@@ -49,6 +51,7 @@ fn main() -> ExitCode {
                         vertices: m.positions,
                         mask,
                         color: m.record.color,
+                        canonical: tracks.canonical(stream, id),
                     }
                 })
                 .collect();
@@ -58,6 +61,10 @@ fn main() -> ExitCode {
                 rgb: frame.pixels,
             };
             let clothed = generator.generate(&camera, Some(image), &inputs)?;
+            drop(inputs);
+            for c in &clothed {
+                tracks.add(stream, c);
+            }
             let mut out = MeshesBuf::default();
             for (c, m) in clothed.iter().zip(&views) {
                 out.push(

@@ -70,7 +70,7 @@ fn a_missing_displacement_network_fails_at_start_with_the_command_that_makes_it(
         &format!("paths = [{image:?}], fov_deg = 60"),
         &[
             stage("preprocess"),
-            stage("generate").config(&format!("prior_model = {missing:?}")),
+            stage("generate").config(&format!(r#"prior = "network", prior_model = {missing:?}"#)),
             stage("export"),
         ],
     );
