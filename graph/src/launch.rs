@@ -127,6 +127,10 @@ pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<
     let run_id = new_run_id();
     let recording_id = format!("troupe-{}-{run_id}", graph.name);
     let resources = RunResources::new(&run_id);
+    // the viewer layout first, so that a live viewer shows it before any stage's data arrives; kept
+    // (for `connect`) until the run ends
+    let _layout = crate::layout::send_layout(&options.rerun, &recording_id)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     eprintln!(
         "troupe: run {run_id} of {} ({} stages) -> {}",
         graph.file.display(),

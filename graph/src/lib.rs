@@ -12,6 +12,7 @@ pub mod config;
 pub mod describe;
 pub mod file;
 pub mod launch;
+pub mod layout;
 pub mod recording;
 pub mod signal;
 pub mod stage;

@@ -197,7 +197,8 @@ pub fn person_label_images<'a>(
 }
 
 /// Logs [`person_label_images`]' two images over the camera image, at
-/// `world/camera/image/masks` and `world/camera/image/part_masks`.
+/// `world/camera/image/masks` and `world/camera/image/part_masks`, with label 0 (background)
+/// transparent.
 pub fn log_person_masks(
     rec: &rerun::RecordingStream,
     size: [u32; 2],
@@ -205,6 +206,12 @@ pub fn log_person_masks(
     part_ids: Vec<u8>,
 ) {
     let image = "world/camera/image";
+    // label 0 is the background: transparent, so that only the people are tinted
+    let background = rerun::AnnotationContext::new([(0, "background", rerun::Rgba32::TRANSPARENT)]);
+    for entity in ["masks", "part_masks"] {
+        rec.log_static(format!("{image}/{entity}"), &background)
+            .ok();
+    }
     rec.log(
         format!("{image}/masks"),
         &segmentation_image(mask_ids, size),

@@ -467,6 +467,19 @@ impl Stage {
         let mut ended = vec![false; n];
         // every stage's time per frame, one curve per stage under `timing/`
         let timing_path = format!("timing/{}", self.ctx.stage_id);
+        if self.ctx.recorder.enabled() {
+            // drawn as a line with a marker at each frame: a photo's one point per stage shows too
+            let path = timing_path.clone();
+            self.ctx.recorder.log(move |rec| {
+                rec.log_static(path.as_str(), &rerun::SeriesLines::new().with_widths([1.5]))
+                    .ok();
+                rec.log_static(
+                    path.as_str(),
+                    &rerun::SeriesPoints::new().with_marker_sizes([4.0]),
+                )
+                .ok();
+            });
+        }
         let mut stale = 0u64;
         // time from each frame's capture (its header's wall-clock timestamp) to its handling here
         let mut latencies_ms = Samples::default();

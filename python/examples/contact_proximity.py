@@ -331,6 +331,15 @@ def frame_json(frame_index: int, threshold: float, pairs: list[dict]) -> dict:
     }
 
 
+def signature_image(signature: np.ndarray, scale: int = 4) -> np.ndarray:
+    """The signature as the Rust stage logs it (`stages/contact/src/log.rs`): a heat image (black,
+    red, yellow, white), `scale` pixels an entry, row r = region r of a."""
+    p = np.clip(signature.astype(np.float32), 0.0, 1.0) * 3.0
+    rgb = np.stack([p, p - 1.0, p - 2.0], axis=-1)
+    rgb = np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
+    return np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1)
+
+
 @stage(
     "contact",
     "per pair of people: contact probability, 75-region segmentations and 75x75 signature "
@@ -383,8 +392,8 @@ def contact(ctx, frames, people, meshes):
         ctx.log("contact/log", rr.TextLog(summary))
         for p in pairs:
             ctx.log(
-                f"contact/pairs/{p['person_a']}_{p['person_b']}/signature",
-                rr.Tensor(p["signature"].reshape(R, R), dim_names=["region_a", "region_b"]),
+                f"contact/signature/{p['person_a']}_{p['person_b']}",
+                rr.Image(signature_image(p["signature"].reshape(R, R))),
             )
 
 

@@ -52,6 +52,14 @@ class Recorder:
             except Exception as e:  # logging never stops the data path
                 print(f"warning: Rerun log of {path} failed: {e}", file=sys.stderr)
 
+    def log_static(self, path: str, *archetypes: Any) -> None:
+        """Like `log`, on every timeline (styles, annotation contexts)."""
+        if self.stream is not None:
+            try:
+                self.stream.log(path, *archetypes, static=True)
+            except Exception as e:  # logging never stops the data path
+                print(f"warning: Rerun log of {path} failed: {e}", file=sys.stderr)
+
     def close(self) -> None:
         if self.stream is not None:
             self.stream.flush()

@@ -426,6 +426,11 @@ def _for_each_frame(
     handled_ms: list[float] = []
     started_loop = time.monotonic()
     timing_path = f"timing/{ctx.stage_id}"
+    if ctx.recorder.enabled:
+        import rerun as rr
+
+        # as the Rust stages draw it: a line with a marker at each frame
+        ctx.recorder.log_static(timing_path, rr.SeriesLines(widths=[1.5]), rr.SeriesPoints(marker_sizes=[4.0]))
     unconnected = {k: None for k in spec.inputs if k not in names}
 
     def release(i: int, sample: Any) -> None:

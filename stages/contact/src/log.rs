@@ -1,6 +1,6 @@
 //! What the stage logs to Rerun per frame: each pair's signature as an image
 //! (`contact/signature/<a>_<b>`, 75 x 75 scaled up, rows = regions of a), a text summary, and every
-//! person's body in `world/people/<id>/contact` with vertex colours by contact probability (grey 0,
+//! person's body in `world/contact/person_<id>` with vertex colours by contact probability (grey 0,
 //! red 1: the largest segmentation probability of the vertex's region over the person's pairs).
 
 use troupe_graph::recording::rerun;
@@ -140,7 +140,7 @@ impl Logged {
         }
         for body in self.bodies {
             rec.log(
-                format!("world/people/{}/contact", body.id),
+                format!("world/contact/person_{}", body.id),
                 &rerun::Mesh3D::new(body.positions)
                     .with_triangle_indices(
                         body.triangles.into_iter().map(rerun::TriangleIndices::from),

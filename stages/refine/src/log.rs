@@ -1,6 +1,7 @@
 //! What the stage logs to Rerun per frame: each group's loss terms and L_opt per iteration as
-//! scalars (`refine/group_<g>/<term>` on the `iteration` timeline, the frame's `frame` time), and
-//! the bodies before and after under `world/refine/`.
+//! scalars (`refine/group_<g>/<term>` on the `iteration` timeline, the frame's `frame` time), the
+//! objective per iteration as a bar chart on the frame (`refine/loss/group_<g>`: the loss curve
+//! without leaving the `frame` timeline), and the bodies before and after under `world/refine/`.
 
 use troupe_graph::recording::rerun;
 
@@ -20,6 +21,8 @@ struct Series {
 /// An owned copy of what one frame logs (the logging runs on the recorder's thread).
 pub struct Logged {
     series: Vec<Series>,
+    /// Per group, the objective before the first iteration and after each.
+    objectives: Vec<Vec<f64>>,
     bodies: Vec<Body>,
     triangles: Vec<[u32; 3]>,
     text: String,
@@ -28,8 +31,14 @@ pub struct Logged {
 impl Logged {
     pub fn new(out: &FrameOutput, weights: &Weights, triangles: &[[u32; 3]], text: String) -> Self {
         let mut series = Vec::new();
+        let mut objectives = Vec::new();
         for (g, outcome) in out.groups.iter().enumerate() {
             let r = &outcome.result;
+            objectives.push(
+                std::iter::once(r.l_opt_before)
+                    .chain(r.iterations.iter().map(|it| it.objective))
+                    .collect(),
+            );
             let mut add =
                 |name: &str, f: &dyn Fn(&crate::solve::IterationRecord) -> f64, before: f64| {
                     let mut values = vec![(0, before)];
@@ -71,6 +80,7 @@ impl Logged {
             .collect();
         Self {
             series,
+            objectives,
             bodies,
             triangles: triangles.to_vec(),
             text,
@@ -87,6 +97,13 @@ impl Logged {
             }
         }
         rec.disable_timeline("iteration");
+        for (g, values) in self.objectives.iter().enumerate() {
+            rec.log(
+                format!("refine/loss/group_{g}"),
+                &rerun::BarChart::new(values.as_slice()),
+            )
+            .ok();
+        }
         for (id, color, before, after) in self.bodies {
             for (name, v, alpha) in [("before", before, 90u8), ("after", after, 200u8)] {
                 rec.log(
