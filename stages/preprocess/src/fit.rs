@@ -1305,10 +1305,10 @@ mod tests {
             );
             assert!((tracked.free_shape[q] - cold.free_shape[q]).abs() < 1e-9);
         }
-        // started from the last frame's inverse kinematics, 6 and 8 iterations fit as well as 15
+        // started from the last frame's inverse kinematics, 4 and 5 iterations fit as well as 15
         let warm_options = FitOptions {
-            ik_iterations: 6,
-            fit_iterations: 8,
+            ik_iterations: 4,
+            fit_iterations: 5,
             ..options
         };
         let warm = fitter

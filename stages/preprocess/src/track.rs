@@ -16,7 +16,8 @@
 //! root's direction from the camera (x/z, y/z) and its log depth, each with its own settings: a
 //! single image places a person's direction to a fraction of a pixel but their depth only to a few
 //! per cent (from their stature and apparent size), so depth is smoothed harder. The pose's
-//! rotations get the same filter on the rotation group (`pose_min_cutoff_hz`, off by default).
+//! rotations get the same filter on the rotation group (`pose_min_cutoff_hz`: at rest it lags by
+//! about 1.6 frames at 30 frames/s, less when moving).
 
 use troupe_body::BodyParams;
 use troupe_nn::perception::{BoundingBox, Person};
@@ -76,8 +77,8 @@ pub struct TrackingOptions {
     pub warm_fit_iterations: usize,
     /// One-euro filter of the body's rotations (the global rotation and each bone's, on the
     /// rotation group: each step taken as a rotation vector from the filtered rotation): cutoff
-    /// at rest (Hz) and its rise with angular speed (Hz per rad/s); `pose_min_cutoff_hz` = 0: the
-    /// pose is not smoothed.
+    /// at rest (Hz; 3 Hz: a time constant of 53 ms, 1.6 frames at 30 frames/s) and its rise with
+    /// angular speed (Hz per rad/s); `pose_min_cutoff_hz` = 0: the pose is not smoothed.
     pub pose_min_cutoff_hz: f64,
     pub pose_beta: f64,
 }
@@ -107,10 +108,10 @@ impl Default for TrackingOptions {
             shape_frames: 120,
             min_shape_frames: 3,
             warm_start: true,
-            warm_ik_iterations: 6,
-            warm_fit_iterations: 8,
-            pose_min_cutoff_hz: 0.0,
-            pose_beta: 0.0,
+            warm_ik_iterations: 4,
+            warm_fit_iterations: 5,
+            pose_min_cutoff_hz: 3.0,
+            pose_beta: 1.0,
         }
     }
 }
