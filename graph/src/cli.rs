@@ -15,7 +15,8 @@ Usage:
       Check a graph file: executables, ports, message types, queue settings, config keys, cycles.
   troupe run FILE [--out DIR] [--rerun save|connect[=URL]|off] [--set stage.key=value ...] [--quiet]
       Run a graph until its sources end. --out defaults to `out`; --rerun defaults to `save`
-      (one .rrd per stage under DIR/rerun/; open them with `rerun DIR/rerun/*.rrd`).
+      (one .rrd per stage under DIR/rerun/, and troupe.blueprint.rrd, the viewer layout; open them
+      with `rerun DIR/rerun/*.rrd`).
       --set overrides one config value; a dotted key reaches into nested tables
       (`--set refine.weights.contact=800`), and tables merge with the stage's defaults key by key.
 
