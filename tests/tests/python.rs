@@ -1,6 +1,7 @@
 //! Python stages (the `troupe-stage` SDK in `python/`) among Rust stages, over real shared memory:
-//! every schema in both directions byte for byte, the Python contact stage against the Rust one,
-//! and the failures a user meets (a raising stage, a wrong schema version, a missing `.py` file).
+//! every schema in both directions byte for byte, the Python contact stage against the Rust one
+//! (with the part masks' 2D adjacency off and on), and the failures a user meets (a raising stage,
+//! a wrong schema version, a missing `.py` file).
 //! The Python is the repository's `.venv`, which set-up makes (`tools/python-env.sh`).
 
 mod common;
@@ -264,10 +265,10 @@ fn the_python_contact_stage_sends_the_rust_stages_contacts_on_the_bundled_photo(
     assert_eq!(written["format"], "troupe-contacts/1");
 }
 
-#[test]
-fn the_python_contact_stage_sends_the_rust_stages_contacts_on_synthetic_close_scenes() {
-    let dir = temp();
-    let scenes = dir.path().join("close");
+/// `troupe synth --category close --count 4 --seed 5` into `dir`: the scenes' images, as TOML
+/// strings for `troupe-source`'s `paths`.
+fn close_scenes(dir: &std::path::Path) -> Vec<String> {
+    let scenes = dir.join("close");
     let r = run_troupe(&[
         "synth",
         "--category",
@@ -277,11 +278,11 @@ fn the_python_contact_stage_sends_the_rust_stages_contacts_on_synthetic_close_sc
         "--seed",
         "5",
         "--out",
-        scenes.to_str().unwrap(),
+        scenes.to_str().expect("UTF-8 path"),
     ]);
     assert!(r.status.success(), "{}", r.stderr);
     let mut images: Vec<String> = std::fs::read_dir(&scenes)
-        .unwrap()
+        .expect("synthetic scenes")
         .flatten()
         .map(|e| e.path().join("rgb.png"))
         .filter(|p| p.exists())
@@ -289,6 +290,13 @@ fn the_python_contact_stage_sends_the_rust_stages_contacts_on_synthetic_close_sc
         .collect();
     images.sort();
     assert_eq!(images.len(), 4, "{images:?}");
+    images
+}
+
+#[test]
+fn the_python_contact_stage_sends_the_rust_stages_contacts_on_synthetic_close_scenes() {
+    let dir = temp();
+    let images = close_scenes(dir.path());
     let (report, _run) = compare_contact_stages(&format!(
         "paths = [{}], intrinsics_file = \"scene.json\"",
         images.join(", ")
@@ -296,4 +304,90 @@ fn the_python_contact_stage_sends_the_rust_stages_contacts_on_synthetic_close_sc
     assert_identical(&report, 4);
     // close scenes: people touch, so the comparison covers contacts found, not only empty ones
     assert!(report["touching"].as_u64() > Some(0), "{report}");
+}
+
+/// Runs `source` -> preprocess -> for each `(name, config)` of `variants` the Rust contact stage
+/// (`contact_<name>`) and the Python one (`py_<name>`), both with `config`, compared byte for byte by
+/// `same_<name>`; and the Rust stage with its defaults (`contact_default`) compared with each
+/// variant's Rust stage by `vs_default_<name>`. Returns each variant's two reports, (Rust vs
+/// Python, default vs variant).
+fn compare_contact_variants(
+    source_config: &str,
+    variants: &[(&str, &str)],
+) -> Vec<(serde_json::Value, serde_json::Value)> {
+    let python = python_dir().join("examples/contact_proximity.py");
+    let compare = py_stage("compare_contacts.py");
+    let bodies = "inputs.people = \"preprocess.people\"\ninputs.meshes = \"preprocess.meshes\"\n";
+    let mut graph = format!(
+        "[[stage]]\nid = \"source\"\nexec = \"troupe-source\"\nconfig = {{ {source_config} }}\n\n\
+         [[stage]]\nid = \"preprocess\"\nexec = \"troupe-preprocess\"\ninputs.frames = \"source.frames\"\n\n\
+         [[stage]]\nid = \"contact_default\"\nexec = \"troupe-contact\"\nconfig = {{ write_json = false }}\n{bodies}\n"
+    );
+    for (name, config) in variants {
+        graph += &format!(
+            "[[stage]]\nid = \"contact_{name}\"\nexec = \"troupe-contact\"\n\
+             config = {{ write_json = false, {config} }}\n{bodies}\n\
+             [[stage]]\nid = \"py_{name}\"\nexec = {python:?}\n\
+             config = {{ write_json = false, {config} }}\n{bodies}\n\
+             [[stage]]\nid = \"same_{name}\"\nexec = {compare:?}\n\
+             inputs.rust = \"contact_{name}.contacts\"\ninputs.python = \"py_{name}.contacts\"\n\n\
+             [[stage]]\nid = \"vs_default_{name}\"\nexec = {compare:?}\n\
+             inputs.rust = \"contact_default.contacts\"\ninputs.python = \"contact_{name}.contacts\"\n\n"
+        );
+    }
+    let run = run_graph_ok(&graph, &[]);
+    let read = |stage: &str| -> serde_json::Value {
+        let path = run.out.join(format!("compare-{stage}.json"));
+        let text = std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("no compare report {}: {e}", path.display()));
+        serde_json::from_str(&text).expect("JSON")
+    };
+    variants
+        .iter()
+        .map(|(name, _)| {
+            (
+                read(&format!("same_{name}")),
+                read(&format!("vs_default_{name}")),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_python_contact_stage_sends_the_rust_stages_contacts_with_the_2d_adjacency_on() {
+    // the part masks' adjacency is off by default (adjacency_weight 0, min_adjacent_pixels 0); on,
+    // as the soft logit term (with a radius and saturation of its own) and as the hard gate
+    let dir = temp();
+    let images = close_scenes(dir.path());
+    let variants = [
+        (
+            "weight",
+            "adjacency_weight = 0.5, adjacency_px = 2, adjacency_pixels = 5.0",
+        ),
+        ("gate", "min_adjacent_pixels = 4"),
+        (
+            "both",
+            "adjacency_weight = 2.0, min_adjacent_pixels = 1, adjacency_px = 4",
+        ),
+    ];
+    let reports = compare_contact_variants(
+        &format!(
+            "paths = [{}], intrinsics_file = \"scene.json\"",
+            images.join(", ")
+        ),
+        &variants,
+    );
+    for ((name, config), (same, vs_default)) in variants.iter().zip(&reports) {
+        // Python and Rust agree, byte for byte, on every frame
+        assert_identical(same, 4);
+        assert!(same["touching"].as_u64() > Some(0), "{name}: {same}");
+        // and the adjacency mattered: the contacts differ from the default's on some frame, so the
+        // comparison above covered the adjacency path
+        assert_eq!(vs_default["frames"], 4, "{name}: {vs_default}");
+        assert!(
+            vs_default["identical"].as_u64() < Some(4),
+            "{name} ({config}): the contacts are the defaults' on every frame, so the adjacency \
+             was not exercised: {vs_default}"
+        );
+    }
 }
