@@ -65,6 +65,9 @@ class Loaned:
 
     def send(self) -> None:
         senders = self._ctx._outputs[self._output][1]
+        if not self._samples:  # an output that feeds no input: nothing to send, as in Rust
+            self._ctx._sent(self._ctx._key_of_send)
+            return
         first, payload, length = self._samples[0]
         for (sample, p, _), s in zip(self._samples[1:], senders[1:]):
             p[:length] = payload[:length]  # fan-out: one copy per extra consumer, as in Rust

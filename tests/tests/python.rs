@@ -391,3 +391,73 @@ fn the_python_contact_stage_sends_the_rust_stages_contacts_with_the_2d_adjacency
         );
     }
 }
+
+#[test]
+fn a_python_stage_logs_into_the_runs_rerun_recording() {
+    // the Python contact stage with `--rerun save`: its own file in <out>/rerun/, in the same
+    // recording as the Rust stages' files, with its time per frame and what it logs itself; its
+    // `contacts` output feeds nothing here (a message loaned there is dropped, as in Rust)
+    let photo = repo_root().join("examples/basketball1.png");
+    let graph = format!(
+        "[[stage]]\nid = \"source\"\nexec = \"troupe-source\"\nconfig = {{ paths = [{:?}], fov_deg = 60 }}\n\n\
+         [[stage]]\nid = \"preprocess\"\nexec = \"troupe-preprocess\"\ninputs.frames = \"source.frames\"\n\n\
+         [[stage]]\nid = \"contact\"\nexec = {:?}\nconfig = {{ write_json = false }}\n\
+         inputs.people = \"preprocess.people\"\ninputs.meshes = \"preprocess.meshes\"\n",
+        photo.to_string_lossy(),
+        python_dir()
+            .join("examples/contact_proximity.py")
+            .to_string_lossy(),
+    );
+    let run = run_graph_ok(&graph, &["--rerun", "save"]);
+    let folder = run.out.join("rerun");
+    let files: Vec<PathBuf> = ["preprocess.rrd", "contact.rrd"]
+        .iter()
+        .map(|f| folder.join(f))
+        .collect();
+    for f in &files {
+        assert!(f.is_file(), "no {}", f.display());
+    }
+    let out = std::process::Command::new(repo_root().join(".venv/bin/python"))
+        .arg(repo_root().join("tools/rrd_contents.py"))
+        .args(&files)
+        .env("XDG_CONFIG_HOME", run.dir.path().join("config"))
+        .env("XDG_DATA_HOME", run.dir.path().join("data"))
+        .output()
+        .expect("run tools/rrd_contents.py");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let contents: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let files = contents.as_array().expect("a list of files");
+    assert_eq!(files.len(), 2, "{contents}");
+    let recording = |f: &serde_json::Value| -> (String, String) {
+        let stores = f["stores"].as_array().expect("stores");
+        assert_eq!(stores.len(), 1, "{f}");
+        assert_eq!(stores[0]["kind"], "recording", "{f}");
+        (
+            stores[0]["application_id"].to_string(),
+            stores[0]["recording_id"].to_string(),
+        )
+    };
+    let (rust, python) = (&files[0], &files[1]);
+    assert!(
+        python["path"]
+            .as_str()
+            .is_some_and(|p| p.ends_with("contact.rrd")),
+        "{python}"
+    );
+    assert_eq!(recording(python), recording(rust), "{contents}");
+    assert_eq!(recording(python).0, "\"troupe\"", "{contents}");
+    let entities: Vec<&str> = python["entities"]
+        .as_array()
+        .expect("entities")
+        .iter()
+        .filter_map(|e| e.as_str())
+        .map(|e| e.trim_start_matches('/'))
+        .collect();
+    for want in ["timing/contact", "contact/log", "contact/signature/0_1"] {
+        assert!(entities.contains(&want), "no {want} in {entities:?}");
+    }
+}
