@@ -485,6 +485,8 @@ def _for_each_frame(
                 if out:
                     for output, message in out.items():
                         ctx.send(output, message)
+            except (transport.Stopped, transport.ConsumerGone):
+                raise  # a stop or a consumer gone while sending: exit 0 or 3, not a frame's error
             except Exception as e:
                 raise FrameError(f"frame {key[1]} of stream {key[0]}") from e
             ms = (time.monotonic() - t0) * 1e3

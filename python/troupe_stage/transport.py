@@ -145,7 +145,12 @@ class EdgeSender:
                 raise Stopped("stopped by a termination signal")
             if self.connected and not self._consumer_present():
                 raise ConsumerGone(f"the stage consuming edge `{self.spec.name}` has gone away")
-            self.ack_listener.timed_wait(WAKE_INTERVAL)
+            try:
+                self.ack_listener.timed_wait(WAKE_INTERVAL)
+            except iox2.ListenerWaitError as e:
+                # a signal (SIGTERM, SIGINT) interrupted the wait: the loop's `stop()` says so
+                if "InterruptSignal" not in str(e):
+                    raise
 
     def wait_connected(self, stop: Callable[[], bool]) -> None:
         if not self.connected:

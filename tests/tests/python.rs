@@ -461,3 +461,69 @@ fn a_python_stage_logs_into_the_runs_rerun_recording() {
         assert!(entities.contains(&want), "no {want} in {entities:?}");
     }
 }
+
+/// Starts emit (without end) -> the Python relay -> check, in `dir`; returns the launcher and the
+/// run's output folder once relay and check run.
+fn start_endless_python_run(dir: &std::path::Path) -> (std::process::Child, PathBuf) {
+    let graph = format!(
+        "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\nconfig = {{ count = 100000, delay_ms = 2 }}\n\n\
+         [[stage]]\nid = \"relay\"\nexec = {:?}\ninputs.frames = \"emit.frames\"\n\n\
+         [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"relay.frames\"\n",
+        py_stage("relay.py"),
+    );
+    let path = write_graph(dir, "g.toml", &graph);
+    let out = dir.join("out");
+    let child = spawn_graph_file(&path, &out, &[]);
+    for stage in ["relay", "check"] {
+        wait_for_pid(&out, stage, std::time::Duration::from_secs(30));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    (child, out)
+}
+
+#[test]
+fn sigint_to_the_launcher_stops_a_python_stage_cleanly() {
+    let dir = temp();
+    let (child, out) = start_endless_python_run(dir.path());
+    let launcher = child.id() as i32;
+    // SAFETY: kill(2) on the launcher we started.
+    unsafe {
+        libc::kill(launcher, libc::SIGINT);
+    }
+    let r = wait_with_watchdog(child, std::time::Duration::from_secs(60));
+    assert_eq!(r.status.code(), Some(130), "{}", r.stderr);
+    assert_logged(&r, &["interrupted"]);
+    // a stop is no error: the Python stage stops without a traceback
+    for blame in [
+        "stage `relay` failed",
+        "[relay] Traceback",
+        "[relay] error:",
+    ] {
+        assert!(!r.stderr.contains(blame), "{blame:?} in:\n{}", r.stderr);
+    }
+    assert_cleaned_up(&r, &out);
+}
+
+#[test]
+fn a_python_stage_whose_consumer_dies_is_not_blamed() {
+    // the Rust stage the Python relay feeds is killed: the launcher names it, not the relay
+    let dir = temp();
+    let (child, out) = start_endless_python_run(dir.path());
+    let check = wait_for_pid(&out, "check", std::time::Duration::from_secs(1));
+    // SAFETY: kill(2) on a pid our run started.
+    unsafe {
+        libc::kill(check, libc::SIGKILL);
+    }
+    let r = wait_with_watchdog(child, std::time::Duration::from_secs(60));
+    assert!(!r.status.success(), "{}", r.stderr);
+    assert_logged(&r, &["stage `check` failed: killed by signal 9 (SIGKILL)"]);
+    // a stop is no error: the Python stage stops without a traceback
+    for blame in [
+        "stage `relay` failed",
+        "[relay] Traceback",
+        "[relay] error:",
+    ] {
+        assert!(!r.stderr.contains(blame), "{blame:?} in:\n{}", r.stderr);
+    }
+    assert_cleaned_up(&r, &out);
+}
