@@ -717,3 +717,84 @@ fn video_sequences_through_the_oracle() {
     assert_eq!(csv.lines().count(), 3, "{csv}");
     assert!(out.join("run/sequences/video_00000/run.log").is_file());
 }
+
+#[test]
+fn two_ablation_graphs_side_by_side() {
+    // the shipped ablation graphs as a user runs them (the real pipeline): no refinement against
+    // refinement without L_contact, on two close scenes
+    for b in [
+        "troupe-preprocess",
+        "troupe-contact",
+        "troupe-refine",
+        "troupe-export",
+    ] {
+        binary(b);
+    }
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let data = tmp.path().join("data");
+    dataset_of(&data, &[Category::Close], 2, 256);
+    let out = tmp.path().join("eval");
+    let o = eval(&[
+        "--graph",
+        "graph/graphs/ablation_no_refine.toml",
+        "--graph",
+        "graph/graphs/ablation_no_contact.toml",
+        "--dataset",
+        data.to_str().expect("UTF-8 path"),
+        "--out",
+        out.to_str().expect("UTF-8 path"),
+        "--samples",
+        "2000",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    for want in [
+        "graph `ablation_no_refine`, export `export`:",
+        "graph `ablation_no_contact`, export `export`:",
+        "side by side (graph / export):",
+    ] {
+        assert!(stdout.contains(want), "no {want:?} in\n{stdout}");
+    }
+    // both column groups on one header line of the side-by-side table
+    let side = stdout.split("side by side").nth(1).expect("side by side");
+    assert!(
+        side.lines()
+            .nth(1)
+            .is_some_and(|l| l.contains("ablation_no_refine / export")
+                && l.contains("ablation_no_contact / export")),
+        "{side}"
+    );
+    let r = report(&out);
+    let graphs = r["graphs"].as_array().expect("graphs");
+    let labels: Vec<&str> = graphs
+        .iter()
+        .map(|g| g["label"].as_str().expect("label"))
+        .collect();
+    assert_eq!(labels, ["ablation_no_refine", "ablation_no_contact"]);
+    let all = |g: &serde_json::Value| {
+        g["exports"][0]["summaries"]
+            .as_array()
+            .and_then(|rows| rows.last())
+            .cloned()
+            .expect("summaries")
+    };
+    let (plain, refined) = (all(&graphs[0]), all(&graphs[1]));
+    assert!(f(&plain, "matched") > 0.0, "{plain}");
+    // the graphs differ where they should: refinement moved the bodies
+    assert_ne!(
+        (f(&plain, "chamfer_cm"), f(&plain, "penetration_pct")),
+        (f(&refined, "chamfer_cm"), f(&refined, "penetration_pct")),
+        "refinement changed nothing: {plain}\n{refined}"
+    );
+    // the picture, in both forms, with both graphs
+    let (w, h, drawn) = picture(&out.join("compare.png"));
+    assert_eq!((w, h), (1400, 900));
+    assert!(drawn, "compare.png is blank");
+    let svg = std::fs::read_to_string(out.join("compare.svg")).expect("compare.svg");
+    for label in [
+        "ablation_no_refine / export",
+        "ablation_no_contact / export",
+    ] {
+        assert!(svg.contains(label), "no {label:?} in compare.svg");
+    }
+}
