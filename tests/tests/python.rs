@@ -527,3 +527,42 @@ fn a_python_stage_whose_consumer_dies_is_not_blamed() {
     }
     assert_cleaned_up(&r, &out);
 }
+
+#[test]
+fn troupe_check_reads_a_python_stages_ports_and_config_keys_from_its_describe() {
+    // `troupe check` runs `relay.py --describe`: its config defaults name the keys, its ports the types
+    let dir = temp();
+    let graph = |relay: &str| {
+        format!(
+            "[[stage]]\nid = \"emit\"\nexec = \"troupe-test-emit\"\n\n\
+             [[stage]]\nid = \"relay\"\nexec = {:?}\n{relay}\n",
+            py_stage("relay.py"),
+        )
+    };
+    let ok = write_graph(
+        dir.path(),
+        "ok.toml",
+        &graph("config = { fail_at = 3 }\ninputs.frames = \"emit.frames\""),
+    );
+    let r = run_troupe(&["check", ok.to_str().expect("UTF-8 path")]);
+    assert!(r.status.success(), "{}", r.stderr);
+    let typo = write_graph(
+        dir.path(),
+        "typo.toml",
+        &graph("config = { fial_at = 3 }\ninputs.frames = \"emit.frames\""),
+    );
+    let r = run_troupe(&["check", typo.to_str().expect("UTF-8 path")]);
+    assert!(!r.status.success(), "{}", r.stdout);
+    let want = "stage `relay` has no config key `fial_at`; its keys are: fail_at";
+    assert!(r.stderr.contains(want), "no {want:?} in:\n{}", r.stderr);
+    // a port fed the wrong message type: relay's `people` input takes People
+    let wrong = write_graph(
+        dir.path(),
+        "wrong.toml",
+        &graph("inputs.frames = \"emit.frames\"\ninputs.people = \"emit.meshes\""),
+    );
+    let r = run_troupe(&["check", wrong.to_str().expect("UTF-8 path")]);
+    assert!(!r.status.success(), "{}", r.stdout);
+    let want = "stage `relay`, input `people` takes People messages but `emit.meshes` sends Meshes";
+    assert!(r.stderr.contains(want), "no {want:?} in:\n{}", r.stderr);
+}
