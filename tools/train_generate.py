@@ -10,9 +10,10 @@ The network (`PriorNet`):
 - input: one person's 128 x 128 crop as `troupe_generate::prior::person_input` makes it (uint8, 10
   planes: RGB, the person's mask, the others' masks, the person's rendered body normals, its
   rendered regions, other bodies), the same function the stage calls;
-- a convolutional encoder to a 128-number code, and a linear decoder to one outward displacement
-  per body vertex (12,272 of the `notoes` Anny body), started at the training set's mean
-  displacement per vertex;
+- a convolutional encoder to a 16-number code, and a linear decoder to one outward displacement
+  per body vertex (12,272 of the `notoes` Anny body), started as the training targets' per-vertex
+  median plus their first 16 principal directions (a decoder started at random, or the code
+  regressed without the basis, learned nothing but the per-vertex median: measured);
 - loss: L1 on the displacement (metres) of every vertex.
 
 The targets (`true_displacement`) are the clothed truth's distance along each true body vertex's
@@ -77,7 +78,19 @@ def make_data(out: Path, keep_scenes: bool) -> None:
             shutil.rmtree(scenes)
 
 
-def build_model(vertices: int, mean_target):
+def displacement_basis(y, k: int):
+    """The per-vertex median of the training targets and the first `k` principal directions of
+    the targets (scaled by their standard deviations): the decoder starts as that basis, so the
+    code the encoder regresses is well conditioned from the first step."""
+    import numpy as np
+    y = np.asarray(y, dtype=np.float64)
+    mean = y.mean(axis=0)
+    _, _, vt = np.linalg.svd(y - mean, full_matrices=False)
+    sd = ((y - mean) @ vt[:k].T).std(axis=0)
+    return np.median(y, axis=0).astype(np.float32), (vt[:k] * sd[:, None]).astype(np.float32)
+
+
+def build_model(median, basis):
     import torch
     from torch import nn
 
@@ -88,18 +101,19 @@ def build_model(vertices: int, mean_target):
     class PriorNet(nn.Module):
         def __init__(self):
             super().__init__()
+            k, vertices = basis.shape
             self.encoder = nn.Sequential(
                 block(CHANNELS, 24, 2),                        # 64
                 block(24, 48, 2),                              # 32
-                block(48, 96, 2), block(96, 96, 1),            # 16
+                block(48, 96, 2),                              # 16
                 block(96, 128, 2), block(128, 128, 1),         # 8
                 block(128, 128, 2),                            # 4
-                nn.Flatten(), nn.Linear(128 * 16, 256), nn.ReLU(inplace=True),
-                nn.Dropout(0.1), nn.Linear(256, 128))
-            self.decoder = nn.Linear(128, vertices)
+                nn.AdaptiveAvgPool2d(1), nn.Flatten(),
+                nn.Linear(128, 64), nn.ReLU(inplace=True), nn.Linear(64, k))
+            self.decoder = nn.Linear(k, vertices)
             with torch.no_grad():
-                self.decoder.weight.mul_(0.1)
-                self.decoder.bias.copy_(torch.as_tensor(mean_target))
+                self.decoder.weight.copy_(torch.from_numpy(basis.T.copy()))
+                self.decoder.bias.copy_(torch.from_numpy(median))
 
         def forward(self, crop):
             # crop: uint8 planes as the stage makes them; the scaling lives in the graph
@@ -199,7 +213,8 @@ def main() -> None:
     ap.add_argument("--data", type=Path, help="a folder made by --make-data (train/, val/)")
     ap.add_argument("--out", type=Path, default=ROOT / "models" / "generate")
     ap.add_argument("--minutes", type=float, default=90.0, help="training time budget")
-    ap.add_argument("--epochs", type=int, default=60, help="at most this many epochs")
+    ap.add_argument("--epochs", type=int, default=16, help="at most this many epochs")
+    ap.add_argument("--code", type=int, default=16, help="size of the code (principal directions)")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
@@ -225,22 +240,23 @@ def main() -> None:
     x_val, y_val, index_val = load_split(args.data / "val", args.no_normals)
     vertices = y_train.shape[1]
     mean_target = y_train.mean(axis=0)
+    median, basis = displacement_basis(y_train, args.code)
     print(f"{len(x_train)} training people, {len(x_val)} validation people, {vertices} vertices, "
           f"device {device}", flush=True)
     loose_val = np.array([r["loose"] for r in index_val])
     baselines = {
         "constant 5 mm": np.abs(0.005 - y_val).mean(axis=1),
         "mean per vertex": np.abs(mean_target[None] - y_val).mean(axis=1),
+        "median per vertex": np.abs(median[None] - y_val).mean(axis=1),
     }
     for name, e in baselines.items():
         print(f"validation L1, {name}: {100 * e.mean():.3f} cm (loose {100 * e[loose_val].mean():.3f})",
               flush=True)
 
-    model = build_model(vertices, mean_target).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    model = build_model(median, basis).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr)
     steps_per_epoch = (len(x_train) + args.batch - 1) // args.batch
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, epochs=args.epochs,
-                                                steps_per_epoch=steps_per_epoch)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=args.epochs * steps_per_epoch)
     rng = np.random.default_rng(args.seed)
     y_train_t = torch.from_numpy(y_train)
     best = (float("inf"), -1)
@@ -295,7 +311,7 @@ def main() -> None:
         "data": {split: {"synth": f"troupe synth --category all --count {s['count']} --seed {s['seed']} --split train",
                          "people": int(len(x_train) if split == "train" else len(x_val))}
                  for split, s in SPLITS.items()},
-        "seed": args.seed, "no_normals": args.no_normals, "device": device,
+        "seed": args.seed, "no_normals": args.no_normals, "code": args.code, "device": device,
         "epochs_run": len(history), "best_epoch": best[1], "training_minutes": round(train_minutes, 1),
         "validation_l1_cm": round(100 * float(val.mean()), 3),
         "validation_l1_loose_cm": round(100 * float(val[loose_val].mean()), 3),

@@ -53,7 +53,8 @@ pub struct GenerateConfig {
     pub target_weight: f32,
     /// Weight of the differences along mesh edges (`lambda`).
     pub smoothness: f32,
-    /// Pull towards `base_offset_m` (`mu`): lower spreads the targets further.
+    /// Pull towards the prior `d0` (`mu`): lower spreads the targets further. The default is
+    /// tuned with the network's prior; with `prior = "constant"` 0.005 measured best.
     pub prior_weight: f32,
     /// Gauss-Seidel sweeps of the displacement and colour fields.
     pub iterations: usize,
@@ -93,13 +94,13 @@ impl Default for GenerateConfig {
             base_offset_m: 0.005,
             target_weight: 20.0,
             smoothness: 1.0,
-            prior_weight: 0.005,
+            prior_weight: 0.05,
             iterations: 300,
             contour_cos: 0.4,
             bare_parts: vec!["hand".into()],
             depenetrate: true,
             margin_m: 0.002,
-            prior: PriorKind::Constant,
+            prior: PriorKind::Network,
             prior_model: "models/generate/displacement_prior.onnx".into(),
             canonical_frames: 0,
         }
@@ -991,7 +992,11 @@ mod tests {
 
     #[test]
     fn a_sphere_grows_to_its_wider_mask() {
-        let (g, sphere) = sphere_generator(GenerateConfig::default());
+        // the constant prior at the weight measured best for it (the default is the network's)
+        let (g, sphere) = sphere_generator(GenerateConfig {
+            prior_weight: 0.005,
+            ..GenerateConfig::default()
+        });
         // The sphere of 0.2 m at 2 m covers a disc of about 50 px; the mask is 10 px wider, which
         // is 10 / 500 * 2 = 4 cm at that depth.
         let mask = disc(60.0);
