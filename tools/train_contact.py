@@ -32,6 +32,8 @@ import sys
 import time
 from pathlib import Path
 
+from training_common import ensure_venv, float16_weights
+
 ROOT = Path(__file__).resolve().parent.parent
 VENV = ROOT / "tools" / ".venv-contact"
 REQUIREMENTS = ROOT / "tools" / "requirements-contact.txt"
@@ -48,18 +50,6 @@ SPLITS = {
     "val": {"seed": 200, "contact": 300, "interacting": 100, "three": 100},
     "test": {"seed": 300, "close": 150, "contact": 150, "interacting": 50, "three": 50},
 }
-
-
-def ensure_venv() -> None:
-    """Re-runs this script in tools/.venv-contact, made from the pinned requirements."""
-    if Path(sys.prefix).resolve() == VENV.resolve():
-        return
-    if not (VENV / "bin" / "python").exists():
-        print(f"+ python3 -m venv {VENV.relative_to(ROOT)}", flush=True)
-        subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-        subprocess.run([str(VENV / "bin" / "python"), "-m", "pip", "install", "--quiet",
-                        "--disable-pip-version-check", "-r", str(REQUIREMENTS)], check=True)
-    os.execv(str(VENV / "bin" / "python"), [str(VENV / "bin" / "python"), *sys.argv])
 
 
 def make_data(out: Path) -> None:
@@ -361,7 +351,7 @@ def main() -> None:
         return
     if not args.data:
         ap.error("--data DATA (made by --make-data DATA) or --make-data DATA")
-    ensure_venv()
+    ensure_venv(VENV, REQUIREMENTS)
     import numpy as np
     import torch
 
@@ -542,33 +532,6 @@ says yes at probability 0.5):
   none of their weights are in the file.
 {README_MARKER}"""
     path.write_text(text + kept)
-
-
-def float16_weights(path: Path) -> None:
-    """Stores the float initializers of `path` (256 values or more) as float16, each cast back to
-    float32 by a Cast node at the start of the graph."""
-    import numpy as np
-    import onnx
-    from onnx import helper, numpy_helper
-
-    m = onnx.load(str(path))
-    g = m.graph
-    casts = []
-    for init in list(g.initializer):
-        if init.data_type == onnx.TensorProto.FLOAT and int(np.prod(init.dims)) >= 256:
-            half = numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float16),
-                                           init.name + "_f16")
-            g.initializer.remove(init)
-            g.initializer.append(half)
-            casts.append(helper.make_node("Cast", [half.name], [init.name],
-                                          to=onnx.TensorProto.FLOAT))
-    nodes = casts + list(g.node)
-    del g.node[:]
-    g.node.extend(nodes)
-    onnx.checker.check_model(m)
-    tmp = path.with_suffix(".onnx.tmp")
-    onnx.save(m, str(tmp))
-    os.replace(tmp, path)
 
 
 def plot_curve(history, path: Path) -> None:

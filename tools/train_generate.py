@@ -37,6 +37,8 @@ import sys
 import time
 from pathlib import Path
 
+from training_common import ensure_venv, float16_weights
+
 ROOT = Path(__file__).resolve().parent.parent
 VENV = ROOT / "tools" / ".venv-generate"
 REQUIREMENTS = ROOT / "tools" / "requirements-generate.txt"
@@ -44,18 +46,6 @@ OPSET = 17
 CHANNELS = 10
 NORMAL_CHANNELS = (5, 8)  # troupe_generate::prior::NORMAL_CHANNELS
 SPLITS = {"train": {"seed": 1414, "count": 300}, "val": {"seed": 1515, "count": 30}}
-
-
-def ensure_venv() -> None:
-    """Re-runs this script in tools/.venv-generate, made from the pinned requirements."""
-    if Path(sys.prefix).resolve() == VENV.resolve():
-        return
-    if not (VENV / "bin" / "python").exists():
-        print(f"+ python3 -m venv {VENV.relative_to(ROOT)}", flush=True)
-        subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-        subprocess.run([str(VENV / "bin" / "python"), "-m", "pip", "install", "--quiet",
-                        "--disable-pip-version-check", "-r", str(REQUIREMENTS)], check=True)
-    os.execv(str(VENV / "bin" / "python"), [str(VENV / "bin" / "python"), *sys.argv])
 
 
 def make_data(out: Path, keep_scenes: bool) -> None:
@@ -167,32 +157,6 @@ def export(model, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def float16_weights(path: Path) -> None:
-    """Stores the float initializers of `path` (256 values or more) as float16, each turned back
-    into float32 by a Cast node at the start of the graph."""
-    import numpy as np
-    import onnx
-    from onnx import helper, numpy_helper
-
-    m = onnx.load(str(path))
-    g = m.graph
-    casts = []
-    for init in list(g.initializer):
-        if init.data_type == onnx.TensorProto.FLOAT and int(np.prod(init.dims)) >= 256:
-            half = numpy_helper.from_array(numpy_helper.to_array(init).astype(np.float16),
-                                           init.name + "_f16")
-            g.initializer.remove(init)
-            g.initializer.append(half)
-            casts.append(helper.make_node("Cast", [half.name], [init.name], to=onnx.TensorProto.FLOAT))
-    nodes = casts + list(g.node)
-    del g.node[:]
-    g.node.extend(nodes)
-    onnx.checker.check_model(m)
-    tmp = path.with_suffix(".onnx.tmp")
-    onnx.save(m, str(tmp))
-    os.replace(tmp, path)
-
-
 def onnx_errors(path: Path, x, y):
     """Per-person L1 of the exported file through ONNX Runtime, if it is installed (the project
     .venv has it); None otherwise."""
@@ -227,7 +191,7 @@ def main() -> None:
             return
     if not args.data:
         ap.error("give --data (a folder made by --make-data)")
-    ensure_venv()
+    ensure_venv(VENV, REQUIREMENTS)
     import numpy as np
     import torch
 

@@ -20,7 +20,6 @@ use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use troupe_generate::prior::{person_input, true_displacement, INPUT_CHANNELS, INPUT_SIZE};
 use troupe_generate::Image;
-use troupe_geometry::raster::PinholeCamera;
 use troupe_geometry::TriMesh;
 use troupe_synth::truth::SceneTruth;
 
@@ -113,15 +112,7 @@ fn main() -> Result<()> {
 
 fn scene_rows(dir: &Path, jitter: f32, seed: u64) -> Result<Vec<Row>> {
     let truth = SceneTruth::load(dir)?;
-    let c = truth.camera;
-    let camera = PinholeCamera {
-        fx: c.fx,
-        fy: c.fy,
-        cx: c.cx,
-        cy: c.cy,
-        width: c.width,
-        height: c.height,
-    };
+    let camera = truth.camera;
     let rgb = image::open(dir.join("rgb.png"))
         .with_context(|| format!("{}/rgb.png", dir.display()))?
         .to_rgb8();

@@ -550,7 +550,7 @@ impl Generator {
                 false => Ok(None),
             })
             .collect::<Result<_, _>>()?;
-        let batch: Vec<Vec<u8>> = inputs.iter().flatten().cloned().collect();
+        let batch: Vec<&[u8]> = inputs.iter().flatten().map(Vec::as_slice).collect();
         let mut predicted = network
             .lock()
             .map_err(|_| {

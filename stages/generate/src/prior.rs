@@ -231,7 +231,7 @@ impl DisplacementPrior {
     /// The predicted displacements of a batch of inputs, each `vertices` long.
     pub fn predict(
         &mut self,
-        inputs: &[Vec<u8>],
+        inputs: &[&[u8]],
         vertices: usize,
     ) -> Result<Vec<Vec<f32>>, RunError> {
         if inputs.is_empty() {
