@@ -485,8 +485,17 @@ impl Preprocessor {
                     self.config.mask_threshold,
                     self.config.selfie_threshold,
                 );
+                for (i, a) in m.selfie_agreement.iter().enumerate() {
+                    if let (true, Some(a)) = (m.from_blazepose[i], a) {
+                        warnings.push(format!(
+                            "person {i}: the selfie segmentation sees {:.0} % of their BlazePose \
+                             mask as person: their mask is BlazePose's alone",
+                            100.0 * a
+                        ));
+                    }
+                }
                 timings.masks_ms = selfie_ms;
-                m
+                m.masks
             }
         };
         timings.masks_ms += ms(t);
