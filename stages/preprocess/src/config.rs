@@ -38,9 +38,10 @@ pub struct PreprocessConfig {
     pub second_pass: bool,
     /// People of the second pass need at least this score.
     pub second_pass_min_score: f32,
-    /// Search for people MoveNet missed behind others: BlazePose on the regions that the selfie
-    /// segmentation sees as a person and no found person's mask explains (`hidden.rs`). Off: on the
-    /// tuning scenes it found 1 of the 10 missed people and invented 2 (`README.md`).
+    /// Search for people MoveNet missed behind others: where the selfie segmentation sees a person
+    /// that no fitted body covers, MoveNet runs again on the image with the fitted bodies painted
+    /// out (`hidden.rs`; `README.md`, "People hidden behind others, second version"). Not while
+    /// tracking.
     pub find_hidden: bool,
     /// BlazePose's presence score a person found that way needs.
     pub hidden_min_presence: f32,

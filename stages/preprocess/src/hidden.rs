@@ -3,11 +3,10 @@
 //! MoveNet MultiPose finds a person by its centre; when two people overlap closely, one centre wins
 //! and the person behind is not returned at any score threshold (measured on `troupe synth` seed
 //! 2026: every missed person was mostly hidden, 1,100-7,200 visible pixels of 262,144). The selfie
-//! segmentation still sees the visible part: pixels that it marks as a person but that no found
-//! person's BlazePose mask explains are evidence of someone not found. Each large enough connected
-//! region of such pixels gets a person-sized crop centred on it, BlazePose runs there, and the pose
-//! is kept as a new person when BlazePose is confident that a person is present, its mask explains
-//! the region, and it is not one of the people already found.
+//! segmentation still sees the visible part: pixels that it marks as a person but that no fitted
+//! body covers are evidence of someone not found. The stage (`find_hidden` in `lib.rs`) paints the
+//! fitted bodies out of the image with what surrounds them and runs MoveNet on it again; this
+//! module holds the pixel work: the unexplained regions, the painting, the checks.
 
 use troupe_nn::perception::{BoundingBox, Keypoint, Landmark, Mask, Person};
 
@@ -113,25 +112,6 @@ pub fn unexplained_regions(
     out
 }
 
-/// The box to search a hidden person in: centred on the region, as tall as the people found
-/// (`person_height`, pixels) or the region if taller, half as wide, clamped to the image.
-pub fn search_box(
-    region: &Unexplained,
-    person_height: f32,
-    width: usize,
-    height: usize,
-) -> BoundingBox {
-    let h = person_height.max(region.bbox.height());
-    let w = (0.5 * h).max(region.bbox.width());
-    let (cx, cy) = region.centre;
-    BoundingBox {
-        x0: (cx - 0.5 * w).max(0.0),
-        y0: (cy - 0.5 * h).max(0.0),
-        x1: (cx + 0.5 * w).min(width as f32),
-        y1: (cy + 0.5 * h).min(height as f32),
-    }
-}
-
 /// `rgb` with the `covered` pixels replaced, row by row, by the colours left and right of each
 /// covered run blended linearly (the image border: the one side there is).
 pub fn paint_out(rgb: &[u8], width: usize, height: usize, covered: &[bool]) -> Vec<u8> {
@@ -165,6 +145,28 @@ pub fn paint_out(rgb: &[u8], width: usize, height: usize, covered: &[bool]) -> V
                     out[3 * (row + px) + k] = (a[k] + t * (b[k] - a[k])).round() as u8;
                 }
             }
+        }
+    }
+    out
+}
+
+/// `mask` grown by `radius` pixels (a square neighbourhood, rows then columns).
+pub fn dilate(mask: &[bool], width: usize, height: usize, radius: usize) -> Vec<bool> {
+    if radius == 0 {
+        return mask.to_vec();
+    }
+    let mut rows = vec![false; mask.len()];
+    for y in 0..height {
+        for x in 0..width {
+            let (a, b) = (x.saturating_sub(radius), (x + radius).min(width - 1));
+            rows[y * width + x] = mask[y * width + a..=y * width + b].iter().any(|&m| m);
+        }
+    }
+    let mut out = vec![false; mask.len()];
+    for y in 0..height {
+        let (a, b) = (y.saturating_sub(radius), (y + radius).min(height - 1));
+        for x in 0..width {
+            out[y * width + x] = (a..=b).any(|yy| rows[yy * width + x]);
         }
     }
     out
@@ -219,6 +221,25 @@ pub fn person_from_landmarks(
         keypoints,
         score: presence,
     })
+}
+
+/// Number of unexplained pixels (`selfie` above `selfie_threshold`, none of `people` above
+/// `threshold`) in `region`'s box.
+pub fn unexplained_count(
+    region: &Unexplained,
+    selfie: &Mask,
+    people: &[Mask],
+    selfie_threshold: f32,
+    threshold: f32,
+) -> usize {
+    let w = selfie.width;
+    let mut n = 0;
+    for y in region.bbox.y0 as usize..(region.bbox.y1 as usize).min(selfie.height) {
+        for x in region.bbox.x0 as usize..(region.bbox.x1 as usize).min(w) {
+            n += unexplained(y * w + x, selfie, people, selfie_threshold, threshold) as usize;
+        }
+    }
+    n
 }
 
 /// Share of `region`'s pixels where `mask` is above `threshold` and the pixel is unexplained
@@ -281,12 +302,21 @@ mod tests {
         let new = mask(50, 20, |x, _| (18..32).contains(&x));
         let share = explained_share(&new, &r, &selfie, &[found], 0.5, 0.5);
         assert!((share - 1.0).abs() < 1e-6, "{share}");
-        let sb = search_box(&r, 40.0, 50, 20);
-        assert_eq!((sb.y0, sb.y1), (0.0, 20.0), "clamped to the image");
-        assert!(
-            (sb.x0 - 15.0).abs() < 1e-4 && (sb.x1 - 35.0).abs() < 1e-4,
-            "{sb:?}"
-        );
+    }
+
+    #[test]
+    fn dilation_grows_a_mask_by_its_radius_and_no_more() {
+        let mut m = vec![false; 7 * 5];
+        m[2 * 7 + 3] = true;
+        let d = dilate(&m, 7, 5, 1);
+        let on: Vec<(usize, usize)> = (0..35).filter(|&i| d[i]).map(|i| (i % 7, i / 7)).collect();
+        let want: Vec<(usize, usize)> = (1..4).flat_map(|y| (2..5).map(move |x| (x, y))).collect();
+        assert_eq!(on, want, "the 3 x 3 square around (3, 2)");
+        assert_eq!(dilate(&m, 7, 5, 0), m, "radius 0 leaves the mask as it is");
+        // at the border the square is cut, not wrapped
+        let mut c = vec![false; 7 * 5];
+        c[0] = true;
+        assert_eq!((0..35).filter(|&i| dilate(&c, 7, 5, 2)[i]).count(), 9);
     }
 
     #[test]

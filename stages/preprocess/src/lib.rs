@@ -457,28 +457,17 @@ impl Preprocessor {
         let mut poses = poses?;
         timings.blazepose_per_person_ms = timings.blazepose_ms / people.len().max(1) as f64;
         let t = Instant::now();
-        let masks = match selfie {
+        // the selfie mask and each person's BlazePose mask, kept for the search for hidden people
+        let mut segmentation = None;
+        let mut masks = match selfie {
             None => Vec::new(),
             Some(joined) => {
                 let (selfie, selfie_ms) = joined?;
                 let selfie = selfie?;
-                let mut probabilities: Vec<_> = poses
+                let probabilities: Vec<_> = poses
                     .iter()
                     .map(|(crop, pose)| crop.mask_to_image(&pose.mask, width, height))
                     .collect();
-                if self.config.find_hidden {
-                    let t = Instant::now();
-                    find_hidden(
-                        &mut self.blazepose,
-                        image,
-                        &selfie,
-                        &mut people,
-                        &mut poses,
-                        &mut probabilities,
-                        &self.config,
-                    )?;
-                    timings.hidden_ms = ms(t);
-                }
                 let m = masks::resolve_masks(
                     &probabilities,
                     &selfie,
@@ -495,6 +484,7 @@ impl Preprocessor {
                     }
                 }
                 timings.masks_ms = selfie_ms;
+                segmentation = Some((selfie, probabilities));
                 m.masks
             }
         };
@@ -502,7 +492,7 @@ impl Preprocessor {
 
         // 2b. track ids (from the boxes and keypoints, before fitting: the fit uses the track)
         let followed_frame = followed.is_some();
-        let ids: Vec<u32> = match (&mut tracker, position, followed) {
+        let mut ids: Vec<u32> = match (&mut tracker, position, followed) {
             (Some(t), Some(at), Some((ids, lost))) => {
                 t.followed(at.frame_index, &ids, &people, lost);
                 ids
@@ -515,43 +505,17 @@ impl Preprocessor {
         // 3. bodies, people in parallel
         let t = Instant::now();
         let options = self.fit_options();
-        let observations: Vec<PersonObservation> = people
+        let mut observations: Vec<PersonObservation> = people
             .iter()
             .zip(&poses)
-            .map(|(p, (crop, pose))| {
-                // landmarks outside the image (a person cut by the border) are guesses: not used by
-                // the IK
-                let in_image_px = pose.to_image(crop);
-                let in_image = in_image_px
-                    .map(|l| l.x >= 0.0 && l.y >= 0.0 && l.x < width as f32 && l.y < height as f32);
-                PersonObservation {
-                    keypoints_2d: fit::to_body_convention(
-                        &usable_keypoints(p, width, height),
-                        self.config.min_keypoint_score,
-                    ),
-                    landmarks_3d: std::array::from_fn(|i| {
-                        let w = pose.world[i];
-                        let v = if in_image[i] {
-                            pose.landmarks[i].visibility
-                        } else {
-                            0.0
-                        };
-                        [w[0], w[1], w[2], v]
-                    }),
-                    landmarks_2d: std::array::from_fn(|i| {
-                        let l = in_image_px[i];
-                        [l.x, l.y, if in_image[i] { l.visibility } else { 0.0 }]
-                    }),
-                    box_height: p.bbox.height(),
-                }
-            })
+            .map(|(p, (crop, pose))| observe(p, crop, pose, width, height, &self.config))
             .collect();
         let (fitter, fit_body, mesh_body) = (&self.fitter, &self.fit_body, &self.mesh_body);
         let same_body = self.config.mesh_body == self.config.fit_body;
         // what each person's track knows: its girth, and its last fit to start from (with fewer
         // iterations)
         let frame_index = position.map(|at| at.frame_index);
-        let track_priors: Vec<(fit::TrackPrior, FitOptions)> = ids
+        let mut track_priors: Vec<(fit::TrackPrior, FitOptions)> = ids
             .iter()
             .map(|&id| {
                 let (Some(t), Some(frame)) = (&tracker, frame_index) else {
@@ -580,6 +544,52 @@ impl Preprocessor {
                 prior,
             )?)
         })?;
+        // 3a. people MoveNet missed behind those fitted (`find_hidden`; not while tracking)
+        if let (true, None, Some((selfie, probabilities))) =
+            (self.config.find_hidden, &tracker, segmentation.as_mut())
+        {
+            let t_hidden = Instant::now();
+            let posed = par_map(&fits, self.config.workers, |f| {
+                Ok::<_, PreprocessError>(render::labelled_mesh(
+                    fit_body,
+                    &fit_body.pose(&f.params)?.vertices,
+                ))
+            })?;
+            let bodies = render::part_masks(&camera, &posed)?;
+            let before = people.len();
+            find_hidden(
+                &mut self.movenet,
+                &mut self.blazepose,
+                image,
+                selfie,
+                &bodies,
+                (&mut people, &mut poses, probabilities),
+                &self.config,
+            )?;
+            for i in before..people.len() {
+                let (crop, pose) = &poses[i];
+                observations.push(observe(&people[i], crop, pose, width, height, &self.config));
+                ids.push(i as u32);
+                track_priors.push((fit::TrackPrior::default(), options));
+                fits.push(fitter.fit_tracked(
+                    fit_body,
+                    &camera,
+                    &observations[i],
+                    &options,
+                    &fit::TrackPrior::default(),
+                )?);
+            }
+            if people.len() > before {
+                masks = masks::resolve_masks(
+                    probabilities,
+                    selfie,
+                    self.config.mask_threshold,
+                    self.config.selfie_threshold,
+                )
+                .masks;
+            }
+            timings.hidden_ms = ms(t_hidden);
+        }
         // 3b. one scene for everyone: common ground, stature priors, then each body fitted again in it
         let mut scene = None;
         if self.config.scene && !fits.is_empty() {
@@ -793,12 +803,6 @@ fn par_map<T: Sync, R: Send, E: Send + From<PreprocessError>>(
         .collect()
 }
 
-/// Share of an unexplained region that a hidden person's mask must explain.
-const HIDDEN_MIN_SHARE: f32 = 0.3;
-
-/// Adds the people MoveNet missed behind others ([`hidden`]): for each large enough region of
-/// person pixels (selfie segmentation) that no found person's mask explains, BlazePose on a
-/// person-sized crop around it; kept when BlazePose is confident (`hidden_min_presence`), its mask
 /// `b` within the image.
 fn clamp_box(b: &BoundingBox, width: usize, height: usize) -> BoundingBox {
     let (w, h) = (width as f32, height as f32);
@@ -822,15 +826,29 @@ fn selfie_join(
         .map_err(|_| PreprocessError::Thread("selfie segmentation"))
 }
 
-/// explains at least [`HIDDEN_MIN_SHARE`] of the region, the person is at least `min_person_height_px` tall and not
-/// one already found, within `max_people`. Needs someone found (their height sizes the search).
+/// Share of the unexplained pixels in a hidden person's box that their mask must explain.
+const HIDDEN_MIN_SHARE: f32 = 0.3;
+
+/// Adds the people MoveNet missed behind others ([`hidden`]). The pixels that the selfie
+/// segmentation sees as a person and no fitted body covers (`bodies`, grown by a rim for clothes)
+/// are evidence of someone not found; when enough of them form a region, the fitted bodies are
+/// painted out of the image and MoveNet runs on it again: the person behind is no longer out-scored
+/// by the one in front. A new person is kept when enough unexplained pixels lie in their box,
+/// BlazePose (on the real image, in that box) is confident (`hidden_min_presence`) and does not
+/// lock onto someone found, and its mask explains at least [`HIDDEN_MIN_SHARE`] of those pixels;
+/// within `max_people`. Their keypoints are BlazePose's: MoveNet's on the painted image place
+/// the parts painted over badly.
 fn find_hidden(
+    movenet: &mut MoveNet,
     blazepose: &mut BlazePose,
     image: RgbImage<'_>,
     selfie: &troupe_nn::perception::Mask,
-    people: &mut Vec<Person>,
-    poses: &mut Vec<(SquareCrop, troupe_nn::perception::PoseLandmarks)>,
-    probabilities: &mut Vec<troupe_nn::perception::Mask>,
+    bodies: &[Vec<u8>],
+    (people, poses, probabilities): (
+        &mut Vec<Person>,
+        &mut Vec<(SquareCrop, troupe_nn::perception::PoseLandmarks)>,
+        &mut Vec<troupe_nn::perception::Mask>,
+    ),
     config: &PreprocessConfig,
 ) -> Result<(), PreprocessError> {
     if people.is_empty() || people.len() >= config.max_people {
@@ -843,34 +861,51 @@ fn find_hidden(
     // a person's silhouette covers about a quarter of its height squared: regions of at least a
     // tenth of that
     let min_area = ((0.025 * person_height * person_height) as usize).max(64);
-    let regions = hidden::unexplained_regions(
-        selfie,
-        probabilities,
-        config.selfie_threshold,
-        config.mask_threshold,
-        min_area,
+    let rim = (HIDDEN_RIM * person_height).round() as usize;
+    let covered = hidden::dilate(
+        &(0..w * h)
+            .map(|i| bodies.iter().any(|b| b[i] > 0))
+            .collect::<Vec<bool>>(),
+        w,
+        h,
+        rim,
     );
+    let explained = [troupe_nn::perception::Mask {
+        width: w,
+        height: h,
+        data: covered.iter().map(|&c| c as u8 as f32).collect(),
+    }];
+    let regions =
+        hidden::unexplained_regions(selfie, &explained, config.selfie_threshold, 0.5, min_area);
     if regions.is_empty() {
         return Ok(());
     }
-    // BlazePose locks onto the person in front when it is in the crop, even a uniformly painted
-    // silhouette of them: the found people are painted out with what surrounds them, so that only the
-    // hidden one is left to see
-    let covered: Vec<bool> = (0..w * h)
-        .map(|i| {
-            probabilities
-                .iter()
-                .any(|m| m.data.get(i).copied().unwrap_or(0.0) > config.mask_threshold)
-        })
-        .collect();
     let painted = hidden::paint_out(image.data(), w, h, &covered);
     let painted = RgbImage::new(&painted, w, h)?;
-    for region in regions {
+    let found = people.len();
+    for c in drop_weak_duplicates(movenet.detect(painted)?, config) {
         if people.len() >= config.max_people {
             break;
         }
-        let search = hidden::search_box(&region, person_height, w, h);
-        let (crop, pose) = blazepose.estimate_in_image(painted, &search)?;
+        if c.bbox.height() < config.min_person_height_px
+            || people
+                .iter()
+                .any(|q| keypoints_coincide(&c, q, 0.15, config.min_keypoint_score))
+        {
+            continue;
+        }
+        let in_box = hidden::Unexplained {
+            bbox: c.bbox,
+            area: 0,
+            centre: (0.5 * (c.bbox.x0 + c.bbox.x1), 0.5 * (c.bbox.y0 + c.bbox.y1)),
+        };
+        let support =
+            hidden::unexplained_count(&in_box, selfie, &explained, config.selfie_threshold, 0.5);
+        if support < min_area {
+            continue;
+        }
+        // on the painted image: on the real one BlazePose locks onto the person in front
+        let (crop, pose) = blazepose.estimate_in_image(painted, &c.bbox)?;
         if pose.presence < config.hidden_min_presence {
             continue;
         }
@@ -883,11 +918,10 @@ fn find_hidden(
         ) else {
             continue;
         };
+        // it may still have found the person in front again
         if person.bbox.height() < config.min_person_height_px
-            || people
+            || people[..found]
                 .iter()
-                // a hidden person's box, even its keypoints, can nearly coincide with the one in
-                // front (a hug): only a near-identical pose is a duplicate; the mask decides below
                 .any(|q| keypoints_coincide(&person, q, 0.05, config.min_keypoint_score))
         {
             continue;
@@ -895,11 +929,11 @@ fn find_hidden(
         let mask = crop.mask_to_image(&pose.mask, w, h);
         let share = hidden::explained_share(
             &mask,
-            &region,
+            &in_box,
             selfie,
-            probabilities,
+            &explained,
             config.selfie_threshold,
-            config.mask_threshold,
+            0.5,
         );
         if share < HIDDEN_MIN_SHARE {
             continue;
@@ -909,6 +943,47 @@ fn find_hidden(
         probabilities.push(mask);
     }
     Ok(())
+}
+
+/// The rim around the fitted bodies, in person heights, that counts as theirs in the search for
+/// hidden people (clothes and hair stand out of the body).
+const HIDDEN_RIM: f32 = 0.03;
+
+/// What the fits see of a person: MoveNet's keypoints (in the body's convention), BlazePose's
+/// landmarks (those outside the image, guesses, get visibility 0), the box height.
+fn observe(
+    p: &Person,
+    crop: &SquareCrop,
+    pose: &troupe_nn::perception::PoseLandmarks,
+    width: usize,
+    height: usize,
+    config: &PreprocessConfig,
+) -> PersonObservation {
+    // landmarks outside the image (a person cut by the border) are guesses: not used by
+    // the IK
+    let in_image_px = pose.to_image(crop);
+    let in_image =
+        in_image_px.map(|l| l.x >= 0.0 && l.y >= 0.0 && l.x < width as f32 && l.y < height as f32);
+    PersonObservation {
+        keypoints_2d: fit::to_body_convention(
+            &usable_keypoints(p, width, height),
+            config.min_keypoint_score,
+        ),
+        landmarks_3d: std::array::from_fn(|i| {
+            let w = pose.world[i];
+            let v = if in_image[i] {
+                pose.landmarks[i].visibility
+            } else {
+                0.0
+            };
+            [w[0], w[1], w[2], v]
+        }),
+        landmarks_2d: std::array::from_fn(|i| {
+            let l = in_image_px[i];
+            [l.x, l.y, if in_image[i] { l.visibility } else { 0.0 }]
+        }),
+        box_height: p.bbox.height(),
+    }
 }
 
 /// Keeps the people the stage fits: not tiny, at most `max_people`, best first.
