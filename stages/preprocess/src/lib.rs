@@ -497,7 +497,12 @@ impl Preprocessor {
                 t.followed(at.frame_index, &ids, &people, lost);
                 ids
             }
-            (Some(t), Some(at), None) => t.assign(at.frame_index, &people),
+            (Some(t), Some(at), None) => {
+                let min_score = self.config.min_keypoint_score;
+                let seen =
+                    track::appearances(image.data(), width, height, &masks, &people, min_score);
+                t.assign_seen(at.frame_index, &people, &seen)
+            }
             _ => (0..people.len() as u32).collect(),
         };
         timings.followed = followed_frame;

@@ -3,12 +3,15 @@
 //! girth (the median of its frames' own), its last fit warm-starts the next frame's, and its root
 //! translation (and, when asked, its pose) is smoothed over time.
 //!
-//! Matching is on MoveNet's boxes and keypoints, before any fitting (so that the fit can use the
-//! track's stature): a track's box is moved by its velocity to the frame, and each person goes to the
-//! track whose predicted box it overlaps most (greedy over pairs, best first), or whose keypoints lie
-//! close to its own. A track not seen for a while keeps its id for `max_lost_frames` and is matched
-//! again by position and size, so that someone walking behind another person comes back as
-//! themselves.
+//! Matching is on MoveNet's boxes and keypoints and the people's colours, before any fitting (so
+//! that the fit can use the track's stature): a track's box is moved by its velocity to the frame;
+//! a person may continue a track whose predicted box they overlap, or whose keypoints lie close to
+//! their own, or, for a track lost or moved fast, whose predicted box is near at a similar size;
+//! each such pair costs its overlap's or distance's miss plus its colours' distance, and the
+//! assignment continuing the most tracks at the least total cost is taken (the Hungarian
+//! algorithm; a greedy best-pair-first choice gave one person the track that two could share
+//! out). A track not seen for a while keeps its id for `max_lost_frames`, so that someone walking
+//! behind another person comes back as themselves, and is not taken by someone dressed otherwise.
 //!
 //! Smoothing is a one-euro filter (Casiez et al., CHI 2012) on the root translation: a low-pass
 //! filter whose cutoff rises with speed, so that a still person stops jittering while a moving one
@@ -81,6 +84,29 @@ pub struct TrackingOptions {
     /// angular speed (Hz per rad/s); `pose_min_cutoff_hz` = 0: the pose is not smoothed.
     pub pose_min_cutoff_hz: f64,
     pub pose_beta: f64,
+    /// Appearance: each track keeps colour histograms of its person's masked pixels, one of the
+    /// upper body (shoulders to hips) and one of the lower body (hips down), learnt from the
+    /// frames where no other person's box overlaps theirs. A person's appearance distance to a
+    /// track (1 − the Bhattacharyya coefficient of the histograms, mean over the parts both have:
+    /// 0 the same colours, 1 none in common) adds `appearance_weight` times itself to the cost of
+    /// every match; a person seen clear of others further than `max_appearance_distance` from a
+    /// track's colours does not continue it but by overlapping its box or keypoints (a track
+    /// lost, or moved fast, is not found again by someone dressed otherwise).
+    /// `appearance_weight` = 0: colours are not used.
+    pub appearance_weight: f32,
+    pub max_appearance_distance: f32,
+}
+
+/// A person's colours are learnt by their track when no other person's box covers more than this
+/// share of theirs; at a rate of 1 / frames learnt, at least `APPEARANCE_RATE` (the mean of the
+/// first frames, then a running average of about the last 10).
+const CLEAR_OVERLAP: f32 = 0.1;
+const APPEARANCE_RATE: f32 = 0.1;
+
+fn intersection(a: &BoundingBox, b: &BoundingBox) -> f32 {
+    let w = (a.x1.min(b.x1) - a.x0.max(b.x0)).max(0.0);
+    let h = (a.y1.min(b.y1) - a.y0.max(b.y0)).max(0.0);
+    w * h
 }
 
 /// A track fitted at most this many frames before a frame warm-starts its fit.
@@ -112,6 +138,8 @@ impl Default for TrackingOptions {
             warm_fit_iterations: 5,
             pose_min_cutoff_hz: 3.0,
             pose_beta: 1.0,
+            appearance_weight: 1.0,
+            max_appearance_distance: 0.6,
         }
     }
 }
@@ -154,6 +182,11 @@ impl TrackingOptions {
             ("speed_cutoff_hz", self.speed_cutoff_hz),
             ("pose_min_cutoff_hz", self.pose_min_cutoff_hz),
             ("pose_beta", self.pose_beta),
+            ("appearance_weight", self.appearance_weight as f64),
+            (
+                "max_appearance_distance",
+                self.max_appearance_distance as f64,
+            ),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("tracking.{name} = {v} must be 0 or more"));
@@ -192,6 +225,9 @@ struct Track {
     /// seen, for following them without MoveNet.
     landmarks: Option<[[f32; 3]; 33]>,
     score: f32,
+    /// The person's colours, and how many frames they were learnt from.
+    appearance: Option<Appearance>,
+    appearance_frames: u32,
 }
 
 impl Track {
@@ -255,6 +291,242 @@ pub fn landmark_person(landmarks: &[[f32; 3]; 33], score: f32) -> Option<Person>
         keypoints,
         score,
     })
+}
+
+/// Hue bins of an appearance histogram, and grey bins (by brightness) for the pixels with little
+/// colour.
+const HUE_BINS: usize = 12;
+const GREY_BINS: usize = 3;
+const APPEARANCE_BINS: usize = GREY_BINS + HUE_BINS;
+/// A body part's histogram needs at least this many mask pixels.
+const MIN_PART_PIXELS: usize = 40;
+
+/// A person's colours: normalised colour histograms of their mask's pixels on the upper body
+/// (shoulders to hips) and the lower body (hips down), `None` where too few pixels were seen.
+/// Hue for coloured pixels, brightness for greys, each soft-binned between neighbouring bins: a
+/// change of light moves the brightness, not the hue, so only the greys feel it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Appearance {
+    parts: [Option<[f32; APPEARANCE_BINS]>; 2],
+}
+
+impl Appearance {
+    /// 1 − the Bhattacharyya coefficient of the histograms, mean over the parts both have; `None`
+    /// without one in common.
+    pub fn distance(&self, other: &Appearance) -> Option<f32> {
+        let (mut sum, mut n) = (0.0f32, 0);
+        for (a, b) in self.parts.iter().zip(&other.parts) {
+            if let (Some(a), Some(b)) = (a, b) {
+                let bc: f32 = a.iter().zip(b).map(|(x, y)| (x * y).sqrt()).sum();
+                sum += 1.0 - bc.min(1.0);
+                n += 1;
+            }
+        }
+        (n > 0).then(|| sum / n as f32)
+    }
+
+    /// Moves this appearance towards `seen` by `rate` (0..1), part by part; a part seen for the
+    /// first time is taken as it is.
+    fn learn(&mut self, seen: &Appearance, rate: f32) {
+        for (mine, new) in self.parts.iter_mut().zip(&seen.parts) {
+            match (mine.as_mut(), new) {
+                (Some(m), Some(n)) => {
+                    for (x, y) in m.iter_mut().zip(n) {
+                        *x += rate * (y - *x);
+                    }
+                }
+                (None, Some(n)) => *mine = Some(*n),
+                _ => {}
+            }
+        }
+    }
+}
+
+fn add_colour(hist: &mut [f32; APPEARANCE_BINS], rgb: &[u8]) {
+    let [r, g, b] = [rgb[0], rgb[1], rgb[2]].map(|c| c as f32 / 255.0);
+    let (max, min) = (r.max(g).max(b), r.min(g).min(b));
+    let chroma = max - min;
+    if max < 0.15 || chroma < 0.2 * max {
+        // bin centres at 0, 0.5 and 1
+        let f = max * (GREY_BINS - 1) as f32;
+        let lo = (f.floor() as usize).min(GREY_BINS - 2);
+        let w = (f - lo as f32).clamp(0.0, 1.0);
+        hist[lo] += 1.0 - w;
+        hist[lo + 1] += w;
+        return;
+    }
+    // hue in [0, 6)
+    let h = if max == r {
+        ((g - b) / chroma).rem_euclid(6.0)
+    } else if max == g {
+        (b - r) / chroma + 2.0
+    } else {
+        (r - g) / chroma + 4.0
+    };
+    let f = h * HUE_BINS as f32 / 6.0 - 0.5;
+    let lo = f.floor();
+    let w = f - lo;
+    let bin = |k: f32| GREY_BINS + (k as i64).rem_euclid(HUE_BINS as i64) as usize;
+    hist[bin(lo)] += 1.0 - w;
+    hist[bin(lo + 1.0)] += w;
+}
+
+/// The appearance of `person` in an RGB `image` (`width x height`) from their `mask` (the frame's,
+/// non-zero where they are seen): the upper body between their shoulders' and hips' height (from
+/// keypoints with at least `min_keypoint_score`, else 20 % and 50 % down the box), the lower body
+/// below. `None` when neither part has enough pixels.
+pub fn appearance(
+    image: &[u8],
+    width: usize,
+    height: usize,
+    mask: &[u8],
+    person: &Person,
+    min_keypoint_score: f32,
+) -> Option<Appearance> {
+    if mask.len() != width * height || image.len() != 3 * width * height {
+        return None;
+    }
+    let b = &person.bbox;
+    let mean_y = |a: usize, c: usize| {
+        let (ka, kc) = (&person.keypoints[a], &person.keypoints[c]);
+        (ka.score >= min_keypoint_score && kc.score >= min_keypoint_score)
+            .then_some(0.5 * (ka.y + kc.y))
+    };
+    let (shoulders, hips) = match (mean_y(5, 6), mean_y(11, 12)) {
+        (Some(s), Some(h)) if h > s + 0.1 * b.height() => (s, h),
+        _ => (b.y0 + 0.2 * b.height(), b.y0 + 0.5 * b.height()),
+    };
+    let clampi = |v: f32, n: usize| (v.max(0.0) as usize).min(n);
+    let (x0, x1) = (clampi(b.x0, width), clampi(b.x1.ceil(), width));
+    let (y0, y1) = (clampi(shoulders, height), clampi(b.y1.ceil(), height));
+    let mut hists = [[0.0f32; APPEARANCE_BINS]; 2];
+    let mut counts = [0usize; 2];
+    for y in y0..y1 {
+        let part = usize::from(y as f32 >= hips);
+        for x in x0..x1 {
+            let i = y * width + x;
+            if mask[i] != 0 {
+                add_colour(&mut hists[part], &image[3 * i..3 * i + 3]);
+                counts[part] += 1;
+            }
+        }
+    }
+    let parts = [0, 1].map(|k| {
+        (counts[k] >= MIN_PART_PIXELS).then(|| {
+            let total: f32 = hists[k].iter().sum();
+            hists[k].map(|v| v / total.max(1e-9))
+        })
+    });
+    parts
+        .iter()
+        .any(Option::is_some)
+        .then_some(Appearance { parts })
+}
+
+/// Each person's appearance (`masks[i]` person i's), `None` where it cannot be told.
+pub fn appearances(
+    image: &[u8],
+    width: usize,
+    height: usize,
+    masks: &[Vec<u8>],
+    people: &[Person],
+    min_keypoint_score: f32,
+) -> Vec<Option<Appearance>> {
+    people
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mask = masks.get(i)?;
+            appearance(image, width, height, mask, p, min_keypoint_score)
+        })
+        .collect()
+}
+
+/// The cost of a person starting a new track: above any pair's, so that as many people as can be
+/// continue tracks, and among such assignments the cheapest is taken.
+const NEW_TRACK_COST: f64 = 10.0;
+
+/// The assignment of `people` persons to `tracks` tracks (each at most once) that continues the
+/// most tracks and, among those, has the least total cost; `pairs` are the allowed (cost, track,
+/// person). `result[person]` is its track. The Hungarian algorithm (Kuhn-Munkres, with
+/// potentials), each person also offered a new track of its own at [`NEW_TRACK_COST`].
+fn best_assignment(
+    people: usize,
+    tracks: usize,
+    pairs: &[(f32, usize, usize)],
+) -> Vec<Option<usize>> {
+    let n = people;
+    if n == 0 {
+        return Vec::new();
+    }
+    // columns: the tracks, then one new track per person
+    let m = tracks + n;
+    let forbidden = 1e3 * NEW_TRACK_COST;
+    let mut cost = vec![vec![forbidden; m]; n];
+    for row in cost.iter_mut() {
+        for c in row[tracks..].iter_mut() {
+            *c = NEW_TRACK_COST;
+        }
+    }
+    for &(c, ti, pi) in pairs {
+        cost[pi][ti] = cost[pi][ti].min(c as f64);
+    }
+    // 1-based potentials u (rows), v (columns); way[j]: the column before j on the path;
+    // row_of[j]: the row assigned to column j (0: none)
+    let (mut u, mut v) = (vec![0.0f64; n + 1], vec![0.0f64; m + 1]);
+    let (mut row_of, mut way) = (vec![0usize; m + 1], vec![0usize; m + 1]);
+    for i in 1..=n {
+        row_of[0] = i;
+        let mut j0 = 0;
+        let mut min_to = vec![f64::INFINITY; m + 1];
+        let mut used = vec![false; m + 1];
+        loop {
+            used[j0] = true;
+            let i0 = row_of[j0];
+            let (mut delta, mut j1) = (f64::INFINITY, 0);
+            for j in 1..=m {
+                if !used[j] {
+                    let cur = cost[i0 - 1][j - 1] - u[i0] - v[j];
+                    if cur < min_to[j] {
+                        min_to[j] = cur;
+                        way[j] = j0;
+                    }
+                    if min_to[j] < delta {
+                        delta = min_to[j];
+                        j1 = j;
+                    }
+                }
+            }
+            for j in 0..=m {
+                if used[j] {
+                    u[row_of[j]] += delta;
+                    v[j] -= delta;
+                } else {
+                    min_to[j] -= delta;
+                }
+            }
+            j0 = j1;
+            if row_of[j0] == 0 {
+                break;
+            }
+        }
+        loop {
+            let j1 = way[j0];
+            row_of[j0] = row_of[j1];
+            j0 = j1;
+            if j0 == 0 {
+                break;
+            }
+        }
+    }
+    let mut out = vec![None; n];
+    for j in 1..=tracks {
+        let i = row_of[j];
+        if i > 0 && cost[i - 1][j - 1] < forbidden {
+            out[i - 1] = Some(j - 1);
+        }
+    }
+    out
 }
 
 fn centre(b: &BoundingBox) -> [f32; 2] {
@@ -353,55 +625,91 @@ impl Tracker {
         (n >= 4).then(|| sum / n as f32 / height.max(1.0))
     }
 
-    /// The cost of `person` continuing `track` in `frame` (lower is better), `None` when it may not.
-    fn cost(&self, track: &Track, person: &Person, frame: u64) -> Option<f32> {
+    /// The cost of `person` (of appearance `seen`) continuing `track` in `frame` (lower is
+    /// better), `None` when it may not.
+    fn cost(
+        &self,
+        track: &Track,
+        person: &Person,
+        seen: Option<&Appearance>,
+        clear: bool,
+        frame: u64,
+    ) -> Option<f32> {
         let o = &self.options;
         let lost = frame.saturating_sub(track.last_frame);
         let predicted = track.predicted(frame);
         let iou = predicted.iou(&person.bbox);
         let h = person.bbox.height().max(1.0);
+        let looks = match (&track.appearance, seen) {
+            (Some(a), Some(b)) if o.appearance_weight > 0.0 => a.distance(b),
+            _ => None,
+        };
+        let extra = looks.map_or(0.0, |d| o.appearance_weight * d);
         if lost <= 1 {
             if iou >= o.min_iou {
-                return Some(1.0 - iou);
+                return Some(1.0 - iou + extra);
             }
             if let Some(d) = self.keypoint_distance(&track.keypoints, person, h) {
                 if d <= o.max_keypoint_distance {
-                    return Some(1.0 - o.min_iou + d);
+                    return Some(1.0 - o.min_iou + d + extra);
                 }
             }
+        }
+        if clear && looks.is_some_and(|d| d > o.max_appearance_distance) {
+            // not where it was just seen, and, seen clear of others, dressed otherwise: someone
+            // else (a person partly behind another shows a sliver of themselves, or some of the
+            // other: their colours only weigh)
+            return None;
         }
         // found again, or moved fast: near where the track is predicted, at a similar size
         let (pc, tc) = (centre(&person.bbox), centre(&predicted));
         let th = track.bbox.height().max(1.0);
         let distance = ((pc[0] - tc[0]).powi(2) + (pc[1] - tc[1]).powi(2)).sqrt() / th.max(h);
         let size_change = (h / th).ln().abs();
+        // above every match of a track just seen (so that, colours aside, those are preferred)
+        let lost_offset = 1.0 - o.min_iou + o.max_keypoint_distance;
         (distance <= o.max_lost_distance && size_change <= o.max_size_change.ln_1p())
-            .then_some(2.0 + distance)
+            .then_some(lost_offset + distance + extra)
     }
 
     /// Gives each of `people` (found in frame `frame`) a track id: the track it continues, or a new
     /// one. Tracks not seen for more than `max_lost_frames` are forgotten.
     pub fn assign(&mut self, frame: u64, people: &[Person]) -> Vec<u32> {
+        self.assign_seen(frame, people, &[])
+    }
+
+    /// [`Self::assign`] with each person's appearance (`appearances[i]` person i's, `None` or
+    /// missing: not known), which the matching weighs and the tracks learn.
+    pub fn assign_seen(
+        &mut self,
+        frame: u64,
+        people: &[Person],
+        appearances: &[Option<Appearance>],
+    ) -> Vec<u32> {
         let max_lost = self.options.max_lost_frames;
         self.tracks
             .retain(|t| frame.saturating_sub(t.last_frame) <= max_lost && t.last_frame <= frame);
+        let seen = |pi: usize| appearances.get(pi).and_then(Option::as_ref);
+        // people no other person's box overlaps: their colours are their own
+        let clear: Vec<bool> = people
+            .iter()
+            .enumerate()
+            .map(|(pi, p)| {
+                let area = p.bbox.area().max(1.0);
+                people.iter().enumerate().all(|(qi, q)| {
+                    qi == pi || intersection(&p.bbox, &q.bbox) < CLEAR_OVERLAP * area
+                })
+            })
+            .collect();
         let mut pairs: Vec<(f32, usize, usize)> = Vec::new();
         for (ti, t) in self.tracks.iter().enumerate() {
             for (pi, p) in people.iter().enumerate() {
-                if let Some(c) = self.cost(t, p, frame) {
+                if let Some(c) = self.cost(t, p, seen(pi), clear[pi], frame) {
                     pairs.push((c, ti, pi));
                 }
             }
         }
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let mut track_of = vec![None; people.len()];
-        let mut taken = vec![false; self.tracks.len()];
-        for (_, ti, pi) in pairs {
-            if track_of[pi].is_none() && !taken[ti] {
-                track_of[pi] = Some(ti);
-                taken[ti] = true;
-            }
-        }
+        let track_of = best_assignment(people.len(), self.tracks.len(), &pairs);
         let mut ids = Vec::with_capacity(people.len());
         for (pi, p) in people.iter().enumerate() {
             match track_of[pi] {
@@ -426,9 +734,26 @@ impl Tracker {
                         pose_filter: None,
                         landmarks: None,
                         score: p.score,
+                        appearance: None,
+                        appearance_frames: 0,
                     });
                     ids.push(id);
                 }
+            }
+        }
+        // the tracks learn the colours of the people nobody overlaps (a person partly behind
+        // another shows some of the other's)
+        for pi in 0..people.len() {
+            let Some(a) = seen(pi) else {
+                continue;
+            };
+            if let (true, Some(t)) = (clear[pi], self.track_mut(ids[pi])) {
+                let rate = (1.0 / (t.appearance_frames + 1) as f32).max(APPEARANCE_RATE);
+                match &mut t.appearance {
+                    Some(mine) => mine.learn(a, rate),
+                    None => t.appearance = Some(a.clone()),
+                }
+                t.appearance_frames += 1;
             }
         }
         self.last_detection = Some(frame);
@@ -726,6 +1051,130 @@ mod tests {
         assert!(seen_b.iter().all(|&i| i == seen_b[0]), "{seen_b:?}");
         assert_ne!(seen_a[0], seen_b[0]);
         assert_eq!(t.len(), 2);
+    }
+
+    /// Paints `person(x, y, h)`'s box into an RGB image `w` wide, `upper` down to their hips'
+    /// keypoints (62.5 % down the box), `lower` below, shaded left to right like a lit body, and
+    /// marks it in their mask.
+    fn dressed(
+        image: &mut [u8],
+        mask: &mut [u8],
+        w: usize,
+        p: &Person,
+        upper: [u8; 3],
+        lower: [u8; 3],
+    ) {
+        let b = &p.bbox;
+        for y in b.y0 as usize..b.y1 as usize {
+            for x in b.x0 as usize..b.x1 as usize {
+                let shade = 0.6 + 0.4 * (x as f32 - b.x0) / b.width();
+                let c = if (y as f32) < b.y0 + 0.625 * b.height() {
+                    upper
+                } else {
+                    lower
+                };
+                let i = y * w + x;
+                for k in 0..3 {
+                    image[3 * i + k] = (c[k] as f32 * shade) as u8;
+                }
+                mask[i] = 255;
+            }
+        }
+    }
+
+    #[test]
+    fn appearance_tells_clothes_apart_but_not_one_person_in_dimmer_light() {
+        let (w, h) = (200, 200);
+        let p = person(100.0, 100.0, 160.0);
+        let look = |upper: [u8; 3], lower: [u8; 3]| {
+            let (mut image, mut mask) = (vec![30u8; 3 * w * h], vec![0u8; w * h]);
+            dressed(&mut image, &mut mask, w, &p, upper, lower);
+            appearance(&image, w, h, &mask, &p, 0.3).expect("seen")
+        };
+        let red_blue = look([200, 40, 30], [40, 50, 160]);
+        let dim = look([140, 28, 21], [28, 35, 112]);
+        let green_blue = look([40, 180, 60], [40, 50, 160]);
+        let d_light = red_blue.distance(&dim).unwrap();
+        let d_clothes = red_blue.distance(&green_blue).unwrap();
+        assert!(d_light < 0.1, "{d_light}");
+        // one part of two differs entirely: half the distance
+        assert!(d_clothes > 0.4, "{d_clothes}");
+        // no mask: nothing to tell
+        let (image, mask) = (vec![30u8; 3 * w * h], vec![0u8; w * h]);
+        assert!(appearance(&image, w, h, &mask, &p, 0.3).is_none());
+    }
+
+    #[test]
+    fn two_people_of_one_size_hidden_together_keep_their_ids_by_their_clothes() {
+        // A (red and blue) and B (green and yellow) stand side by side, both hidden for frames
+        // 10-19; they come back having swapped places: by position each would take the other's
+        // track
+        let (w, h) = (400, 300);
+        let frame_of = |ax: f32, bx: f32| {
+            let (a, b) = (person(ax, 150.0, 150.0), person(bx, 150.0, 150.0));
+            let (mut image, mut mask_a, mut mask_b) =
+                (vec![30u8; 3 * w * h], vec![0u8; w * h], vec![0u8; w * h]);
+            dressed(&mut image, &mut mask_a, w, &a, [200, 40, 30], [40, 50, 160]);
+            dressed(
+                &mut image,
+                &mut mask_b,
+                w,
+                &b,
+                [40, 180, 60],
+                [200, 190, 40],
+            );
+            let looks = appearances(
+                &image,
+                w,
+                h,
+                &[mask_a, mask_b],
+                &[a.clone(), b.clone()],
+                0.3,
+            );
+            (vec![a, b], looks)
+        };
+        let run = |options: TrackingOptions| {
+            let mut t = Tracker::new(options, 0.3);
+            let mut ids = Vec::new();
+            for f in 0..30u64 {
+                if (10..20).contains(&f) {
+                    t.assign_seen(f, &[], &[]);
+                    continue;
+                }
+                let (people, looks) = if f < 10 {
+                    frame_of(180.0, 240.0)
+                } else {
+                    frame_of(240.0, 180.0)
+                };
+                ids.push(t.assign_seen(f, &people, &looks));
+            }
+            ids
+        };
+        let ids = run(TrackingOptions::default());
+        assert!(ids.iter().all(|i| i == &ids[0]), "{ids:?}");
+        let blind = run(TrackingOptions {
+            appearance_weight: 0.0,
+            ..Default::default()
+        });
+        assert_eq!(blind[0], vec![0, 1]);
+        assert_eq!(
+            blind[19],
+            vec![1, 0],
+            "without colours they swap: {blind:?}"
+        );
+    }
+
+    #[test]
+    fn the_assignment_continues_the_most_tracks_at_the_least_cost() {
+        // greedy, best pair first, would give person 1 track 1 (0.9) and leave person 2 none
+        let pairs = [(0.9, 1, 1), (0.95, 0, 1), (1.0, 1, 2), (0.5, 2, 0)];
+        assert_eq!(
+            best_assignment(3, 3, &pairs),
+            vec![Some(2), Some(0), Some(1)]
+        );
+        // a person no track may continue gets none; no people, no assignment
+        assert_eq!(best_assignment(2, 1, &[(0.2, 0, 1)]), vec![None, Some(0)]);
+        assert!(best_assignment(0, 4, &[]).is_empty());
     }
 
     #[test]
