@@ -107,7 +107,8 @@ pub struct PreprocessConfig {
     /// deviation): small trusts each person's own size, large the stature prior and the ground.
     pub fit_scale_sd: f64,
     /// How far the scene may scale one person away from the group's mean scale (a share, one
-    /// standard deviation): small keeps the people's relative sizes as fitted.
+    /// standard deviation): small keeps the people's relative sizes as fitted, large lets the
+    /// ground plane and each stature prior place them (`README.md`, "Relative sizes in the scene").
     pub relative_scale_sd: f64,
     /// The prior of a level camera in the scene: standard deviation of its pitch, radians (a camera
     /// looking down steeply, as from a balcony, needs more).
@@ -168,7 +169,7 @@ impl Default for PreprocessConfig {
             stature_m: 1.70,
             stature_sd: 0.045,
             fit_scale_sd: 0.15,
-            relative_scale_sd: 0.01,
+            relative_scale_sd: 0.1,
             pitch_sd: 0.1,
             occlusion_order: false,
             tracking: false,

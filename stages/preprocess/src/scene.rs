@@ -56,7 +56,7 @@ impl Default for SceneOptions {
             stature_m: 1.70,
             stature_sd: 0.045,
             fit_scale_sd: 0.15,
-            relative_scale_sd: 0.01,
+            relative_scale_sd: 0.1,
             ground_sd_m: 0.03,
             ground_sd_depth: 0.01,
             ground_huber: 2.0,
