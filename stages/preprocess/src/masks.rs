@@ -61,10 +61,14 @@ pub fn resolve_masks(
         .iter()
         .map(|a| a.is_some_and(|a| a < SELFIE_MIN_AGREEMENT))
         .collect();
+    let any_from_blazepose = from_blazepose.iter().any(|&b| b);
     let mut masks = vec![vec![0u8; w * h]; person_probability.len()];
     #[allow(clippy::needless_range_loop)] // one index into every person's mask
     for i in 0..w * h {
         let in_selfie = selfie.data.get(i).copied().unwrap_or(0.0) >= selfie_threshold;
+        if !in_selfie && !any_from_blazepose {
+            continue;
+        }
         let mut best: Option<(usize, f32)> = None;
         for (p, m) in person_probability.iter().enumerate() {
             if !in_selfie && !from_blazepose[p] {
