@@ -38,7 +38,7 @@ fn the_person_hidden_behind_a_hug_is_found_with_find_hidden_and_only_then() {
             ..PreprocessConfig::default()
         };
         let mut p = Preprocessor::load(config, &repo()).unwrap();
-        p.process(&img.data, img.width, img.height, truth.camera.clone())
+        p.process(&img.data, img.width, img.height, truth.camera)
             .unwrap()
     };
     // which true person a found one is: the nearest true root (they stand 0.73 m apart)
