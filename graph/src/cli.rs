@@ -19,6 +19,9 @@ Usage:
       with `rerun DIR/rerun/*.rrd`).
       --set overrides one config value; a dotted key reaches into nested tables
       (`--set refine.weights.contact=800`), and tables merge with the stage's defaults key by key.
+  troupe agent --name HOST --listen tcp/ADDRESS:PORT
+      Run the stages a graph places on host HOST (`host = \"HOST\"` in the graph file)
+      when a `troupe run` elsewhere asks; serves one run after another until Ctrl-C.
 
   troupe synth --category C --count N --seed S --out DIR
       Generate synthetic scenes of dressed, interacting people with ground truth (docs/synth.md).
@@ -101,6 +104,9 @@ pub fn main() -> ExitCode {
             ExitCode::SUCCESS
         };
     }
+    if raw[0] == "agent" {
+        return agent(&raw[1..]);
+    }
     if !is_core {
         return run_extension(&raw[0]);
     }
@@ -177,6 +183,37 @@ pub fn main() -> ExitCode {
             }
         }
         _ => unreachable!("only check and run are parsed"),
+    }
+}
+
+/// `troupe agent --name HOST --listen ENDPOINT`.
+fn agent(args: &[String]) -> ExitCode {
+    let (mut name, mut listen) = (None, None);
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--name" => name = it.next().cloned(),
+            "--listen" => listen = it.next().cloned(),
+            "--help" | "-h" => {
+                eprint!("{USAGE}");
+                return ExitCode::SUCCESS;
+            }
+            s => {
+                eprintln!("troupe agent: unexpected argument `{s}`\n\n{USAGE}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let (Some(name), Some(listen)) = (name, listen) else {
+        eprintln!("troupe agent: give `--name HOST --listen tcp/ADDRESS:PORT`, e.g. `troupe agent --name gpu --listen tcp/192.168.1.20:7447`");
+        return ExitCode::from(2);
+    };
+    match crate::remote::agent_main(&name, &listen) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("troupe agent: {e:#}");
+            ExitCode::FAILURE
+        }
     }
 }
 

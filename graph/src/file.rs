@@ -14,6 +14,13 @@
 //! inputs.frames = "source.frames"                              # short form, policy "all", depth 4
 //! inputs.meshes = { from = "preprocess.meshes", policy = "latest", depth = 1 }
 //! ```
+//!
+//! A graph may span machines: `[hosts]` names them, and a stage placed on one says `host = "gpu"`
+//! (stages without `host` run where `troupe run` runs; `docs/architecture.md`, "Hosts"):
+//! ```toml
+//! [hosts]
+//! gpu = { address = "tcp/192.168.1.20:7447" }    # where `troupe agent --name gpu` listens
+//! ```
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -46,8 +53,18 @@ pub const MAX_DEPTH: usize = 64;
 pub struct GraphFile {
     /// Optional human-readable name of the graph.
     pub name: Option<String>,
+    /// The machines a stage may be placed on, by name (`[hosts] gpu = { address = "tcp/..." }`).
+    #[serde(default)]
+    pub hosts: BTreeMap<String, Spanned<HostEntry>>,
     #[serde(default)]
     pub stage: Vec<Spanned<StageEntry>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostEntry {
+    /// The Zenoh endpoint its `troupe agent` listens on: `tcp/<address>:<port>`.
+    pub address: Spanned<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -58,6 +75,8 @@ pub struct StageEntry {
     pub config: Option<Spanned<toml::Table>>,
     #[serde(default)]
     pub inputs: BTreeMap<String, Spanned<InputEntry>>,
+    /// The `[hosts]` entry this stage runs on; none: where `troupe run` runs.
+    pub host: Option<Spanned<String>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -136,6 +155,8 @@ pub struct ResolvedStage {
     pub inputs: Vec<ResolvedInput>,
     /// For each output name: the (stage id, input name) pairs it feeds.
     pub consumers: BTreeMap<String, Vec<(String, String)>>,
+    /// The host it runs on (a key of [`ResolvedGraph::hosts`]); `None`: the launcher's machine.
+    pub host: Option<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -144,6 +165,19 @@ pub struct ResolvedGraph {
     pub name: String,
     /// In an order where every stage comes after the stages it reads from.
     pub stages: Vec<ResolvedStage>,
+    /// Host name -> its agent's Zenoh endpoint (`tcp/<address>:<port>`), as checked.
+    pub hosts: BTreeMap<String, String>,
+}
+
+impl ResolvedGraph {
+    /// The hosts that run at least one stage, with their endpoints.
+    pub fn used_hosts(&self) -> BTreeMap<String, String> {
+        self.hosts
+            .iter()
+            .filter(|(name, _)| self.stages.iter().any(|s| s.host.as_ref() == Some(*name)))
+            .map(|(n, a)| (n.clone(), a.clone()))
+            .collect()
+    }
 }
 
 /// One `--set stage.key=value` override; `key` may be a dotted path into nested tables

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use crate::file::ResolvedGraph;
 use crate::recording::RerunSink;
+use crate::remote::{Exit, HostEvent, HostLink};
 use crate::stage::{new_run_id, Launch, LAUNCH_ENV, PEER_GONE_EXIT};
 use crate::transport::{EdgeSpec, RunResources};
 
@@ -38,15 +39,78 @@ pub enum RunOutcome {
     Failed(String),
 }
 
-struct Running {
-    id: String,
-    child: Child,
-    status: Option<ExitStatus>,
+/// One stage of the run: a child process of this one, or (`host`) a process another host's agent
+/// runs and reports on (`remote`).
+pub(crate) struct Running {
+    pub(crate) id: String,
+    host: Option<String>,
+    child: Option<Child>,
+    pub(crate) status: Option<Exit>,
     tail: Arc<Mutex<VecDeque<String>>>,
     frames: Arc<Mutex<u64>>,
     /// Frames a source expects to send in all (`@troupe expect N`), when it knows.
     expected: Arc<Mutex<Option<u64>>>,
     readers: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Running {
+    fn remote(id: &str, host: &str) -> Self {
+        Self {
+            id: id.into(),
+            host: Some(host.into()),
+            child: None,
+            status: None,
+            tail: Arc::default(),
+            frames: Arc::default(),
+            expected: Arc::default(),
+            readers: Vec::new(),
+        }
+    }
+
+    /// Takes in the child's exit, if it has exited; true when it just did.
+    pub(crate) fn poll(&mut self) -> bool {
+        if self.status.is_some() {
+            return false;
+        }
+        if let Some(child) = &mut self.child {
+            if let Ok(Some(status)) = child.try_wait() {
+                self.status = Some(exit_of(&status));
+                return true;
+            }
+        }
+        false
+    }
+
+    pub(crate) fn frames(&self) -> u64 {
+        self.frames.lock().map(|f| *f).unwrap_or(0)
+    }
+
+    pub(crate) fn expected(&self) -> Option<u64> {
+        self.expected.lock().ok().and_then(|e| *e)
+    }
+
+    pub(crate) fn tail(&self) -> Vec<String> {
+        self.tail
+            .lock()
+            .map(|t| t.iter().cloned().collect())
+            .unwrap_or_default()
+    }
+
+    /// `stage `x`` or `stage `x` on host `h``.
+    fn named(&self) -> String {
+        match &self.host {
+            Some(h) => format!("stage `{}` on host `{h}`", self.id),
+            None => format!("stage `{}`", self.id),
+        }
+    }
+}
+
+fn exit_of(s: &ExitStatus) -> Exit {
+    Exit {
+        success: s.success(),
+        code: s.code(),
+        description: describe_status(s),
+    }
 }
 
 fn describe_status(s: &ExitStatus) -> String {
@@ -109,10 +173,234 @@ pub fn launches(
                 outputs,
                 rerun: options.rerun.clone(),
                 out_dir: options.out_dir.clone(),
+                resources_id: None,
             };
             (s.id.clone(), s.exec.clone(), launch)
         })
         .collect()
+}
+
+/// The other hosts of a run, seen from the launcher.
+struct Hosts {
+    session: zenoh::Session,
+    links: Vec<HostLink>,
+    heartbeat: crate::remote::Heartbeat,
+    /// Hosts that went silent: not waited for at the end.
+    lost: Vec<String>,
+}
+
+/// The edges that cross hosts: (producer's host, consumer's host, edge), `None` the launcher's.
+fn cross_edges(graph: &ResolvedGraph) -> Vec<crate::remote::CrossEdge> {
+    let host_of = |id: &str| {
+        graph
+            .stages
+            .iter()
+            .find(|s| s.id == id)
+            .and_then(|s| s.host.clone())
+    };
+    let mut edges = Vec::new();
+    for s in &graph.stages {
+        for i in &s.inputs {
+            let from = host_of(&i.from_stage);
+            if from != s.host {
+                edges.push((
+                    from,
+                    s.host.clone(),
+                    EdgeSpec {
+                        name: format!("{}/{}", s.id, i.name),
+                        policy: i.policy,
+                        depth: i.depth,
+                    },
+                ));
+            }
+        }
+    }
+    edges
+}
+
+/// Starts the stages of the other hosts through their agents, and this host's bridges.
+fn start_hosts(
+    graph: &ResolvedGraph,
+    run_id: &str,
+    all: &[(String, PathBuf, Launch)],
+    resources: &RunResources,
+    stop_bridges: &Arc<std::sync::atomic::AtomicBool>,
+    bridges: &mut Vec<crate::remote::Bridge>,
+    running: &mut Vec<Running>,
+) -> Result<Option<Hosts>, String> {
+    let used = graph.used_hosts();
+    if used.is_empty() {
+        return Ok(None);
+    }
+    let endpoints: Vec<String> = used.values().cloned().collect();
+    let session = crate::remote::open_session(None, &endpoints).map_err(|e| e.to_string())?;
+    let edges = cross_edges(graph);
+    let side = |host: &Option<String>, incoming: bool| -> Vec<EdgeSpec> {
+        edges
+            .iter()
+            .filter(|(from, to, _)| if incoming { to == host } else { from == host })
+            .map(|(_, _, e)| e.clone())
+            .collect()
+    };
+    bridges.extend(
+        crate::remote::start_bridges(
+            &session,
+            resources,
+            run_id,
+            &side(&None, true),
+            &side(&None, false),
+            stop_bridges,
+        )
+        .map_err(|e| format!("cannot start a bridge thread: {e}"))?,
+    );
+    let heartbeat = crate::remote::Heartbeat::start(&session, run_id)
+        .map_err(|e| format!("cannot start the heartbeat thread: {e}"))?;
+    let mut links = Vec::new();
+    for (host, address) in &used {
+        let stages: Vec<crate::remote::RemoteStage> = graph
+            .stages
+            .iter()
+            .filter(|s| s.host.as_ref() == Some(host))
+            .filter_map(|s| all.iter().find(|(id, _, _)| *id == s.id))
+            .map(|(id, exec, launch)| crate::remote::RemoteStage {
+                id: id.clone(),
+                exec: exec.clone(),
+                launch: launch.clone(),
+            })
+            .collect();
+        let request = crate::remote::StartRequest {
+            run_id: run_id.into(),
+            host: host.clone(),
+            stages: stages.clone(),
+            bridges_in: side(&Some(host.clone()), true),
+            bridges_out: side(&Some(host.clone()), false),
+        };
+        // started hosts are stopped by the heartbeat's Stop on the way out
+        let link = HostLink::start(&session, address, &request)?;
+        for s in &stages {
+            running.push(Running::remote(&s.id, host));
+        }
+        eprintln!(
+            "troupe: host `{host}` ({address}) runs {}",
+            stages
+                .iter()
+                .map(|s| s.id.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        links.push(link);
+    }
+    Ok(Some(Hosts {
+        session,
+        links,
+        heartbeat,
+        lost: Vec::new(),
+    }))
+}
+
+/// Takes in what the other hosts said; a host silent for [`crate::remote::HOST_TIMEOUT`] is a
+/// failure naming it and its stages.
+fn hear_hosts(hosts: &mut Hosts, running: &mut [Running]) -> Option<String> {
+    for link in &mut hosts.links {
+        for event in link.events() {
+            let find = |running: &mut [Running], stage: &str| -> Option<usize> {
+                running
+                    .iter()
+                    .position(|r| r.id == stage && r.host.as_ref() == Some(&link.name))
+            };
+            match event {
+                HostEvent::Alive | HostEvent::Finished { .. } => {}
+                HostEvent::Line { stage, line } => {
+                    if let Some(i) = find(running, &stage) {
+                        forward(&format!("{stage}@{}", link.name), &line, &running[i].tail);
+                    }
+                }
+                HostEvent::Progress { stage, frames } => {
+                    if let Some(i) = find(running, &stage) {
+                        if let Ok(mut f) = running[i].frames.lock() {
+                            *f = frames;
+                        }
+                    }
+                }
+                HostEvent::Expect { stage, frames } => {
+                    if let Some(i) = find(running, &stage) {
+                        if let Ok(mut e) = running[i].expected.lock() {
+                            *e = Some(frames);
+                        }
+                    }
+                }
+                HostEvent::Exited { stage, exit, .. } => {
+                    if let Some(i) = find(running, &stage) {
+                        running[i].status = Some(exit);
+                    }
+                }
+            }
+        }
+    }
+    for link in &hosts.links {
+        if link.silent_for() > crate::remote::HOST_TIMEOUT && !hosts.lost.contains(&link.name) {
+            hosts.lost.push(link.name.clone());
+            let stages: Vec<String> = running
+                .iter_mut()
+                .filter(|r| r.host.as_ref() == Some(&link.name) && r.status.is_none())
+                .map(|r| {
+                    r.status = Some(Exit {
+                        success: false,
+                        code: None,
+                        description: "lost with its host".into(),
+                    });
+                    format!("`{}`", r.id)
+                })
+                .collect();
+            return Some(format!(
+                "host `{}` ({}) went silent: nothing heard from it for {:.1}s (a network cut, or the machine or its agent died); its stages {} are lost",
+                link.name,
+                link.address,
+                link.silent_for().as_secs_f64(),
+                if stages.is_empty() { "(none still running)".to_string() } else { stages.join(", ") },
+            ));
+        }
+    }
+    None
+}
+
+/// Waits (at most `timeout`) until every host not lost has said its stages stopped and its
+/// shared memory is gone.
+fn finish_hosts(hosts: &mut Hosts, timeout: Duration) {
+    hosts.heartbeat.stop_hosts();
+    let until = Instant::now() + timeout;
+    let mut waiting: Vec<String> = hosts
+        .links
+        .iter()
+        .map(|l| l.name.clone())
+        .filter(|n| !hosts.lost.contains(n))
+        .collect();
+    while !waiting.is_empty() && Instant::now() < until {
+        for link in &mut hosts.links {
+            for event in link.events() {
+                match event {
+                    HostEvent::Finished { problems } => {
+                        for p in problems {
+                            eprintln!("troupe: warning: host `{}`: {p}", link.name);
+                        }
+                        waiting.retain(|n| *n != link.name);
+                    }
+                    HostEvent::Line { stage, line } => {
+                        eprintln!("[{stage}@{}] {line}", link.name);
+                    }
+                    _ => {}
+                }
+            }
+            if link.silent_for() > crate::remote::HOST_TIMEOUT {
+                waiting.retain(|n| *n != link.name);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for host in waiting {
+        eprintln!("troupe: warning: host `{host}` did not confirm that its stages stopped");
+    }
+    let _ = &hosts.session;
 }
 
 /// Runs the graph to its end. Always removes the run's shared-memory resources before returning.
@@ -140,15 +428,38 @@ pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<
 
     let mut running: Vec<Running> = Vec::new();
     let mut outcome = None;
-    for (id, exec, launch) in launches(graph, &run_id, &recording_id, options) {
-        match spawn_stage(&id, &exec, &launch) {
+    let all = launches(graph, &run_id, &recording_id, options);
+    let stop_bridges = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut bridges = Vec::new();
+    let mut hosts = match start_hosts(
+        graph,
+        &run_id,
+        &all,
+        &resources,
+        &stop_bridges,
+        &mut bridges,
+        &mut running,
+    ) {
+        Ok(h) => h,
+        Err(why) => {
+            outcome = Some(RunOutcome::Failed(why));
+            None
+        }
+    };
+    for (id, exec, launch) in &all {
+        if outcome.is_some() {
+            break;
+        }
+        if graph.stages.iter().any(|s| s.id == *id && s.host.is_some()) {
+            continue;
+        }
+        match spawn_stage(id, exec, launch, None) {
             Ok(r) => running.push(r),
             Err(e) => {
                 outcome = Some(RunOutcome::Failed(format!(
                     "cannot start stage `{id}` ({}): {e}",
                     exec.display()
                 )));
-                break;
             }
         }
     }
@@ -162,51 +473,63 @@ pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<
             outcome = Some(RunOutcome::Interrupted);
             break;
         }
-        for r in running.iter_mut().filter(|r| r.status.is_none()) {
-            if let Ok(Some(status)) = r.child.try_wait() {
-                r.status = Some(status);
+        for r in running.iter_mut() {
+            r.poll();
+        }
+        if let Some(h) = &mut hosts {
+            if let Some(why) = hear_hosts(h, &mut running) {
+                outcome = Some(RunOutcome::Failed(why));
+                break;
             }
         }
         if let Some(first) = running
             .iter()
-            .position(|r| r.status.is_some_and(|s| !s.success()))
+            .position(|r| r.status.as_ref().is_some_and(|s| !s.success))
         {
             // A stage that stopped because the stage it feeds went away is a consequence: give the
             // cause a moment to show, and report it instead.
             let secondary =
-                |r: &Running| r.status.and_then(|s| s.code()) == Some(PEER_GONE_EXIT as i32);
+                |r: &Running| r.status.as_ref().and_then(|s| s.code) == Some(PEER_GONE_EXIT as i32);
             let mut culprit = first;
             if secondary(&running[first]) {
                 let until = Instant::now() + Duration::from_secs(1);
                 while Instant::now() < until {
-                    for r in running.iter_mut().filter(|r| r.status.is_none()) {
-                        if let Ok(Some(status)) = r.child.try_wait() {
-                            r.status = Some(status);
+                    for r in running.iter_mut() {
+                        r.poll();
+                    }
+                    if let Some(h) = &mut hosts {
+                        if let Some(why) = hear_hosts(h, &mut running) {
+                            outcome = Some(RunOutcome::Failed(why));
+                            break;
                         }
                     }
-                    if let Some(i) = running
-                        .iter()
-                        .position(|r| r.status.is_some_and(|s| !s.success()) && !secondary(r))
-                    {
+                    if let Some(i) = running.iter().position(|r| {
+                        r.status.as_ref().is_some_and(|s| !s.success) && !secondary(r)
+                    }) {
                         culprit = i;
                         break;
                     }
                     std::thread::sleep(Duration::from_millis(10));
                 }
             }
+            if outcome.is_some() {
+                break;
+            }
             // let the log readers catch the last lines
             std::thread::sleep(Duration::from_millis(100));
+            if let Some(h) = &mut hosts {
+                hear_hosts(h, &mut running);
+            }
             let r = &running[culprit];
-            let status = r.status.expect("failed stage has a status");
-            let tail: Vec<String> = r
-                .tail
-                .lock()
-                .map(|t| t.iter().cloned().collect())
+            let description = r
+                .status
+                .as_ref()
+                .map(|s| s.description.clone())
                 .unwrap_or_default();
+            let tail = r.tail();
             outcome = Some(RunOutcome::Failed(format!(
-                "stage `{}` failed: {}{}",
-                r.id,
-                describe_status(&status),
+                "{} failed: {description}{}",
+                r.named(),
                 if tail.is_empty() {
                     String::from(" (it printed nothing)")
                 } else {
@@ -245,41 +568,25 @@ pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<
         eprintln!();
     }
 
-    // stop whatever still runs: SIGTERM, then SIGKILL after the grace period
-    for r in running.iter_mut().filter(|r| r.status.is_none()) {
-        // SAFETY: plain kill(2) on our own child's pid.
-        unsafe {
-            libc::kill(r.child.id() as i32, libc::SIGTERM);
+    if let Some(h) = &hosts {
+        h.heartbeat.stop_hosts();
+    }
+    stop_all(&mut running);
+    if let Some(h) = &mut hosts {
+        finish_hosts(h, STOP_GRACE + Duration::from_secs(2));
+    }
+    stop_bridges.store(true, std::sync::atomic::Ordering::Relaxed);
+    for b in bridges {
+        // a bridge blocked in Zenoh towards a lost host is left behind: the process ends soon
+        let until = Instant::now() + Duration::from_secs(1);
+        while !b.thread.is_finished() && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if b.thread.is_finished() {
+            b.thread.join().ok();
         }
     }
-    let deadline = Instant::now() + STOP_GRACE;
-    loop {
-        for r in running.iter_mut().filter(|r| r.status.is_none()) {
-            if let Ok(Some(s)) = r.child.try_wait() {
-                r.status = Some(s);
-            }
-        }
-        if running.iter().all(|r| r.status.is_some()) {
-            break;
-        }
-        if Instant::now() > deadline {
-            for r in running.iter_mut().filter(|r| r.status.is_none()) {
-                eprintln!(
-                    "troupe: stage `{}` did not stop within {STOP_GRACE:?}; killing it",
-                    r.id
-                );
-                r.child.kill().ok();
-                r.status = r.child.wait().ok();
-            }
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    for r in running.iter_mut() {
-        for t in r.readers.drain(..) {
-            t.join().ok();
-        }
-    }
+    drop(hosts);
 
     for problem in resources.remove_all() {
         eprintln!("troupe: warning: {problem}");
@@ -292,6 +599,48 @@ pub fn run_graph(graph: &ResolvedGraph, options: &RunOptions) -> anyhow::Result<
         );
     }
     Ok(outcome)
+}
+
+/// Stops this host's stages that still run: SIGTERM, then SIGKILL after the grace period; then
+/// joins their log readers.
+pub(crate) fn stop_all(running: &mut [Running]) {
+    for r in running.iter_mut().filter(|r| r.status.is_none()) {
+        if let Some(child) = &r.child {
+            // SAFETY: plain kill(2) on our own child's pid.
+            unsafe {
+                libc::kill(child.id() as i32, libc::SIGTERM);
+            }
+        }
+    }
+    let local = |r: &Running| r.status.is_none() && r.child.is_some();
+    let deadline = Instant::now() + STOP_GRACE;
+    loop {
+        for r in running.iter_mut() {
+            r.poll();
+        }
+        if !running.iter().any(local) {
+            break;
+        }
+        if Instant::now() > deadline {
+            for r in running.iter_mut().filter(|r| local(r)) {
+                eprintln!(
+                    "troupe: stage `{}` did not stop within {STOP_GRACE:?}; killing it",
+                    r.id
+                );
+                if let Some(child) = &mut r.child {
+                    child.kill().ok();
+                    r.status = child.wait().ok().map(|s| exit_of(&s));
+                }
+            }
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for r in running.iter_mut() {
+        for t in r.readers.drain(..) {
+            t.join().ok();
+        }
+    }
 }
 
 fn progress_line(running: &[Running], elapsed: Duration) -> String {
@@ -325,7 +674,14 @@ fn progress_line(running: &[Running], elapsed: Duration) -> String {
     line
 }
 
-fn spawn_stage(id: &str, exec: &std::path::Path, launch: &Launch) -> anyhow::Result<Running> {
+/// Starts one stage process. `lines`: where its log lines also go, as (stage, line) (an agent
+/// sends them on to the launcher).
+pub(crate) fn spawn_stage(
+    id: &str,
+    exec: &std::path::Path,
+    launch: &Launch,
+    lines: Option<crossbeam_channel::Sender<(String, String)>>,
+) -> anyhow::Result<Running> {
     // a `.py` stage runs under the home's Python (`describe::stage_command`)
     let mut cmd = crate::describe::stage_command(exec);
     cmd.env(LAUNCH_ENV, serde_json::to_string(launch)?)
@@ -342,6 +698,7 @@ fn spawn_stage(id: &str, exec: &std::path::Path, launch: &Launch) -> anyhow::Res
     let mut readers = Vec::new();
     if let Some(out) = child.stdout.take() {
         let (frames, tail, id) = (frames.clone(), tail.clone(), id.to_string());
+        let lines = lines.clone();
         let expected = expected.clone();
         readers.push(
             std::thread::Builder::new()
@@ -358,6 +715,9 @@ fn spawn_stage(id: &str, exec: &std::path::Path, launch: &Launch) -> anyhow::Res
                             }
                         } else {
                             forward(&id, &line, &tail);
+                            if let Some(l) = &lines {
+                                l.send((id.clone(), line)).ok();
+                            }
                         }
                     }
                 })?,
@@ -371,13 +731,17 @@ fn spawn_stage(id: &str, exec: &std::path::Path, launch: &Launch) -> anyhow::Res
                 .spawn(move || {
                     for line in BufReader::new(err).lines().map_while(Result::ok) {
                         forward(&id, &line, &tail);
+                        if let Some(l) = &lines {
+                            l.send((id.clone(), line)).ok();
+                        }
                     }
                 })?,
         );
     }
     Ok(Running {
         id: id.into(),
-        child,
+        host: None,
+        child: Some(child),
         status: None,
         tail,
         frames,

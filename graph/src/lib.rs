@@ -14,6 +14,7 @@ pub mod file;
 pub mod launch;
 pub mod layout;
 pub mod recording;
+pub mod remote;
 pub mod signal;
 pub mod stage;
 pub mod transport;

@@ -256,6 +256,11 @@ pub struct Launch {
     pub rerun: RerunSink,
     /// The run's output folder.
     pub out_dir: std::path::PathBuf,
+    /// The id under which this stage's iceoryx2 resources live, when it is not `run_id`: a host
+    /// of a graph that spans machines (`remote`) gives its stages `<run id>_<host>`, so that two
+    /// hosts that share `/dev/shm` (two network namespaces of one machine) never meet.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resources_id: Option<String>,
 }
 
 /// Config structs hold `f32`s, which serde turns into the nearest `f64` (0.3 becomes
@@ -395,7 +400,7 @@ impl Stage {
             .with_context(|| format!("{LAUNCH_ENV} does not hold a stage launch description"))?;
         // deeply: a graph's `joint = { iterations = 30 }` keeps this stage's own `joint.tolerance`
         let config = crate::config::merged(&defaults, &launch.config);
-        let resources = RunResources::new(&launch.run_id);
+        let resources = RunResources::new(launch.resources_id.as_ref().unwrap_or(&launch.run_id));
         let node = create_node(&launch.stage_id, &resources.config()?)?;
         let mut inputs = Vec::new();
         let mut input_names = Vec::new();

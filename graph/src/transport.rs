@@ -396,6 +396,36 @@ impl EdgeSender {
     pub fn unconsumed(&self) -> u64 {
         self.sent - self.acked
     }
+
+    /// How many messages the consumer has consumed so far.
+    pub fn consumed(&self) -> u64 {
+        self.acked
+    }
+
+    /// Waits at most `timeout` for an acknowledgement (or any notification on the edge's ack
+    /// event, see [`event_notifier`]), then takes in what arrived; returns [`Self::consumed`].
+    pub fn wait_acks(&mut self, timeout: Duration) -> Result<u64, TransportError> {
+        self.drain_acks()?;
+        self.ack_listener.timed_wait(|_| {}, timeout).ok();
+        self.drain_acks()?;
+        Ok(self.acked)
+    }
+}
+
+/// A notifier on one of an edge's events (`<edge>/data` wakes its consumer, `<edge>/ack/event` its
+/// producer) from a second node: the Zenoh bridges (`remote`) wake their own waiting thread with it.
+pub fn event_notifier(node: &Node<Ipc>, event: &str) -> Result<Notifier<Ipc>, TransportError> {
+    let fail = |why: String| TransportError::Open {
+        edge: event.into(),
+        why,
+    };
+    node.service_builder(&service_name(event).map_err(fail)?)
+        .event()
+        .open_or_create()
+        .map_err(|e| fail(format!("{e:?}")))?
+        .notifier_builder()
+        .create()
+        .map_err(|e| fail(format!("{e:?}")))
 }
 
 /// The consuming end of an edge.

@@ -359,7 +359,9 @@ def _run(spec: StageSpec, handler: Callable[..., Any]) -> None:
     except json.JSONDecodeError as e:
         raise RuntimeError(f"{LAUNCH_ENV} does not hold a stage launch description") from e
     config = merged(spec.config, launch.get("config") or {})
-    node = transport.create_node(launch["stage_id"], transport.run_config(launch["run_id"]))
+    # a host of a graph that spans machines gives its stages their own resource id (`Launch`)
+    resources_id = launch.get("resources_id") or launch["run_id"]
+    node = transport.create_node(launch["stage_id"], transport.run_config(resources_id))
     receivers: list[transport.EdgeReceiver] = []
     names: list[str] = []
     for name, edge in sorted(launch["inputs"].items()):

@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod netns;
 pub mod process;
 
 use troupe_schemas::{

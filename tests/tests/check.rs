@@ -344,3 +344,46 @@ fn the_pipelines_the_stage_tests_build_check_and_are_wired_by_what_each_stage_ma
 fn a_pipeline_stage_with_nothing_to_take_from_is_refused() {
     pipeline("x", "", &[stage("preprocess"), stage("refine")]);
 }
+
+#[test]
+fn hosts_are_checked_as_stages_are() {
+    // a stage on a host the file does not name: the hosts it does name
+    let graph = format!(
+        "[hosts]\ngpu = {{ address = \"tcp/192.168.1.20:7447\" }}\n{}",
+        with_check("host = \"gpx\"\ninputs.frames = \"emit.frames\"\n")
+    );
+    refused_on(&graph, 11, "stage `check`: no host `gpx`; hosts are: gpu");
+    // no [hosts] at all: how to write one
+    refused_on(
+        &with_check("host = \"gpu\"\ninputs.frames = \"emit.frames\"\n"),
+        9,
+        "stage `check`: no host `gpu`; the file has no `[hosts]` table; add one",
+    );
+    // an address that is not a Zenoh TCP endpoint, a host name that cannot be one
+    let bad = |hosts: &str| format!("[hosts]\n{hosts}\n{SOURCE}");
+    refused_on(
+        &bad("gpu = { address = \"192.168.1.20\" }"),
+        2,
+        "host `gpu`: `192.168.1.20` is not a Zenoh TCP endpoint; write `tcp/<address>:<port>`",
+    );
+    refused_on(
+        &bad("gpu = { address = \"tcp/192.168.1.20:0\" }"),
+        2,
+        "is not a Zenoh TCP endpoint",
+    );
+    refused_on(
+        &bad("GPU = { address = \"tcp/192.168.1.20:7447\" }"),
+        2,
+        "host name `GPU` may only hold lower-case letters, digits, `_` and `-`",
+    );
+    refused_on(
+        &bad("gpu = { adress = \"tcp/192.168.1.20:7447\" }"),
+        2,
+        "unknown field `adress`",
+    );
+    // a good one passes, and so does the shipped two-host graph (`the_shipped_graphs_pass`)
+    check_passes(&format!(
+        "[hosts]\ngpu = {{ address = \"tcp/192.168.1.20:7447\" }}\n{}",
+        with_check("host = \"gpu\"\ninputs.frames = \"emit.frames\"\n")
+    ));
+}

@@ -80,6 +80,7 @@ pub fn check_graph_text(
         described: check.describe_stages(&raw, describe),
         first_line,
     };
+    let hosts = check.hosts(&raw);
     let key_offsets = config_key_offsets(text);
     let mut stages = Vec::new();
     for (stage_index, s) in raw.stage.iter().enumerate() {
@@ -88,6 +89,7 @@ pub fn check_graph_text(
         let inputs = check.inputs(st, &known);
         check.required_inputs(st, &known);
         let config = check.config(st, stage_index, &known, overrides, &key_offsets);
+        let host = check.stage_host(st, &hosts);
         if let Some((exec, d)) = known.described.get(id) {
             stages.push(ResolvedStage {
                 id: id.clone(),
@@ -96,6 +98,7 @@ pub fn check_graph_text(
                 config,
                 inputs,
                 consumers: BTreeMap::new(),
+                host,
             });
         }
     }
@@ -109,6 +112,7 @@ pub fn check_graph_text(
                 .unwrap_or_else(|| "graph".into())
         }),
         stages: in_flow_order(&stages, order),
+        hosts,
     })
 }
 
@@ -155,7 +159,7 @@ impl Checker<'_> {
             let mut message = e.message().to_string();
             if message.contains("unknown field") {
                 message.push_str(
-                    "; a graph file has `name` and `[[stage]]` tables with `id`, `exec`, `config` and `inputs`",
+                    "; a graph file has `name`, `[hosts]` (name = { address = \"tcp/<address>:<port>\" }) and `[[stage]]` tables with `id`, `exec`, `config`, `inputs` and `host`",
                 );
             }
             if message.contains("did not match any variant") {
@@ -191,6 +195,53 @@ impl Checker<'_> {
             }
         }
         first_line
+    }
+
+    /// `[hosts]`: each name well-formed, each address a Zenoh TCP endpoint `tcp/<address>:<port>`.
+    fn hosts(&mut self, raw: &GraphFile) -> BTreeMap<String, String> {
+        let mut hosts = BTreeMap::new();
+        for (name, entry) in &raw.hosts {
+            let at = Some(entry.span().start);
+            if !crate::remote::valid_host_name(name) {
+                self.report(at, format!(
+                    "host name `{name}` may only hold lower-case letters, digits, `_` and `-` (at most 32); write e.g. `gpu = {{ address = \"tcp/192.168.1.20:7447\" }}`"
+                ));
+                continue;
+            }
+            let address = entry.get_ref().address.get_ref();
+            match crate::remote::parse_endpoint(address) {
+                Ok(_) => {
+                    hosts.insert(name.clone(), address.clone());
+                }
+                Err(why) => self.report(
+                    Some(entry.get_ref().address.span().start),
+                    format!("host `{name}`: {why}"),
+                ),
+            }
+        }
+        hosts
+    }
+
+    /// A stage's `host`: one of `[hosts]`.
+    fn stage_host(&mut self, st: &StageEntry, hosts: &BTreeMap<String, String>) -> Option<String> {
+        let host = st.host.as_ref()?;
+        let name = host.get_ref();
+        if hosts.contains_key(name) {
+            return Some(name.clone());
+        }
+        let known = if hosts.is_empty() {
+            "the file has no `[hosts]` table; add one, e.g. `[hosts]` then `gpu = { address = \"tcp/192.168.1.20:7447\" }`".to_string()
+        } else {
+            format!(
+                "hosts are: {}",
+                hosts.keys().cloned().collect::<Vec<_>>().join(", ")
+            )
+        };
+        self.report(
+            Some(host.span().start),
+            format!("stage `{}`: no host `{name}`; {known}", st.id.get_ref()),
+        );
+        None
     }
 
     /// Every `--set` names a stage of the graph.
