@@ -125,6 +125,20 @@ fn zenoh_error(key: &str) -> impl Fn(zenoh::Error) -> RemoteError + '_ {
     }
 }
 
+/// The id under which host `host`'s stages of run `run_id` keep their iceoryx2 resources: as long
+/// as a run id (16 hex digits), since iceoryx2's socket paths may not grow (108 bytes at most), and
+/// different from the run id, so that two hosts sharing one `/dev/shm` never meet.
+pub fn host_resources_id(run_id: &str, host: &str) -> String {
+    let mut z = format!("{run_id}/{host}")
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+        });
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    format!("{:016x}", z ^ (z >> 31))
+}
+
 /// The key an agent answers start requests on.
 pub fn start_key(host: &str) -> String {
     format!("troupe/agent/{host}/start")
@@ -248,6 +262,8 @@ impl HostLink {
             let replies = session
                 .get(&key)
                 .payload(payload.clone())
+                // the answer as soon as it comes, not when the query is closed
+                .consolidation(zenoh::query::ConsolidationMode::None)
                 .timeout(CONNECT_TIMEOUT)
                 .wait()
                 .map_err(|e| format!("host `{name}`: cannot send it the run: {e}"))?;
@@ -673,7 +689,7 @@ pub fn agent_main(name: &str, listen: &str) -> anyhow::Result<()> {
             )));
             continue;
         }
-        serve_run(&session, name, &request, &queryable, reply);
+        serve_run(&session, name, &request, &queryable, query);
     }
     eprintln!("troupe agent `{name}`: stopped");
     Ok(())
@@ -685,10 +701,17 @@ fn serve_run(
     host: &str,
     request: &StartRequest,
     queryable: &zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
-    reply: impl Fn(&StartReply),
+    query: zenoh::query::Query,
 ) {
+    // answered once, then closed (the launcher waits for the answer, not for the close)
+    let query = std::cell::RefCell::new(Some(query));
+    let reply = |r: &StartReply| {
+        if let (Some(q), Ok(bytes)) = (query.borrow_mut().take(), serde_json::to_vec(r)) {
+            q.reply(q.key_expr().clone(), bytes).wait().ok();
+        }
+    };
     let run_id = &request.run_id;
-    let resources = RunResources::new(&format!("{run_id}_{host}"));
+    let resources = RunResources::new(&host_resources_id(run_id, host));
     let events_key = host_events_key(run_id, host);
     let publish = |e: &HostEvent| {
         if let Ok(bytes) = serde_json::to_vec(e) {

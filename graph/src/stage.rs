@@ -257,8 +257,8 @@ pub struct Launch {
     /// The run's output folder.
     pub out_dir: std::path::PathBuf,
     /// The id under which this stage's iceoryx2 resources live, when it is not `run_id`: a host
-    /// of a graph that spans machines (`remote`) gives its stages `<run id>_<host>`, so that two
-    /// hosts that share `/dev/shm` (two network namespaces of one machine) never meet.
+    /// of a graph that spans machines gives its stages their own (`remote::host_resources_id`), so
+    /// that two hosts that share `/dev/shm` (two network namespaces of one machine) never meet.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub resources_id: Option<String>,
 }

@@ -87,7 +87,7 @@ fn zenoh_image_graph_across_two_hosts_equals_the_one_host_run() {
     let dir = temp();
     let (one, two) = (dir.path().join("one"), dir.path().join("two"));
     // the one-host run
-    let single = run_graph(&repo_root().join("graph/graphs/image.toml"), &one, &[]);
+    let single = run_graph_file(&repo_root().join("graph/graphs/image.toml"), &one, &[]);
     let single_id = single.run_id();
     single.success();
 
