@@ -441,6 +441,22 @@ pub fn decode_sample(bytes: &[u8]) -> Option<(MessageHeader, &[u8])> {
     Some((header, &bytes[size..]))
 }
 
+/// Waits until `publisher` has a subscriber on the other host (Zenoh sends nothing to subscribers
+/// it does not yet know of, so a message put before would be lost), or `stop`.
+fn wait_matching(publisher: &zenoh::pubsub::Publisher<'_>, stop: &AtomicBool) -> Result<(), RemoteError> {
+    while !publisher
+        .matching_status()
+        .wait()
+        .is_ok_and(|m| m.matching())
+    {
+        if stop.load(Ordering::Relaxed) {
+            return Err(TransportError::Stopped.into());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
 /// The producer's host side of a cross-host edge: the local edge's consumer, each message
 /// published over Zenoh; under `all` acknowledged to the producer as the remote consumer's credits
 /// come back.
@@ -453,7 +469,6 @@ pub fn bridge_out(
 ) -> Result<(), RemoteError> {
     let config = resources.config()?;
     let node = create_node("troupe-bridge-out", &config)?;
-    let receiver = EdgeReceiver::create(&node, edge)?;
     let data_key = edge_key(run_id, &edge.name, "data");
     let publisher = session
         .declare_publisher(&data_key)
@@ -463,6 +478,10 @@ pub fn bridge_out(
         })
         .wait()
         .map_err(zenoh_error(&data_key))?;
+    // the producer starts sending once this consumer has said hello: only when the other host
+    // listens
+    wait_matching(&publisher, stop)?;
+    let receiver = EdgeReceiver::create(&node, edge)?;
     // credits: a helper thread takes them from Zenoh and wakes this one on the edge's data event
     let credits = Arc::new(Mutex::new(0u64));
     let done = Arc::new(AtomicBool::new(false));
@@ -602,6 +621,8 @@ pub fn bridge_in(
             })?
     };
     let result = (|| -> Result<(), RemoteError> {
+        // after the data subscription above: the other side waits for that one first
+        wait_matching(&credit, stop)?;
         let (mut published, mut ended) = (0u64, None::<Instant>);
         loop {
             let consumed = sender.wait_acks(WAKE_INTERVAL)?;
@@ -713,11 +734,34 @@ fn serve_run(
     let run_id = &request.run_id;
     let resources = RunResources::new(&host_resources_id(run_id, host));
     let events_key = host_events_key(run_id, host);
-    let publish = |e: &HostEvent| {
-        if let Ok(bytes) = serde_json::to_vec(e) {
-            session.put(&events_key, bytes).wait().ok();
+    // events are never dropped on a busy link (log lines, exits)
+    let events = match session
+        .declare_publisher(events_key.clone())
+        .congestion_control(CongestionControl::Block)
+        .wait()
+    {
+        Ok(p) => p,
+        Err(e) => {
+            reply(&StartReply::Refused(format!("cannot publish its events: {e}")));
+            return;
         }
     };
+    let publish = |e: &HostEvent| {
+        if let Ok(bytes) = serde_json::to_vec(e) {
+            events.put(bytes).wait().ok();
+        }
+    };
+    // Zenoh sends a publication only to subscribers it knows of: wait (briefly) until the
+    // launcher's subscription has reached this host, so that no early event is lost
+    let until = Instant::now() + CONNECT_TIMEOUT;
+    while Instant::now() < until
+        && !events
+            .matching_status()
+            .wait()
+            .is_ok_and(|m| m.matching())
+    {
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let launcher = match session.declare_subscriber(launcher_key(run_id)).wait() {
         Ok(s) => s,
         Err(e) => {

@@ -12,6 +12,8 @@ use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use common::*;
+use troupe_graph::remote::host_resources_id;
+use troupe_graph::transport::RunResources;
 use troupe_tests::netns::{processes_of_run, skip_without_netns, TwoHosts};
 
 const SECOND: &str = "tcp/10.213.77.2:7447";
@@ -131,7 +133,8 @@ fn zenoh_image_graph_across_two_hosts_equals_the_one_host_run() {
         }
     }
     // nothing left behind on either host (they share this machine's /dev/shm)
-    for id in [single_id, run_id.clone()] {
+    let second = host_resources_id(&run_id, "second");
+    for id in [single_id, run_id.clone(), second] {
         assert!(leftovers(&id).is_empty(), "{:?}", leftovers(&id));
     }
     assert!(processes_of_run(&run_id).is_empty());
@@ -196,6 +199,9 @@ fn zenoh_host_killed_mid_run_fails_the_run_naming_it() {
     let left = processes_of_run(&run_id);
     assert!(left.is_empty(), "processes of the run left: {left:?}");
     assert!(!alive(launcher));
+    // the second host, SIGKILLed, could not clean up: its files are what a reboot of that machine
+    // removes (here, sharing this machine's /dev/shm, the test removes them)
+    RunResources::new(&host_resources_id(&run_id, "second")).remove_all();
 }
 
 #[test]
