@@ -28,9 +28,9 @@ use troupe_schemas::{MessageHeader, FLAG_END_OF_STREAM};
 use troupe_tests::netns::{TwoHosts, SECOND_ADDRESS};
 
 const SIZES: [(usize, &str, usize); 3] = [
-    (64, "64 B", 5_000),
-    (1 << 20, "1 MB", 500),
-    (2048 * 2048 * 3, "12 MB", 100),
+    (64, "64 B", 2_000),
+    (1 << 20, "1 MB", 300),
+    (2048 * 2048 * 3, "12 MB", 60),
 ];
 
 fn now_ns() -> u64 {
@@ -88,6 +88,7 @@ fn produce(run: &str, cross: bool, size: usize, count: usize, depth: usize) {
     };
     tx.send_with(&eos, 0, &stop, |_| {}).unwrap();
     tx.flush(&stop, Duration::from_secs(30)).unwrap();
+    drop((tx, node));
     if let Some((_session, bridges)) = _bridges {
         for b in bridges {
             b.thread.join().unwrap().unwrap();
@@ -140,6 +141,7 @@ fn consume(run: &str, cross: bool, depth: usize) {
     }
     writeln!(out, "rate {rate}").ok();
     out.flush().ok();
+    drop((rx, node));
     // the bridge ends after end-of-stream; keep the session until it has sent its last credit
     if let Some((_session, bridges)) = bridges {
         for b in bridges {

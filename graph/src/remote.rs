@@ -443,7 +443,10 @@ pub fn decode_sample(bytes: &[u8]) -> Option<(MessageHeader, &[u8])> {
 
 /// Waits until `publisher` has a subscriber on the other host (Zenoh sends nothing to subscribers
 /// it does not yet know of, so a message put before would be lost), or `stop`.
-fn wait_matching(publisher: &zenoh::pubsub::Publisher<'_>, stop: &AtomicBool) -> Result<(), RemoteError> {
+fn wait_matching(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    stop: &AtomicBool,
+) -> Result<(), RemoteError> {
     while !publisher
         .matching_status()
         .wait()
@@ -742,7 +745,9 @@ fn serve_run(
     {
         Ok(p) => p,
         Err(e) => {
-            reply(&StartReply::Refused(format!("cannot publish its events: {e}")));
+            reply(&StartReply::Refused(format!(
+                "cannot publish its events: {e}"
+            )));
             return;
         }
     };
@@ -754,12 +759,7 @@ fn serve_run(
     // Zenoh sends a publication only to subscribers it knows of: wait (briefly) until the
     // launcher's subscription has reached this host, so that no early event is lost
     let until = Instant::now() + CONNECT_TIMEOUT;
-    while Instant::now() < until
-        && !events
-            .matching_status()
-            .wait()
-            .is_ok_and(|m| m.matching())
-    {
+    while Instant::now() < until && !events.matching_status().wait().is_ok_and(|m| m.matching()) {
         std::thread::sleep(Duration::from_millis(10));
     }
     let launcher = match session.declare_subscriber(launcher_key(run_id)).wait() {

@@ -36,13 +36,16 @@ fn ip(args: &[&str]) -> Result<(), String> {
 impl TwoHosts {
     /// Makes the namespaces (named after this process, so that runs at once never meet).
     pub fn new(tag: &str) -> Result<Self, String> {
+        // unique per process and per call: tests of one binary run at once
+        static MADE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let pid = std::process::id();
         let hosts = Self {
-            first: format!("troupe-{tag}-{pid}-a"),
-            second: format!("troupe-{tag}-{pid}-b"),
+            first: format!("troupe-{tag}-{pid}-{n}-a"),
+            second: format!("troupe-{tag}-{pid}-{n}-b"),
         };
         // veth names: at most 15 bytes
-        let (va, vb) = (format!("tv{pid}a"), format!("tv{pid}b"));
+        let (va, vb) = (format!("t{pid}x{n}a"), format!("t{pid}x{n}b"));
         ip(&["netns", "add", &hosts.first])?;
         ip(&["netns", "add", &hosts.second])?;
         ip(&[
@@ -83,19 +86,6 @@ impl TwoHosts {
 
     pub fn command_in_second(&self, program: &Path) -> Command {
         Self::command_in(&self.second, program)
-    }
-
-    /// Cuts the link between the two (the second's end of the veth goes down).
-    pub fn cut(&self) -> Result<(), String> {
-        let pid = std::process::id();
-        ip(&[
-            "-n",
-            &self.second,
-            "link",
-            "set",
-            &format!("tv{pid}b"),
-            "down",
-        ])
     }
 }
 
