@@ -270,7 +270,7 @@ fn malformed_toml_and_unknown_keys() {
         "{err}"
     );
     assert!(
-        err.contains("`[[stage]]` tables with `id`, `exec`, `config` and `inputs`"),
+        err.contains("`[[stage]]` tables with `id`, `exec`, `config`, `inputs` and `host`"),
         "{err}"
     );
 }
@@ -369,7 +369,7 @@ fn hosts_are_checked_as_stages_are() {
     refused_on(
         &bad("gpu = { address = \"tcp/192.168.1.20:0\" }"),
         2,
-        "is not a Zenoh TCP endpoint",
+        "host `gpu`: `tcp/192.168.1.20:0` is not a Zenoh TCP endpoint",
     );
     refused_on(
         &bad("GPU = { address = \"tcp/192.168.1.20:7447\" }"),
