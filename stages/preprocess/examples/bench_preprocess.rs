@@ -35,9 +35,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .unwrap_or(PreprocessConfig::default().threads);
     // a third argument `second_pass` turns MoveNet's second pass (at 512) on, `no_pose_prior`
     // leaves the fits' pose prior out (the baseline of that term), `silhouette` turns the silhouette
-    // terms on (weight 1, girth phenotypes free), `least_squares` leaves the keypoints' robust cost out
+    // terms on (weight 1, girth phenotypes free), `least_squares` leaves the keypoints' robust cost
+    // out, `find_hidden` searches for people hidden behind others
     let third = std::env::args().nth(3).unwrap_or_default();
     let second_pass = third == "second_pass";
+    let find_hidden = third == "find_hidden";
     let defaults = PreprocessConfig::default();
     let (ik_pose_prior_weight, fit_pose_prior_weight) = if third == "no_pose_prior" {
         (0.0, 0.0)
@@ -65,11 +67,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         fit_pose_prior_weight,
         silhouette_weight,
         silhouette_shape_prior,
+        find_hidden,
         ..defaults
     };
     let mut pre = Preprocessor::load(config, &root)?;
     println!(
-        "ONNX Runtime threads per session: {threads}; MoveNet second pass: {second_pass}; pose prior weights (inverse kinematics, 2D fit): {ik_pose_prior_weight}, {fit_pose_prior_weight}; silhouette weight {silhouette_weight}; keypoint robust sigma {keypoint_robust_sigma}"
+        "ONNX Runtime threads per session: {threads}; MoveNet second pass: {second_pass}; pose prior weights (inverse kinematics, 2D fit): {ik_pose_prior_weight}, {fit_pose_prior_weight}; silhouette weight {silhouette_weight}; keypoint robust sigma {keypoint_robust_sigma}; hidden-person search: {find_hidden}"
     );
     let warm = pre.process(img.as_raw(), w, h, camera)?;
     println!(

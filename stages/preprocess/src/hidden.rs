@@ -150,24 +150,40 @@ pub fn paint_out(rgb: &[u8], width: usize, height: usize, covered: &[bool]) -> V
     out
 }
 
-/// `mask` grown by `radius` pixels (a square neighbourhood, rows then columns).
+/// `mask` grown by `radius` pixels (a square neighbourhood: rows, then columns, each a running
+/// count over the window, so the cost does not grow with the radius).
 pub fn dilate(mask: &[bool], width: usize, height: usize, radius: usize) -> Vec<bool> {
     if radius == 0 {
         return mask.to_vec();
     }
-    let mut rows = vec![false; mask.len()];
-    for y in 0..height {
-        for x in 0..width {
-            let (a, b) = (x.saturating_sub(radius), (x + radius).min(width - 1));
-            rows[y * width + x] = mask[y * width + a..=y * width + b].iter().any(|&m| m);
+    // along one line of `n` cells: `set(i)` where a cell that `get` finds set lies within `radius`
+    fn grow(n: usize, radius: usize, get: impl Fn(usize) -> bool, mut set: impl FnMut(usize)) {
+        let mut count = (0..radius.min(n)).filter(|&i| get(i)).count();
+        for i in 0..n {
+            if i + radius < n && get(i + radius) {
+                count += 1;
+            }
+            if i > radius && get(i - radius - 1) {
+                count -= 1;
+            }
+            if count > 0 {
+                set(i);
+            }
         }
     }
-    let mut out = vec![false; mask.len()];
+    let mut rows = vec![false; mask.len()];
     for y in 0..height {
-        let (a, b) = (y.saturating_sub(radius), (y + radius).min(height - 1));
-        for x in 0..width {
-            out[y * width + x] = (a..=b).any(|yy| rows[yy * width + x]);
-        }
+        let row = y * width;
+        grow(width, radius, |x| mask[row + x], |x| rows[row + x] = true);
+    }
+    let mut out = vec![false; mask.len()];
+    for x in 0..width {
+        grow(
+            height,
+            radius,
+            |y| rows[y * width + x],
+            |y| out[y * width + x] = true,
+        );
     }
     out
 }
@@ -317,6 +333,27 @@ mod tests {
         let mut c = vec![false; 7 * 5];
         c[0] = true;
         assert_eq!((0..35).filter(|&i| dilate(&c, 7, 5, 2)[i]).count(), 9);
+        // the running count agrees with the square looked at pixel by pixel
+        let (w, h) = (23, 17);
+        let mut state = 12345u32;
+        let m: Vec<bool> = (0..w * h)
+            .map(|_| {
+                state = state.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+                (state >> 16) % 11 == 0
+            })
+            .collect();
+        for r in [1, 2, 5] {
+            let slow: Vec<bool> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as i64, (i / w) as i64);
+                    (0..w * h).any(|j| {
+                        let (u, v) = ((j % w) as i64, (j / w) as i64);
+                        m[j] && (u - x).abs() <= r as i64 && (v - y).abs() <= r as i64
+                    })
+                })
+                .collect();
+            assert_eq!(dilate(&m, w, h, r), slow, "radius {r}");
+        }
     }
 
     #[test]
