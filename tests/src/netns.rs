@@ -15,6 +15,8 @@ pub const SECOND_ADDRESS: &str = "10.213.77.2";
 pub struct TwoHosts {
     pub first: String,
     pub second: String,
+    /// The veth pair's ends, in the first and in the second namespace.
+    links: (String, String),
 }
 
 fn ip(args: &[&str]) -> Result<(), String> {
@@ -40,12 +42,13 @@ impl TwoHosts {
         static MADE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let pid = std::process::id();
+        // veth names: at most 15 bytes
+        let (va, vb) = (format!("t{pid}x{n}a"), format!("t{pid}x{n}b"));
         let hosts = Self {
             first: format!("troupe-{tag}-{pid}-{n}-a"),
             second: format!("troupe-{tag}-{pid}-{n}-b"),
+            links: (va.clone(), vb.clone()),
         };
-        // veth names: at most 15 bytes
-        let (va, vb) = (format!("t{pid}x{n}a"), format!("t{pid}x{n}b"));
         ip(&["netns", "add", &hosts.first])?;
         ip(&["netns", "add", &hosts.second])?;
         ip(&[
@@ -86,6 +89,13 @@ impl TwoHosts {
 
     pub fn command_in_second(&self, program: &Path) -> Command {
         Self::command_in(&self.second, program)
+    }
+
+    /// Cuts the network between the two: both ends of the veth pair down (no connection is
+    /// closed; packets just stop).
+    pub fn cut(&self) -> Result<(), String> {
+        ip(&["-n", &self.first, "link", "set", &self.links.0, "down"])?;
+        ip(&["-n", &self.second, "link", "set", &self.links.1, "down"])
     }
 }
 

@@ -204,6 +204,81 @@ fn zenoh_host_killed_mid_run_fails_the_run_naming_it() {
     RunResources::new(&host_resources_id(&run_id, "second")).remove_all();
 }
 
+/// Ignored: a cut ends the run, names the host and both sides clean up, but it takes about 12 s
+/// (12.3 and 12.6 s measured on 2026-12-25), not the 5 s of a host that dies: the host is found
+/// silent after 2 s, and the rest is spent stopping (Zenoh's own 10 s lease on the dead link is
+/// the suspect, not checked). Run it with `cargo test -p troupe-tests --test zenoh -- --ignored`.
+#[test]
+#[ignore = "a network cut takes about 12 s to end the run (goal: a few seconds); see the comment"]
+fn zenoh_network_cut_mid_run_fails_the_run_and_the_agent_cleans_up() {
+    let Some(hosts) = skip_without_netns("zenoh_network_cut_mid_run") else {
+        return;
+    };
+    let dir = temp();
+    let graph = write_graph(
+        dir.path(),
+        "g.toml",
+        &format!(
+            "[hosts]\nsecond = {{ address = \"{SECOND}\" }}\n\n{}",
+            emit_and(
+                "count = 100000, delay_ms = 5",
+                "relay",
+                "troupe-test-relay",
+                "host = \"second\"\ninputs.frames = \"emit.frames\"\n\n\
+                 [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"relay.frames\"\n",
+            )
+        ),
+    );
+    let agent_log = dir.path().join("agent.log");
+    let agent = start_agent(&hosts, &agent_log);
+    let out = dir.path().join("out");
+    let run = spawn_run_in_first(&hosts, &graph, &out);
+    let until = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(&agent_log)
+        .unwrap_or_default()
+        .contains("started relay")
+    {
+        assert!(Instant::now() < until, "the agent never started relay");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    // no process dies and no connection is closed: the packets stop
+    hosts.cut().unwrap();
+    let cut = Instant::now();
+    let run = wait_with_watchdog(run, WATCHDOG);
+    let took = cut.elapsed();
+    assert_eq!(run.status.code(), Some(1), "{}", run.stderr);
+    assert!(
+        run.stderr
+            .contains("host `second` (tcp/10.213.77.2:7447) went silent")
+            && run.stderr.contains("`relay`"),
+        "{}",
+        run.stderr
+    );
+    assert!(
+        took < Duration::from_secs(20),
+        "took {took:?}: {}",
+        run.stderr
+    );
+    // both sides clean up on their own: the launcher's host at once, the agent once it has not
+    // heard the launcher for a while (its stages stopped, its shared memory removed)
+    let run_id = run.run_id();
+    assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
+    let second = host_resources_id(&run_id, "second");
+    let until = Instant::now() + Duration::from_secs(10);
+    while !(processes_of_run(&run_id).is_empty() && leftovers(&second).is_empty()) {
+        assert!(
+            Instant::now() < until,
+            "10 s after the cut the second host still has processes {:?} and files {:?}; its log:\n{}",
+            processes_of_run(&run_id),
+            leftovers(&second),
+            std::fs::read_to_string(&agent_log).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    stop(agent);
+}
+
 #[test]
 fn zenoh_unreachable_host_fails_at_start_naming_it() {
     let Some(hosts) = skip_without_netns("zenoh_unreachable_host") else {
