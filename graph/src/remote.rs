@@ -110,6 +110,12 @@ pub fn open_session(
         ("scouting/multicast/enabled", "false".into()),
         ("listen/endpoints", json(&listen)),
         ("connect/endpoints", json(&connect)),
+        // Zenoh closes a link it has not heard from for its lease (10 s by default): a network
+        // cut then held the run's stop for 10 s; 2 s matches the hosts' own `HOST_TIMEOUT`
+        (
+            "transport/link/tx/lease",
+            HOST_TIMEOUT.as_millis().to_string(),
+        ),
     ] {
         config
             .insert_json5(key, &value)

@@ -204,12 +204,7 @@ fn zenoh_host_killed_mid_run_fails_the_run_naming_it() {
     RunResources::new(&host_resources_id(&run_id, "second")).remove_all();
 }
 
-/// Ignored: a cut ends the run, names the host and both sides clean up, but it takes about 12 s
-/// (12.3 and 12.6 s measured on 2026-12-25), not the 5 s of a host that dies: the host is found
-/// silent after 2 s, and the rest is spent stopping (Zenoh's own 10 s lease on the dead link is
-/// the suspect, not checked). Run it with `cargo test -p troupe-tests --test zenoh -- --ignored`.
 #[test]
-#[ignore = "a network cut takes about 12 s to end the run (goal: a few seconds); see the comment"]
 fn zenoh_network_cut_mid_run_fails_the_run_and_the_agent_cleans_up() {
     let Some(hosts) = skip_without_netns("zenoh_network_cut_mid_run") else {
         return;
@@ -256,7 +251,7 @@ fn zenoh_network_cut_mid_run_fails_the_run_and_the_agent_cleans_up() {
         run.stderr
     );
     assert!(
-        took < Duration::from_secs(20),
+        took < Duration::from_secs(5),
         "took {took:?}: {}",
         run.stderr
     );
