@@ -48,6 +48,38 @@ fn spawn_run_in_first(hosts: &TwoHosts, graph: &Path, out: &Path) -> Child {
         .unwrap()
 }
 
+/// A long run of emit -> relay (on the second host) -> check, its agent and the agent's log, once
+/// frames flow through the second host (relay started, then a second).
+fn relay_on_second_host(hosts: &TwoHosts, dir: &Path) -> (Child, Child, PathBuf) {
+    let graph = write_graph(
+        dir,
+        "g.toml",
+        &format!(
+            "[hosts]\nsecond = {{ address = \"{SECOND}\" }}\n\n{}",
+            emit_and(
+                "count = 100000, delay_ms = 5",
+                "relay",
+                "troupe-test-relay",
+                "host = \"second\"\ninputs.frames = \"emit.frames\"\n\n\
+                 [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"relay.frames\"\n",
+            )
+        ),
+    );
+    let agent_log = dir.join("agent.log");
+    let agent = start_agent(hosts, &agent_log);
+    let run = spawn_run_in_first(hosts, &graph, &dir.join("out"));
+    let until = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(&agent_log)
+        .unwrap_or_default()
+        .contains("started relay")
+    {
+        assert!(Instant::now() < until, "the agent never started relay");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    (agent, run, agent_log)
+}
+
 fn stop(mut child: Child) {
     // SAFETY: plain kill(2) on our own child's pid.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
@@ -146,35 +178,8 @@ fn zenoh_host_killed_mid_run_fails_the_run_naming_it() {
         return;
     };
     let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
-        &format!(
-            "[hosts]\nsecond = {{ address = \"{SECOND}\" }}\n\n{}",
-            emit_and(
-                "count = 100000, delay_ms = 5",
-                "relay",
-                "troupe-test-relay",
-                "host = \"second\"\ninputs.frames = \"emit.frames\"\n\n\
-                 [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"relay.frames\"\n",
-            )
-        ),
-    );
-    let agent_log = dir.path().join("agent.log");
-    let mut agent = start_agent(&hosts, &agent_log);
-    let out = dir.path().join("out");
-    let run = spawn_run_in_first(&hosts, &graph, &out);
+    let (mut agent, run, _agent_log) = relay_on_second_host(&hosts, dir.path());
     let launcher = run.id() as i32;
-    // frames flow through the second host before it dies
-    let until = Instant::now() + Duration::from_secs(60);
-    while !std::fs::read_to_string(&agent_log)
-        .unwrap_or_default()
-        .contains("started relay")
-    {
-        assert!(Instant::now() < until, "the agent never started relay");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_secs(1));
     agent.kill().unwrap();
     agent.wait().unwrap();
     let killed = Instant::now();
@@ -210,33 +215,7 @@ fn zenoh_network_cut_mid_run_fails_the_run_and_the_agent_cleans_up() {
         return;
     };
     let dir = temp();
-    let graph = write_graph(
-        dir.path(),
-        "g.toml",
-        &format!(
-            "[hosts]\nsecond = {{ address = \"{SECOND}\" }}\n\n{}",
-            emit_and(
-                "count = 100000, delay_ms = 5",
-                "relay",
-                "troupe-test-relay",
-                "host = \"second\"\ninputs.frames = \"emit.frames\"\n\n\
-                 [[stage]]\nid = \"check\"\nexec = \"troupe-test-check\"\ninputs.frames = \"relay.frames\"\n",
-            )
-        ),
-    );
-    let agent_log = dir.path().join("agent.log");
-    let agent = start_agent(&hosts, &agent_log);
-    let out = dir.path().join("out");
-    let run = spawn_run_in_first(&hosts, &graph, &out);
-    let until = Instant::now() + Duration::from_secs(60);
-    while !std::fs::read_to_string(&agent_log)
-        .unwrap_or_default()
-        .contains("started relay")
-    {
-        assert!(Instant::now() < until, "the agent never started relay");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_secs(1));
+    let (agent, run, agent_log) = relay_on_second_host(&hosts, dir.path());
     // no process dies and no connection is closed: the packets stop
     hosts.cut().unwrap();
     let cut = Instant::now();

@@ -240,9 +240,9 @@ pub fn person_from_landmarks(
 }
 
 /// Number of unexplained pixels (`selfie` above `selfie_threshold`, none of `people` above
-/// `threshold`) in `region`'s box.
+/// `threshold`) in `bbox`.
 pub fn unexplained_count(
-    region: &Unexplained,
+    bbox: &BoundingBox,
     selfie: &Mask,
     people: &[Mask],
     selfie_threshold: f32,
@@ -250,19 +250,19 @@ pub fn unexplained_count(
 ) -> usize {
     let w = selfie.width;
     let mut n = 0;
-    for y in region.bbox.y0 as usize..(region.bbox.y1 as usize).min(selfie.height) {
-        for x in region.bbox.x0 as usize..(region.bbox.x1 as usize).min(w) {
+    for y in bbox.y0 as usize..(bbox.y1 as usize).min(selfie.height) {
+        for x in bbox.x0 as usize..(bbox.x1 as usize).min(w) {
             n += unexplained(y * w + x, selfie, people, selfie_threshold, threshold) as usize;
         }
     }
     n
 }
 
-/// Share of `region`'s pixels where `mask` is above `threshold` and the pixel is unexplained
-/// (`selfie` above `selfie_threshold`, none of `people` above `threshold`).
+/// Share of the unexplained pixels in `bbox` (`selfie` above `selfie_threshold`, none of
+/// `people` above `threshold`) where `mask` is above `threshold`.
 pub fn explained_share(
     mask: &Mask,
-    region: &Unexplained,
+    bbox: &BoundingBox,
     selfie: &Mask,
     people: &[Mask],
     selfie_threshold: f32,
@@ -270,8 +270,8 @@ pub fn explained_share(
 ) -> f32 {
     let w = mask.width;
     let (mut hit, mut total) = (0usize, 0usize);
-    for y in region.bbox.y0 as usize..(region.bbox.y1 as usize).min(mask.height) {
-        for x in region.bbox.x0 as usize..(region.bbox.x1 as usize).min(w) {
+    for y in bbox.y0 as usize..(bbox.y1 as usize).min(mask.height) {
+        for x in bbox.x0 as usize..(bbox.x1 as usize).min(w) {
             let i = y * w + x;
             if unexplained(i, selfie, people, selfie_threshold, threshold) {
                 total += 1;
@@ -316,7 +316,7 @@ mod tests {
         assert!((r.centre.0 - 25.0).abs() < 1e-4 && (r.centre.1 - 10.0).abs() < 1e-4);
         // a mask over the region explains all of it
         let new = mask(50, 20, |x, _| (18..32).contains(&x));
-        let share = explained_share(&new, &r, &selfie, &[found], 0.5, 0.5);
+        let share = explained_share(&new, &r.bbox, &selfie, &[found], 0.5, 0.5);
         assert!((share - 1.0).abs() < 1e-6, "{share}");
     }
 

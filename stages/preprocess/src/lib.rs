@@ -899,13 +899,8 @@ fn find_hidden(
         {
             continue;
         }
-        let in_box = hidden::Unexplained {
-            bbox: c.bbox,
-            area: 0,
-            centre: (0.5 * (c.bbox.x0 + c.bbox.x1), 0.5 * (c.bbox.y0 + c.bbox.y1)),
-        };
         let support =
-            hidden::unexplained_count(&in_box, selfie, &explained, config.selfie_threshold, 0.5);
+            hidden::unexplained_count(&c.bbox, selfie, &explained, config.selfie_threshold, 0.5);
         if support < min_area {
             continue;
         }
@@ -934,7 +929,7 @@ fn find_hidden(
         let mask = crop.mask_to_image(&pose.mask, w, h);
         let share = hidden::explained_share(
             &mask,
-            &in_box,
+            &c.bbox,
             selfie,
             &explained,
             config.selfie_threshold,
