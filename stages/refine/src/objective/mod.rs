@@ -37,7 +37,7 @@ pub mod regularisation;
 use contact::Correspondence;
 pub use contact::{normalise_by_faces, region_pair_faces, DEFAULT_CONTACT_TOLERANCE_M};
 pub use penetration::Topology;
-use penetration::{Inside, Snapshot};
+use penetration::{Hints, Inside, Snapshot};
 pub use prior::PoseEnergy;
 
 /// The weights of L_opt (the paper's lambda_c, lambda_p, lambda_g, lambda_r).
@@ -306,6 +306,9 @@ pub struct Objective<'a> {
     meshes: Mutex<Vec<Option<ParryMesh>>>,
     /// Per ordered pair (vertex owner, mesh owner), the last full query's distances.
     snapshots: Mutex<HashMap<(usize, usize), Snapshot>>,
+    /// Per ordered pair, each vertex's last closest and exit triangles (bounds of the next
+    /// queries; they never change a result).
+    hints: Mutex<HashMap<(usize, usize), Hints>>,
 }
 
 // Vector arithmetic shared by the terms.
@@ -356,6 +359,7 @@ impl<'a> Objective<'a> {
             topology,
             meshes: Mutex::new((0..n).map(|_| None).collect()),
             snapshots: Mutex::new(HashMap::new()),
+            hints: Mutex::new(HashMap::new()),
         }
     }
 

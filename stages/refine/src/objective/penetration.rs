@@ -5,6 +5,7 @@ use parry3d::math::Vector as ParryVector;
 use parry3d::query::{PointQueryWithLocation, Ray, RayCast};
 use parry3d::shape::{TriMesh as ParryMesh, TriMeshFlags};
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU32, Ordering};
 use troupe_body::BodyModel;
 
 use super::{cross, dot, norm, sub, BodyState, Objective, ObjectiveError, VertexForces};
@@ -132,6 +133,66 @@ pub(super) struct Snapshot {
     upper: Vec<f64>,
     /// Inside the other at the reference (always queried).
     inside: Vec<bool>,
+}
+
+/// No triangle: a vertex not queried yet.
+const NO_TRIANGLE: u32 = u32::MAX;
+
+/// Slack added to a hint's distance before it bounds a query (metres): the BVH measures in f32.
+const HINT_SLACK_M: f64 = 1e-4;
+
+/// Per vertex of one person, the other body's triangles that its last queries found: the closest
+/// one and the one its inward ray left through. At a new pose the distance to that triangle (the
+/// ray's hit on it) bounds the next query from above, so that the BVH traversal prunes every node
+/// farther away than it from the start instead of only after its first leaves. A bounded query
+/// returns what the unbounded one does whenever the bound is above the answer (the traversal's
+/// order does not depend on the bound, and of equal costs the first in that order is kept); when
+/// it finds nothing the query is repeated without the bound. So hints change the time, never a
+/// result. Written by the queries themselves (each vertex once per evaluation, any order).
+pub(super) struct Hints {
+    closest: Vec<AtomicU32>,
+    exit: Vec<AtomicU32>,
+}
+
+impl Hints {
+    fn new(n: usize) -> Self {
+        Self {
+            closest: (0..n).map(|_| AtomicU32::new(NO_TRIANGLE)).collect(),
+            exit: (0..n).map(|_| AtomicU32::new(NO_TRIANGLE)).collect(),
+        }
+    }
+}
+
+/// Distance of `p` to triangle (a, b, c), in f64.
+fn triangle_distance(p: [f64; 3], [a, b, c]: [[f64; 3]; 3]) -> f64 {
+    let w = closest_barycentric(p, a, b, c);
+    let q = [0, 1, 2].map(|d| w[0] * a[d] + w[1] * b[d] + w[2] * c[d]);
+    norm(sub(p, q))
+}
+
+/// Where the ray `origin + t dir` (t >= 0) crosses triangle (a, b, c), from either side
+/// (Moeller-Trumbore, f64); None when it misses.
+fn ray_triangle(origin: [f64; 3], dir: [f64; 3], [a, b, c]: [[f64; 3]; 3]) -> Option<f64> {
+    let e1 = sub(b, a);
+    let e2 = sub(c, a);
+    let pv = cross(dir, e2);
+    let det = dot(e1, pv);
+    if det.abs() < 1e-18 {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let tv = sub(origin, a);
+    let u = dot(tv, pv) * inv;
+    if !(0.0..=1.0).contains(&u) {
+        return None;
+    }
+    let qv = cross(tv, e1);
+    let v = dot(dir, qv) * inv;
+    if v < 0.0 || u + v > 1.0 {
+        return None;
+    }
+    let t = dot(e2, qv) * inv;
+    (t >= 0.0).then_some(t)
 }
 
 /// A vertex is skipped only when it was more than `moved + SKIP_MARGIN_M` outside at the snapshot
@@ -294,6 +355,10 @@ impl Objective<'_> {
             .snapshots
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut hints = self
+            .hints
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let mut out = Vec::new();
         let mut total = 0.0;
         for (i, j) in ordered {
@@ -302,6 +367,9 @@ impl Objective<'_> {
                 continue;
             };
             let previous = snapshots.get(&(i, j));
+            let hint = &*hints
+                .entry((i, j))
+                .or_insert_with(|| Hints::new(si.vertices.len()));
             let moved = previous
                 .map(|s| {
                     max_move(&si.vertices, &s.reference_own)
@@ -335,12 +403,22 @@ impl Objective<'_> {
             let query = |&(v, bound): &(u32, Option<f32>)| {
                 let p = si.vertices[v as usize];
                 let q = ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32);
+                let last = hint.closest[v as usize].load(Ordering::Relaxed);
+                let warm = (last != NO_TRIANGLE).then(|| {
+                    let corners = faces[last as usize].map(|k| sj.vertices[k as usize]);
+                    (triangle_distance(p, corners) + HINT_SLACK_M) as f32
+                });
+                let bound = match (bound, warm) {
+                    (Some(b), Some(w)) => Some(b.min(w)),
+                    (b, w) => b.or(w),
+                };
                 let located = bound
                     .and_then(|b| {
                         mesh.project_local_point_and_get_location_with_max_dist(q, false, b)
                     })
                     .unwrap_or_else(|| mesh.project_local_point_and_get_location(q, false));
                 let (_, (triangle, _)) = located;
+                hint.closest[v as usize].store(triangle, Ordering::Relaxed);
                 let t = faces[triangle as usize];
                 let corners = t.map(|k| sj.vertices[k as usize]);
                 let bary = closest_barycentric(p, corners[0], corners[1], corners[2]);
@@ -374,7 +452,7 @@ impl Objective<'_> {
                 (
                     depth,
                     Some(
-                        self.depth_along_normal(mesh, (i, si), (j, sj), v)
+                        self.depth_along_normal(mesh, (i, si), (j, sj), v, &hint.exit[v as usize])
                             .unwrap_or(closest),
                     ),
                 )
@@ -435,13 +513,15 @@ impl Objective<'_> {
 
     /// Vertex `v` of `si`, inside `sj`: the distance to the plane of `sj`'s triangle where the
     /// ray from the vertex along its own inward normal leaves `sj` (None when the ray misses or
-    /// grazes that triangle).
+    /// grazes that triangle). `exit`: the triangle the vertex's last ray left through, a bound of
+    /// this ray ([`Hints`]), updated.
     fn depth_along_normal(
         &self,
         mesh: &ParryMesh,
         (i, si): (usize, &BodyState),
         (j, sj): (usize, &BodyState),
         v: u32,
+        exit: &AtomicU32,
     ) -> Option<Inside> {
         let faces = self.model.faces();
         let first = *self.topology.vertex_faces[v as usize].first()?;
@@ -461,8 +541,20 @@ impl Objective<'_> {
             ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32),
             ParryVector::new(ray_dir[0] as f32, ray_dir[1] as f32, ray_dir[2] as f32),
         );
-        let hit = mesh.cast_local_ray_and_get_normal(&ray, RAY_LENGTH_M, false)?;
+        let last = exit.load(Ordering::Relaxed);
+        let warm = (last != NO_TRIANGLE)
+            .then(|| {
+                let corners = faces[last as usize].map(|k| sj.vertices[k as usize]);
+                ray_triangle(p, ray_dir, corners)
+            })
+            .flatten()
+            .map(|t| (t + HINT_SLACK_M) as f32)
+            .filter(|&t| t < RAY_LENGTH_M);
+        let hit = warm
+            .and_then(|t| mesh.cast_local_ray_and_get_normal(&ray, t, false))
+            .or_else(|| mesh.cast_local_ray_and_get_normal(&ray, RAY_LENGTH_M, false))?;
         let triangle = hit.subshape;
+        exit.store(triangle, Ordering::Relaxed);
         let corners = faces[triangle as usize].map(|k| sj.vertices[k as usize]);
         let m = unit_normal(faces, &sj.vertices, triangle);
         let depth = dot(m, sub(corners[0], p));
