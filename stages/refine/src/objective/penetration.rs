@@ -350,7 +350,6 @@ impl Objective<'_> {
                 }
             }
         }
-        let faces = self.model.faces();
         let mut snapshots = self
             .snapshots
             .lock()
@@ -359,17 +358,30 @@ impl Objective<'_> {
             .hints
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
-        let mut out = Vec::new();
-        let mut total = 0.0;
-        for (i, j) in ordered {
-            let (si, sj) = (&states[i], &states[j]);
-            let Some(mesh) = meshes[j].as_ref() else {
-                continue;
-            };
-            let previous = snapshots.get(&(i, j));
-            let hint = &*hints
+        for &(i, j) in &ordered {
+            hints
                 .entry((i, j))
-                .or_insert_with(|| Hints::new(si.vertices.len()));
+                .or_insert_with(|| Hints::new(states[i].vertices.len()));
+        }
+        let hints = &*hints;
+        // Per ordered pair: its candidates, those inside at the snapshot first (`front` of them),
+        // and the motion since the snapshot.
+        struct Work<'s> {
+            i: usize,
+            j: usize,
+            previous: Option<&'s Snapshot>,
+            moved: f64,
+            candidates: Vec<(u32, Option<f32>)>,
+            front: usize,
+            found: Vec<(f64, Option<Inside>)>,
+        }
+        let mut works = Vec::new();
+        for &(i, j) in &ordered {
+            let (si, sj) = (&states[i], &states[j]);
+            if meshes[j].is_none() {
+                continue;
+            }
+            let previous = snapshots.get(&(i, j));
             let moved = previous
                 .map(|s| {
                     max_move(&si.vertices, &s.reference_own)
@@ -395,81 +407,67 @@ impl Objective<'_> {
                     None => candidates.push((v, None)),
                 }
             }
+            let mut front = 0;
             if let Some(s) = previous {
                 // Vertices inside at the snapshot first: a trial step that is rejected for its
-                // L_penet usually passes the budget within the first block.
+                // L_penet usually passes the budget with them.
                 candidates.sort_by_key(|&(v, _)| !s.inside[v as usize]);
+                front = candidates
+                    .iter()
+                    .take_while(|&&(v, _)| s.inside[v as usize])
+                    .count();
             }
-            let query = |&(v, bound): &(u32, Option<f32>)| {
-                let p = si.vertices[v as usize];
-                let q = ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32);
-                let last = hint.closest[v as usize].load(Ordering::Relaxed);
-                let warm = (last != NO_TRIANGLE).then(|| {
-                    let corners = faces[last as usize].map(|k| sj.vertices[k as usize]);
-                    (triangle_distance(p, corners) + HINT_SLACK_M) as f32
-                });
-                let bound = match (bound, warm) {
-                    (Some(b), Some(w)) => Some(b.min(w)),
-                    (b, w) => b.or(w),
+            works.push(Work {
+                i,
+                j,
+                previous,
+                moved,
+                found: Vec::with_capacity(candidates.len()),
+                candidates,
+                front,
+            });
+        }
+        // Every pair's vertices inside at its snapshot, then every pair's others (so that a
+        // trial whose L_penet passes the budget is usually stopped after the few vertices that
+        // were inside, in whichever direction they are), in blocks; the budget is checked after
+        // each block. The results are assembled in each pair's candidate order.
+        let mut total = 0.0;
+        for pass in 0..2 {
+            for w in works.iter_mut() {
+                let (i, j) = (w.i, w.j);
+                let (si, sj) = (&states[i], &states[j]);
+                let Some(mesh) = meshes[j].as_ref() else {
+                    continue;
                 };
-                let located = bound
-                    .and_then(|b| {
-                        mesh.project_local_point_and_get_location_with_max_dist(q, false, b)
-                    })
-                    .unwrap_or_else(|| mesh.project_local_point_and_get_location(q, false));
-                let (_, (triangle, _)) = located;
-                hint.closest[v as usize].store(triangle, Ordering::Relaxed);
-                let t = faces[triangle as usize];
-                let corners = t.map(|k| sj.vertices[k as usize]);
-                let bary = closest_barycentric(p, corners[0], corners[1], corners[2]);
-                let mut c = [0.0; 3];
-                for k in 0..3 {
-                    for d in 0..3 {
-                        c[d] += bary[k] * corners[k][d];
+                let Some(hint) = hints.get(&(i, j)) else {
+                    continue;
+                };
+                let range = if pass == 0 {
+                    0..w.front
+                } else {
+                    w.front..w.candidates.len()
+                };
+                let query =
+                    |c: &(u32, Option<f32>)| self.query_vertex(mesh, (i, si), (j, sj), hint, *c);
+                for block in w.candidates[range].chunks(PENETRATION_BLOCK) {
+                    // At least 256 candidates per task; in the candidates' order.
+                    let part: Vec<_> = block.par_iter().with_min_len(256).map(query).collect();
+                    total += part
+                        .iter()
+                        .filter_map(|(_, inside)| inside.as_ref().map(|v| v.depth))
+                        .sum::<f64>();
+                    w.found.extend(part);
+                    if total > budget {
+                        return Ok(None);
                     }
                 }
-                let delta = sub(p, c);
-                let depth = norm(delta);
-                let n = self
-                    .topology
-                    .pseudo_normal(faces, &sj.vertices, triangle, bary);
-                if depth <= 0.0 || dot(delta, n) >= 0.0 {
-                    return (depth, None);
-                }
-                let closest = Inside {
-                    person: i,
-                    vertex: v,
-                    other: j,
-                    triangle,
-                    bary,
-                    direction: delta.map(|x| x / depth),
-                    corner_gradients: bary.map(|b| delta.map(|x| -b * x / depth)),
-                    depth,
-                };
-                if !self.penetration_along_normal {
-                    return (depth, Some(closest));
-                }
-                (
-                    depth,
-                    Some(
-                        self.depth_along_normal(mesh, (i, si), (j, sj), v, &hint.exit[v as usize])
-                            .unwrap_or(closest),
-                    ),
-                )
-            };
-            let mut found = Vec::with_capacity(candidates.len());
-            for block in candidates.chunks(PENETRATION_BLOCK) {
-                // At least 256 candidates per task; in the candidates' order.
-                let part: Vec<_> = block.par_iter().with_min_len(256).map(query).collect();
-                total += part
-                    .iter()
-                    .filter_map(|(_, inside)| inside.as_ref().map(|v| v.depth))
-                    .sum::<f64>();
-                found.extend(part);
-                if total > budget {
-                    return Ok(None);
-                }
             }
+        }
+        let mut out = Vec::new();
+        let mut refreshed = Vec::new();
+        for w in works {
+            let (si, sj) = (&states[w.i], &states[w.j]);
+            let (previous, moved) = (w.previous, w.moved);
             let refresh = previous.is_none_or(|_| moved > SNAPSHOT_MOVE_M);
             if refresh {
                 // Bounds relative to the new reference: exact where queried, widened by the
@@ -490,7 +488,7 @@ impl Objective<'_> {
                         }
                     }
                 }
-                for (&(v, _), (d, inside)) in candidates.iter().zip(&found) {
+                for (&(v, _), (d, inside)) in w.candidates.iter().zip(&w.found) {
                     let k = v as usize;
                     next.lower[k] = *d;
                     next.upper[k] = *d;
@@ -504,11 +502,78 @@ impl Objective<'_> {
                         next.inside[v] = false;
                     }
                 }
-                snapshots.insert((i, j), next);
+                refreshed.push(((w.i, w.j), next));
             }
-            out.extend(found.into_iter().filter_map(|(_, inside)| inside));
+            out.extend(w.found.into_iter().filter_map(|(_, inside)| inside));
         }
+        snapshots.extend(refreshed);
         Ok(Some(out))
+    }
+
+    /// One candidate vertex `v` of `si` (with the bound of its query, None: unbounded) against
+    /// `sj`'s mesh: its distance to `sj`'s surface, and where inside, its depth.
+    fn query_vertex(
+        &self,
+        mesh: &ParryMesh,
+        (i, si): (usize, &BodyState),
+        (j, sj): (usize, &BodyState),
+        hint: &Hints,
+        (v, bound): (u32, Option<f32>),
+    ) -> (f64, Option<Inside>) {
+        let faces = self.model.faces();
+        let p = si.vertices[v as usize];
+        let q = ParryVector::new(p[0] as f32, p[1] as f32, p[2] as f32);
+        let last = hint.closest[v as usize].load(Ordering::Relaxed);
+        let warm = (last != NO_TRIANGLE).then(|| {
+            let corners = faces[last as usize].map(|k| sj.vertices[k as usize]);
+            (triangle_distance(p, corners) + HINT_SLACK_M) as f32
+        });
+        let bound = match (bound, warm) {
+            (Some(b), Some(w)) => Some(b.min(w)),
+            (b, w) => b.or(w),
+        };
+        let located = bound
+            .and_then(|b| mesh.project_local_point_and_get_location_with_max_dist(q, false, b))
+            .unwrap_or_else(|| mesh.project_local_point_and_get_location(q, false));
+        let (_, (triangle, _)) = located;
+        hint.closest[v as usize].store(triangle, Ordering::Relaxed);
+        let t = faces[triangle as usize];
+        let corners = t.map(|k| sj.vertices[k as usize]);
+        let bary = closest_barycentric(p, corners[0], corners[1], corners[2]);
+        let mut c = [0.0; 3];
+        for k in 0..3 {
+            for d in 0..3 {
+                c[d] += bary[k] * corners[k][d];
+            }
+        }
+        let delta = sub(p, c);
+        let depth = norm(delta);
+        let n = self
+            .topology
+            .pseudo_normal(faces, &sj.vertices, triangle, bary);
+        if depth <= 0.0 || dot(delta, n) >= 0.0 {
+            return (depth, None);
+        }
+        let closest = Inside {
+            person: i,
+            vertex: v,
+            other: j,
+            triangle,
+            bary,
+            direction: delta.map(|x| x / depth),
+            corner_gradients: bary.map(|b| delta.map(|x| -b * x / depth)),
+            depth,
+        };
+        if !self.penetration_along_normal {
+            return (depth, Some(closest));
+        }
+        (
+            depth,
+            Some(
+                self.depth_along_normal(mesh, (i, si), (j, sj), v, &hint.exit[v as usize])
+                    .unwrap_or(closest),
+            ),
+        )
     }
 
     /// Vertex `v` of `si`, inside `sj`: the distance to the plane of `sj`'s triangle where the
