@@ -58,8 +58,8 @@ pub struct RefineConfig {
     /// point ([`crate::Objective::penetration_along_normal`]).
     pub penetration_along_normal: bool,
     /// The optimiser's options ([`SolveOptions`]: `translation`, `joint`, `distance_floor_m`,
-    /// `initial_damping`, `translation_penetration`, `translation_ray`, `step_expansions`), keys
-    /// of this table itself (flattened), not a `solve` table.
+    /// `initial_damping`, `translation_penetration`, `translation_ray`, `step_expansions`,
+    /// `expansion_ratio`), keys of this table itself (flattened), not a `solve` table.
     #[serde(flatten)]
     pub solve: SolveOptions,
 }
@@ -132,6 +132,7 @@ mod tests {
             "translation_penetration",
             "translation_ray",
             "step_expansions",
+            "expansion_ratio",
         ] {
             assert!(keys.contains(&key), "{key} in {keys:?}");
         }

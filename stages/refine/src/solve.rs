@@ -56,6 +56,11 @@ pub struct SolveOptions {
     /// objective keeps falling; the next iteration's first trial starts at half the length
     /// reached); 0: plain Levenberg-Marquardt.
     pub step_expansions: usize,
+    /// Step expansion is tried only when the accepted step lowered the exact objective by at
+    /// least this share of the decrease the optimiser's model predicted for it (a gain ratio);
+    /// below it, a longer step almost never lowers the objective. `f64::NEG_INFINITY` (or any
+    /// value <= a gain ratio's least): always tried.
+    pub expansion_ratio: f64,
 }
 
 impl Default for SolveOptions {
@@ -72,6 +77,7 @@ impl Default for SolveOptions {
             translation_penetration: true,
             translation_ray: false,
             step_expansions: 3,
+            expansion_ratio: 0.75,
         }
     }
 }
@@ -382,7 +388,31 @@ impl Run<'_, '_> {
                 // try adds as much again as the step has gone so far). The next iteration
                 // starts at half the length reached (at least the plain step).
                 let mut gone = reach;
-                for _ in 0..self.options.step_expansions {
+                // The model's predicted decrease of the step taken, and the exact one.
+                let predicted: f64 = derivatives
+                    .iter()
+                    .zip(&steps)
+                    .map(|((g, h), dx)| {
+                        let m = dx.len();
+                        let gd: f64 = g.iter().zip(dx).map(|(a, b)| a * b).sum();
+                        let mut q = 0.0;
+                        for r in 0..m {
+                            for c in 0..m {
+                                q += dx[r] * h[r * m + c] * dx[c];
+                            }
+                        }
+                        -(reach * gd + 0.5 * reach * reach * q)
+                    })
+                    .sum();
+                // Where the model predicted the decrease badly, a longer step almost never lowers
+                // the objective (measured: README), so it is not tried.
+                let ratio = (current - value) / predicted;
+                let expansions = if ratio >= self.options.expansion_ratio {
+                    self.options.step_expansions
+                } else {
+                    0
+                };
+                for _ in 0..expansions {
                     match self.try_step(params, states, eval, &steps, gone, columns, mask, value)? {
                         Some(v) => {
                             value = v;
