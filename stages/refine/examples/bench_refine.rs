@@ -19,6 +19,19 @@ use troupe_body::BodyModel;
 use troupe_refine::{refine_group_with, RefineConfig, Topology};
 use troupe_synth::scene::Category;
 
+/// CPU time of the whole process so far (all threads, user + system), milliseconds, from
+/// `/proc/self/stat` (clock ticks, usually 10 ms); None where that cannot be read. Unlike the
+/// wall-clock times, it barely depends on how busy the machine is.
+fn process_cpu_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command's closing parenthesis; utime and stime are the 14th and 15th.
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    // sysconf(_SC_CLK_TCK) is 100 on Linux.
+    Some(ticks * 10.0)
+}
+
 fn main() -> anyhow::Result<()> {
     let mut scenes = 6u64;
     let mut seed = 7u64;
@@ -89,7 +102,9 @@ fn main() -> anyhow::Result<()> {
         };
         let objective = objective_on(&model, &topology);
         let coarse_objective = coarse.as_ref().map(|(m, t)| objective_on(m, t));
+        let cpu_start = process_cpu_ms();
         let r = refine_group_with(&objective, coarse_objective.as_ref(), &config.solve)?;
+        let cpu_ms = process_cpu_ms().zip(cpu_start).map(|(b, a)| b - a);
         if std::env::var_os("REFINE_CHECK").is_some() {
             // The result's terms by a fresh objective (no snapshots of earlier evaluations).
             let fresh = objective_on(&model, &topology);
@@ -136,8 +151,10 @@ fn main() -> anyhow::Result<()> {
             gaps_after.len()
         );
         println!(
-            "  {:.0} ms total: translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations ({} cut short, {:.0} ms)",
-            t.total_ms, t.translation_ms, t.joint_ms,
+            "  {:.0} ms total ({}): translation {:.0} ms ({n1} it), joint {:.0} ms ({n2} it, {:.1} ms/it); posing {:.0}, contact {:.0}, penetration {:.0}, derivatives {:.0}, solve {:.0} ms; {} evaluations ({} cut short, {:.0} ms)",
+            t.total_ms,
+            cpu_ms.map_or("cpu time unknown".into(), |c| format!("{c:.0} ms cpu")),
+            t.translation_ms, t.joint_ms,
             if n2 > 0 { t.joint_ms / n2 as f64 } else { 0.0 },
             t.posing_ms, t.contact_ms, t.penetration_ms, t.derivatives_ms, t.solve_ms, t.evaluations, t.cut_short, t.cut_short_ms
         );
