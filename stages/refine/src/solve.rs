@@ -58,8 +58,8 @@ pub struct SolveOptions {
     pub step_expansions: usize,
     /// Step expansion is tried only when the accepted step lowered the exact objective by at
     /// least this share of the decrease the optimiser's model predicted for it (a gain ratio);
-    /// below it, a longer step almost never lowers the objective. `f64::NEG_INFINITY` (or any
-    /// value <= a gain ratio's least): always tried.
+    /// below it, a longer step almost never lowers the objective (measured, README). A very
+    /// negative value (e.g. -1e300): always tried, as before this option.
     pub expansion_ratio: f64,
 }
 
