@@ -80,6 +80,23 @@ fn relay_on_second_host(hosts: &TwoHosts, dir: &Path) -> (Child, Child, PathBuf)
     (agent, run, agent_log)
 }
 
+/// The run ended within 5 s of losing the second host, failing and naming the host and its
+/// stage `relay`.
+fn assert_failed_naming_the_second_host(run: &Finished, took: Duration) {
+    assert_failed(
+        run,
+        &[
+            "host `second` (tcp/10.213.77.2:7447) went silent",
+            "`relay`",
+        ],
+    );
+    assert!(
+        took < Duration::from_secs(5),
+        "took {took:?}: {}",
+        run.stderr
+    );
+}
+
 fn stop(mut child: Child) {
     // SAFETY: plain kill(2) on our own child's pid.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
@@ -185,19 +202,7 @@ fn zenoh_host_killed_mid_run_fails_the_run_naming_it() {
     let killed = Instant::now();
     let run = wait_with_watchdog(run, WATCHDOG);
     let took = killed.elapsed();
-    assert_eq!(run.status.code(), Some(1), "{}", run.stderr);
-    assert!(
-        run.stderr
-            .contains("host `second` (tcp/10.213.77.2:7447) went silent")
-            && run.stderr.contains("`relay`"),
-        "{}",
-        run.stderr
-    );
-    assert!(
-        took < Duration::from_secs(5),
-        "took {took:?}: {}",
-        run.stderr
-    );
+    assert_failed_naming_the_second_host(&run, took);
     // nothing of the run left on the first host: no shared memory, no process
     let run_id = run.run_id();
     assert!(leftovers(&run_id).is_empty(), "{:?}", leftovers(&run_id));
@@ -221,19 +226,7 @@ fn zenoh_network_cut_mid_run_fails_the_run_and_the_agent_cleans_up() {
     let cut = Instant::now();
     let run = wait_with_watchdog(run, WATCHDOG);
     let took = cut.elapsed();
-    assert_eq!(run.status.code(), Some(1), "{}", run.stderr);
-    assert!(
-        run.stderr
-            .contains("host `second` (tcp/10.213.77.2:7447) went silent")
-            && run.stderr.contains("`relay`"),
-        "{}",
-        run.stderr
-    );
-    assert!(
-        took < Duration::from_secs(5),
-        "took {took:?}: {}",
-        run.stderr
-    );
+    assert_failed_naming_the_second_host(&run, took);
     // both sides clean up on their own: the launcher's host at once, the agent once it has not
     // heard the launcher for a while (its stages stopped, its shared memory removed)
     let run_id = run.run_id();

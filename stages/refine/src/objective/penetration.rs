@@ -166,8 +166,12 @@ impl Hints {
 /// Distance of `p` to triangle (a, b, c), in f64.
 fn triangle_distance(p: [f64; 3], [a, b, c]: [[f64; 3]; 3]) -> f64 {
     let w = closest_barycentric(p, a, b, c);
-    let q = [0, 1, 2].map(|d| w[0] * a[d] + w[1] * b[d] + w[2] * c[d]);
-    norm(sub(p, q))
+    norm(sub(p, at_barycentric(w, [a, b, c])))
+}
+
+/// The point with barycentric coordinates `w` in triangle (a, b, c).
+fn at_barycentric(w: [f64; 3], [a, b, c]: [[f64; 3]; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|d| w[0] * a[d] + w[1] * b[d] + w[2] * c[d])
 }
 
 /// Where the ray `origin + t dir` (t >= 0) crosses triangle (a, b, c), from either side
@@ -540,13 +544,7 @@ impl Objective<'_> {
         let t = faces[triangle as usize];
         let corners = t.map(|k| sj.vertices[k as usize]);
         let bary = closest_barycentric(p, corners[0], corners[1], corners[2]);
-        let mut c = [0.0; 3];
-        for k in 0..3 {
-            for d in 0..3 {
-                c[d] += bary[k] * corners[k][d];
-            }
-        }
-        let delta = sub(p, c);
+        let delta = sub(p, at_barycentric(bary, corners));
         let depth = norm(delta);
         let n = self
             .topology
