@@ -96,7 +96,7 @@ def found_plane(found, window, rng=None):
     for kp in found:
         for x, y in kp:
             if rng is not None:
-                x, y = x + rng.normal(0, 0.01 * side), y + rng.normal(0, 0.01 * side)
+                x, y = x + rng.normal(0, 0.02 * side), y + rng.normal(0, 0.02 * side)
             u, v = (x - x0) * s, (y - y0) * s
             if -8 <= u < CROP + 8 and -8 <= v < CROP + 8:
                 np.maximum(plane, np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 2.5 ** 2)), out=plane)
@@ -127,7 +127,7 @@ def make_samples(out: Path, split: str) -> None:
     rng = np.random.default_rng(SPLITS[split]["seed"])
     scenes = out / split / "scenes"
     keypoints = json.loads((out / split / "keypoints.json").read_text())
-    inputs, targets, index = [], [], []
+    inputs, targets, backgrounds, index = [], [], [], []
     for name in sorted(keypoints):
         people = [np.array(p, np.float64)[:, :2] for p in keypoints[name]]
         image = Image.open(scenes / name / "rgb.png").convert("RGB")
@@ -144,11 +144,17 @@ def make_samples(out: Path, split: str) -> None:
                 rgb = np.asarray(crop_rgb(image, window)).transpose(2, 0, 1)
                 plane = found_plane([people[k] for k in found], window, rng)
                 inputs.append(np.concatenate([rgb, plane[None]], axis=0))
+                x0, y0, side = window
+                nobody = Image.fromarray(((instance == 0) * 255).astype(np.uint8)).transform(
+                    (CROP, CROP), Image.Transform.EXTENT, (x0, y0, x0 + side, y0 + side),
+                    Image.Resampling.NEAREST, fillcolor=255)
+                backgrounds.append(np.asarray(nobody) > 127)
                 targets.append(grid_targets([people[k] for k in hidden], window))
                 index.append({"scene": name, "anchor": a, "found": found, "hidden": hidden,
                               "hidden_pixels": [seen[k] for k in hidden]})
     np.save(out / split / "inputs.npy", np.stack(inputs))
     np.save(out / split / "targets.npy", np.stack(targets))
+    np.save(out / split / "background.npy", np.packbits(np.stack(backgrounds), axis=-1))
     (out / split / "index.json").write_text(json.dumps(index))
     print(f"{split}: {len(inputs)} samples from {len(keypoints)} scenes", flush=True)
 
@@ -209,13 +215,46 @@ def heatmaps(targets, sigma=1.0):
     return g.amax(dim=1) if n else g
 
 
-def augment(x, t, rng):
-    """Random horizontal flips (keypoints swapped left/right) and colour changes of the RGB."""
+def clutter(rng, n):
+    """n procedural backgrounds (n x 3 x 128 x 128, uint8): noise at several scales in random
+    colours, with random boxes and bars, so that the network does not learn `troupe synth`'s
+    smooth backgrounds as what is not a person."""
     import numpy as np
     import torch
-    flip = torch.from_numpy(rng.random(len(x)) < 0.5)
+    out = torch.zeros(n, 3, CROP, CROP)
+    for scale in (4, 8, 16, 32, 64):
+        cells = CROP // scale
+        noise = torch.from_numpy(rng.random((n, 3, cells, cells)).astype(np.float32))
+        weight = torch.from_numpy(rng.random((n, 1, 1, 1)).astype(np.float32))
+        out += weight * torch.nn.functional.interpolate(noise, size=(CROP, CROP), mode="bilinear",
+                                                        align_corners=False)
+    lo, hi = out.amin(dim=(1, 2, 3), keepdim=True), out.amax(dim=(1, 2, 3), keepdim=True)
+    out = (out - lo) / (hi - lo + 1e-6)
+    tint = torch.from_numpy(rng.uniform(0.2, 1.0, (n, 3, 1, 1)).astype(np.float32))
+    out = out * tint * 255
+    for i in range(n):
+        for _ in range(rng.integers(0, 12)):
+            x0, y0 = rng.integers(0, CROP, 2)
+            w, h = rng.integers(2, 60, 2)
+            out[i, :, y0:y0 + h, x0:x0 + w] = torch.from_numpy(rng.uniform(0, 255, (3, 1, 1)).astype(np.float32))
+    return out.clamp(0, 255).to(torch.uint8)
+
+
+def augment(x, t, rng, background=None):
+    """Random horizontal flips (keypoints swapped left/right), procedural backgrounds behind the
+    people (`background`: the crops' pixels where nobody is) and colour changes of the RGB."""
+    import numpy as np
+    import torch
     x = x.clone()
     t = t.clone()
+    if background is not None:
+        swap = torch.from_numpy(rng.random(len(x)) < 0.7)
+        if swap.any():
+            mask = background[swap][:, None].expand(-1, 3, -1, -1)
+            rgb = x[swap, :3]
+            rgb[mask] = clutter(rng, int(swap.sum()))[mask]
+            x[swap, :3] = rgb
+    flip = torch.from_numpy(rng.random(len(x)) < 0.5)
     x[flip] = x[flip].flip(-1)
     t[flip] = t[flip][:, :, FLIP]
     t[flip, :, :, 0] = GRID - t[flip, :, :, 0]
@@ -290,6 +329,7 @@ def train(args) -> None:
         torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
     x_train = np.load(args.data / "train" / "inputs.npy")
     t_train = np.load(args.data / "train" / "targets.npy")
+    bg_train = np.unpackbits(np.load(args.data / "train" / "background.npy"), axis=-1)[..., :CROP].astype(bool)
     x_val = np.load(args.data / "val" / "inputs.npy")
     t_val = np.load(args.data / "val" / "targets.npy")
     index_val = json.loads((args.data / "val" / "index.json").read_text())
@@ -306,7 +346,8 @@ def train(args) -> None:
         total = 0.0
         for b in range(steps):
             idx = np.sort(order[b * args.batch:(b + 1) * args.batch])
-            xb, tb = augment(torch.from_numpy(x_train[idx]), torch.from_numpy(t_train[idx]), rng)
+            xb, tb = augment(torch.from_numpy(x_train[idx]), torch.from_numpy(t_train[idx]), rng,
+                             torch.from_numpy(bg_train[idx]))
             loss = loss_of(model(xb.to(device)), heatmaps(tb).to(device))
             opt.zero_grad()
             loss.backward()
@@ -406,6 +447,25 @@ def owner_of(kp, instance, n):
     return best - 1 if n and votes[best] >= 3 else None
 
 
+def coherent(px, ok, anchor) -> bool:
+    """Whether the confident keypoints `px[ok]` can be one person near `anchor` (17 x 2): an
+    extent 0.3-1.6 x the anchor's, a head (nose, eyes, ears) within 30 % of it, and shoulders to
+    hips 15-60 % of it where both are there. Scattered peaks on clutter are not."""
+    import numpy as np
+    extent = float(np.ptp(px[ok], axis=0).max())
+    reference = float(np.ptp(anchor, axis=0).max())
+    if not 0.3 * reference <= extent <= 1.6 * reference:
+        return False
+    head = [k for k in range(5) if ok[k]]
+    if len(head) >= 2 and float(np.ptp(px[head], axis=0).max()) > 0.3 * extent:
+        return False
+    if ok[5] and ok[6] and ok[11] and ok[12]:
+        torso = float(np.linalg.norm((px[5] + px[6]) / 2 - (px[11] + px[12]) / 2))
+        if not 0.15 * extent <= torso <= 0.6 * extent:
+            return False
+    return True
+
+
 def probe(args) -> None:
     """The exported people of a `troupe eval` run as anchors and found people; per missed truth
     person, whether the network puts a person on them; per scene, the people it puts on no one
@@ -465,9 +525,14 @@ def probe(args) -> None:
                 continue
             x0, y0, side = window
             px = np.stack([x0 + d[:, 0] * side / GRID, y0 + d[:, 1] * side / GRID], 1)
+            if args.coherent and not coherent(px, ok, anchor):
+                continue
             extent = float(np.ptp(px[ok], axis=0).max())
+            head = [k for k in range(5) if ok[k]]
             again = [q for q in found + [p for p, _, _ in drawn]
-                     if np.median(np.linalg.norm(px[ok] - q[ok], axis=1)) < args.same * max(extent, 1.0)]
+                     if np.median(np.linalg.norm(px[ok] - q[ok], axis=1)) < args.same * max(extent, 1.0)
+                     or (head and np.linalg.norm(px[head].mean(0) - q[:5].mean(0))
+                         < args.same_head * max(extent, 1.0))]
             if again:
                 continue
             on = None
@@ -528,6 +593,10 @@ def main() -> None:
                     help="the found people: the export's keypoints, or MoveNet's run here")
     ap.add_argument("--same", type=float, default=0.15,
                     help="a person said within this share of its extent of someone found (or said) is dropped")
+    ap.add_argument("--same-head", type=float, default=0.0,
+                    help="... or whose head is within this share of its extent of someone's head")
+    ap.add_argument("--coherent", action=argparse.BooleanOptionalAction, default=True,
+                    help="keep only people whose keypoints can be one person (see `coherent`)")
     ap.add_argument("--threshold", type=float, default=0.3)
     ap.add_argument("--min-keypoints", type=int, default=4)
     args = ap.parse_args()
