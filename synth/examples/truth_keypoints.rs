@@ -31,7 +31,9 @@ fn main() -> Result<()> {
         .collect();
     scenes.sort();
     if scenes.is_empty() {
-        bail!("{dataset} holds no scene folder (one with a scene.json): make one with `troupe synth`");
+        bail!(
+            "{dataset} holds no scene folder (one with a scene.json): make one with `troupe synth`"
+        );
     }
     let mut all = BTreeMap::new();
     for dir in &scenes {
