@@ -50,7 +50,6 @@ CROP = 128
 GRID = 32
 FLIP = [0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15]  # COCO-17 left <-> right
 MIN_ANCHOR_PIXELS = 1500
-LIMBS = [[0, 1, 2, 3, 4], [5, 7, 9], [6, 8, 10], [11, 13, 15], [12, 14, 16], [7, 9], [8, 10], [13, 15], [14, 16]]
 
 
 def synth_split(out: Path, split: str) -> None:
@@ -95,12 +94,6 @@ def found_plane(found, window, rng=None):
     yy, xx = np.mgrid[0:CROP, 0:CROP].astype(np.float32) + 0.5
     plane = np.zeros((CROP, CROP), np.float32)
     for kp in found:
-        if rng is not None and rng.random() < 0.3:
-            # preprocess's keypoints of a found person are sometimes off by a limb: the network
-            # must not take the limb's true place for someone else
-            kp = kp.copy()
-            group = LIMBS[rng.integers(len(LIMBS))]
-            kp[group] += rng.normal(0, 0.08 * side, 2)
         for x, y in kp:
             if rng is not None:
                 x, y = x + rng.normal(0, 0.02 * side), y + rng.normal(0, 0.02 * side)
