@@ -607,8 +607,15 @@ def main() -> None:
     if args.probe:
         if not (args.eval and args.model):
             ap.error("--probe needs --eval and --model")
+        if not (args.eval / "eval.json").is_file():
+            ap.error(f"{args.eval} has no eval.json: give the folder that `troupe eval --out` wrote")
+        if not args.model.is_file():
+            ap.error(f"{args.model} does not exist: train one with --data DIR --out DIR")
         probe(args)
     elif args.data and args.out:
+        for split in ("train", "val"):
+            if not (args.data / split / "inputs.npy").is_file():
+                ap.error(f"{args.data / split} has no inputs.npy: make it with --make-data {args.data}")
         train(args)
     else:
         ap.error("give --make-data DIR, --data DIR --out DIR, or --probe DATASET --eval DIR --model FILE")
