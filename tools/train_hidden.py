@@ -206,13 +206,12 @@ def build_model():
 def heatmaps(targets, sigma=1.0):
     """Target heatmaps (N x 17 x 32 x 32): per keypoint the max over the target people."""
     import torch
-    n = targets.shape[0]
     yy, xx = torch.meshgrid(torch.arange(GRID, dtype=torch.float32) + 0.5,
                             torch.arange(GRID, dtype=torch.float32) + 0.5, indexing="ij")
     x = targets[..., 0][..., None, None]
     y = targets[..., 1][..., None, None]
     g = torch.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * sigma ** 2)) * targets[..., 2][..., None, None]
-    return g.amax(dim=1) if n else g
+    return g.amax(dim=1)
 
 
 def clutter(rng, n):
@@ -414,17 +413,18 @@ def movenet_people(session, image, size=256, min_score=0.15, max_overlap=0.5):
     inp[:nh, :nw] = np.asarray(image.resize((nw, nh), Image.Resampling.BILINEAR))
     rows = session.run(None, {session.get_inputs()[0].name: inp[None]})[0][0]
     fx, fy = pw * w / nw, ph * h / nh
+    def iou(a, b):
+        ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+        iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+        inter = ix * iy
+        union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+        return inter / union if union > 0 else 0.0
+
     people = []
     for r in sorted(rows, key=lambda r: -r[55]):
         if r[55] < min_score:
             continue
         box = np.array([r[52] * fx, r[51] * fy, r[54] * fx, r[53] * fy])
-        def iou(a, b):
-            ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-            iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-            inter = ix * iy
-            union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-            return inter / union if union > 0 else 0.0
         if any(iou(box, q[1]) > max_overlap for q in people):
             continue
         kp = np.array([[r[3 * k + 1] * fx, r[3 * k] * fy, r[3 * k + 2]] for k in range(17)])

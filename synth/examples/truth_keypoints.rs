@@ -13,7 +13,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use troupe_body::{BodyModel, COCO17_FROM_ANNY};
-use troupe_synth::truth::SceneTruth;
+use troupe_synth::truth::{scene_dirs, SceneTruth};
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -24,12 +24,7 @@ fn main() -> Result<()> {
     let model_path = root.join("models/body/anny_notoes.safetensors");
     let model = BodyModel::load(&model_path)
         .with_context(|| format!("loading {}", model_path.display()))?;
-    let mut scenes: Vec<_> = std::fs::read_dir(dataset)
-        .with_context(|| format!("reading {dataset}"))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("scene.json").is_file())
-        .collect();
-    scenes.sort();
+    let scenes = scene_dirs(Path::new(dataset)).with_context(|| format!("reading {dataset}"))?;
     if scenes.is_empty() {
         bail!(
             "{dataset} holds no scene folder (one with a scene.json): make one with `troupe synth`"

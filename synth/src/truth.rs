@@ -134,6 +134,16 @@ pub fn transform_params(params: &BodyParams, b_from_a: &Isometry3<f64>) -> BodyP
     }
 }
 
+/// The scene folders of a `troupe synth` data set (those holding a `scene.json`), sorted by name.
+pub fn scene_dirs(dataset: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(dataset)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("scene.json").is_file())
+        .collect();
+    dirs.sort();
+    Ok(dirs)
+}
+
 impl SceneTruth {
     /// Reads `dir/scene.json` (format `troupe-synth-scene`) and checks that the person meshes
     /// exist. Errors name the file and the problem.

@@ -52,12 +52,8 @@ fn main() -> Result<()> {
             _ => bail!("unknown option {a}"),
         }
     }
-    let mut scenes: Vec<PathBuf> = std::fs::read_dir(&dataset)
-        .with_context(|| format!("cannot read {}", dataset.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("scene.json").is_file())
-        .collect();
-    scenes.sort();
+    let scenes = troupe_synth::truth::scene_dirs(&dataset)
+        .with_context(|| format!("cannot read {}", dataset.display()))?;
     if scenes.is_empty() {
         bail!(
             "{} holds no scene folder (make one with `troupe synth`)",

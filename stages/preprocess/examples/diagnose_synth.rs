@@ -68,11 +68,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut joint_rot = vec![Vec::new(); 3];
     let mut joint_z = vec![Vec::new(); 17];
     let mut pair_err = Vec::new();
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(&dataset)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("scene.json").is_file())
-        .collect();
-    dirs.sort();
+    let dirs = troupe_synth::truth::scene_dirs(&dataset)?;
     let (mut depth_ratio, mut height_ratio, mut span_ratio, mut fit_span_ratio) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut offsets = vec![[Vec::new(), Vec::new()]; 17];
